@@ -24,7 +24,8 @@ The default field is synthetic: ``--frames`` (100) side frames of 1080 x 1920
 and twice as many depth frames of 480 x 640, lzf-compressed one frame per chunk
 like every file the project writes (``--compression`` to compare filters).
 The warm engine, the read floor and the reference are measured ``--repeats``
-times and the fastest run is kept; the JSON also records CPU ms per frame
+times, interleaved (one of each per repeat, so that the runs compared come
+from the same stretches of machine load), and the fastest run of each is kept; the JSON also records CPU ms per frame
 (all threads) and a 2-thread speed-up probe: on a shared machine the wall
 times of a run with a probe near 1 are not comparable to an idle machine's.
 
@@ -277,7 +278,9 @@ def engine_loop(path: str, session: str, *, config) -> dict:
     with SeasonFile(path) as s:
         sess = s.sessions[session]
         runner = RUNNERS[sess.modality](sess, config)
-        runner.prepare(None)
+        t = time.perf_counter()
+        runner.prepare(None)     # session parameters (the side hue band scan); compiled before
+        prepare_s = time.perf_counter() - t
         state = runner.init_state()
         c = time.process_time()
         t = time.perf_counter()
@@ -285,7 +288,8 @@ def engine_loop(path: str, session: str, *, config) -> dict:
                                        prefetch=config.engine.prefetch):
             state, _ = runner.step(state, batch)
         wall, cpu = time.perf_counter() - t, time.process_time() - c
-    return {"fps": sess.n_frames / wall, "cpu_ms_per_frame": 1e3 * cpu / sess.n_frames}
+    return {"fps": sess.n_frames / wall, "cpu_ms_per_frame": 1e3 * cpu / sess.n_frames,
+            "prepare_seconds": prepare_s}
 
 
 def _read_frames_h5(path: str) -> dict:
@@ -380,10 +384,20 @@ def compare_side(engine_frames: dict, ref: dict) -> dict:
 
 def compare_depth(rows: list, session: str, plot_ids: list, ref: dict,
                   engine_frames: dict | None = None) -> dict:
+    """Per plot and method, the engine's height samples against the reference's.
+
+    The oracle compares the *samples* (their number and median: a row's
+    ``median_m`` is always the samples' median). A row's ``mean_m`` is the
+    method's own plot estimate, which may correct the samples' mean (method 1
+    and 2's censored means for hidden plants); the reference only produces the
+    samples, so ``*_mean_abs_diff_pct`` (engine estimate vs reference sample
+    mean) also holds that correction and is reported for information.
+    """
     out = {"plots": []}
     idx = {pid: i for i, pid in enumerate(plot_ids)}
     rel = {"frames": [], "registered": []}
     absd = {"frames": [], "registered": []}
+    rel_med = {"frames": [], "registered": []}
     for row in rows:
         if row["session"] != session or row["method"] not in rel:
             continue
@@ -391,14 +405,22 @@ def compare_depth(rows: list, session: str, plot_ids: list, ref: dict,
         rv = ref["samples"][row["method"]].get(p, np.zeros(0))
         rv = rv[np.isfinite(rv)]
         rm = float(rv.mean()) if rv.size else math.nan
+        rmed = float(np.median(rv)) if rv.size else math.nan
         em = float(row["mean_m"]) if row["mean_m"] is not None else math.nan
+        emed = float(row["median_m"]) if row.get("median_m") is not None else math.nan
         out["plots"].append({"plot_id": row["plot_id"], "method": row["method"],
                              "engine_n": row["n"], "engine_mean_m": em,
-                             "reference_n": int(rv.size), "reference_mean_m": rm})
+                             "engine_median_m": emed, "reference_n": int(rv.size),
+                             "reference_mean_m": rm, "reference_median_m": rmed})
         if math.isfinite(em) and math.isfinite(rm):
             rel[row["method"]].append(abs(em - rm) / abs(em) * 100)
             absd[row["method"]].append(abs(em - rm) * 1e3)
+        if math.isfinite(emed) and math.isfinite(rmed):
+            rel_med[row["method"]].append(abs(emed - rmed) / abs(emed) * 100)
     for m in rel:
+        out[f"{m}_median_abs_diff_pct"] = float(np.mean(rel_med[m])) if rel_med[m] else math.nan
+        out[f"{m}_median_max_abs_diff_pct"] = float(np.max(rel_med[m])) if rel_med[m] \
+            else math.nan
         out[f"{m}_mean_abs_diff_pct"] = float(np.mean(rel[m])) if rel[m] else math.nan
         out[f"{m}_max_abs_diff_pct"] = float(np.max(rel[m])) if rel[m] else math.nan
         out[f"{m}_mean_abs_diff_mm"] = float(np.mean(absd[m])) if absd[m] else math.nan
@@ -464,8 +486,8 @@ def print_report(res: dict, file=sys.stdout) -> None:
         rf, en, rr = r["read_floor"], r["engine"], r["reference"]
         diff = r["diff"]
         dtxt = (f"{_f(diff.get('height_abs_diff_mm_mean'), '{:.3f}')} mm/frame" if mod == "side_rgb"
-                else f"{_f(diff.get('frames_mean_abs_diff_pct'), '{:.3f}')}% / "
-                     f"{_f(diff.get('registered_mean_abs_diff_pct'), '{:.3f}')}% per plot")
+                else f"{_f(diff.get('frames_median_abs_diff_pct'), '{:.3f}')}% / "
+                     f"{_f(diff.get('registered_median_abs_diff_pct'), '{:.3f}')}% per plot")
         rows.append((mod, str(rf["frames"]), _f(rf["frame_mb"], "{:.2f}"),
                      _f(rf["iter_batches_fps"]), _f(rf["h5py_fps"]), _f(en["loop_fps"]),
                      _f(en["steady_compute_fps"]), _f(en["compile_seconds_cold"], "{:.2f}"),
@@ -482,7 +504,8 @@ def print_report(res: dict, file=sys.stdout) -> None:
       "session's batch loop (read + compute + checkpoints, warm run);\nengine compute fps = run.json steady_frames_per_s (time in the "
       "jitted steps, cold run); compile s = first batch of the cold run;\nref fps = h5py read + "
       "per-frame OpenCV/NumPy loop (ref compute fps: without the reads); read floor = "
-      "Session.iter_batches alone.")
+      "Session.iter_batches alone;\n|dh| eng-ref: side, mean per frame; depth, per-plot "
+      "median of the height samples, method 1 (frames) / method 2 (registered).")
     p("\nCPU ms per frame (all threads; steadier than wall time on a shared machine):")
     for mod, r in res["modalities"].items():
         p(f"  {mod}: read alone {_f(r['read_floor'].get('cpu_ms_per_frame'), '{:.2f}')}, "
@@ -492,7 +515,9 @@ def print_report(res: dict, file=sys.stdout) -> None:
     for mod, r in res["modalities"].items():
         en = r["engine"]
         p(f"{mod}: process_season total {en['total_seconds_cold']:.1f} s cold, "
-          f"{en['total_seconds_warm']:.1f} s warm; cold loop {_f(en['loop_fps_cold'])} fps; "
+          f"{en['total_seconds_warm']:.1f} s warm (session parameters "
+          f"{_f(en.get('prepare_seconds_warm'), '{:.2f}')} s of it); cold loop "
+          f"{_f(en['loop_fps_cold'])} fps; "
           f"read floor sync {_f(r['read_floor']['iter_batches_sync_fps'])} fps, stored bytes only "
           f"{_f(r['read_floor'].get('stored_bytes_fps'))} fps; diff {json.dumps(_brief(r['diff']))}")
     for mod, st in res.get("stages", {}).items():
@@ -546,9 +571,10 @@ def run_bench(path: str, *, profile_dir: str | None = None, repeats: int = 2,
               do_stages: bool = True, log=print) -> dict:
     """The whole side-by-side benchmark on ``path`` (all numbers as a dict).
 
-    The warm engine run, the read floor and the reference are each measured
-    ``repeats`` times and the fastest run is kept (on a shared machine other
-    processes only ever slow a run down); the cold run is measured once.
+    The warm engine run, the read floor, the reference and the engine's inner
+    loop are each measured ``repeats`` times, interleaved repeat by repeat, and
+    the fastest run of each is kept (on a shared machine other processes only
+    ever slow a run down); the cold run is measured once.
     """
     from cropheight_jax.config import RunConfig
     from cropheight_jax.io.season import SeasonFile
@@ -563,26 +589,39 @@ def run_bench(path: str, *, profile_dir: str | None = None, repeats: int = 2,
         plot_ids = list(s.plots.plot_id)
     log(f"sessions: {sessions}; engine (cold: real compile) ...")
     cold = engine_run(path, config=config, sessions=names, profile_dir=profile_dir)
-    log(f"engine (warm, best of {repeats}) ...")
-    warms = [engine_run(path, config=config, sessions=names) for _ in range(repeats)]
+    # the repeats interleave every measurement (engine, read floor, reference, inner
+    # loop) so that the best of each comes from the same stretches of machine load
+    warms = []
+    runs = {mod: {"floor": [], "ref": [], "loop": []} for mod in sessions}
+    bands = {}
+    for name in sessions.values():
+        hb = cold["sessions"][name].get("hue_band")
+        if hb:
+            bands[name] = tuple(hb[k] for k in ("h_lo", "h_hi", "s_lo", "s_hi", "v_lo", "v_hi",
+                                                 "level"))
+    for rep in range(repeats):
+        log(f"repeat {rep + 1}/{repeats}: engine (warm), then per modality read floor, "
+            "reference, inner loop ...")
+        warms.append(engine_run(path, config=config, sessions=names))
+        for mod, name in sessions.items():
+            runs[mod]["floor"].append(read_floor(path, name, batch_size=B, prefetch=prefetch))
+            if mod == "side_rgb":
+                runs[mod]["ref"].append(reference_side(path, name, bands[name],
+                                                       cfg=config.side_rgb))
+            else:
+                runs[mod]["ref"].append(reference_depth(path, name, cfg=config.depth))
+            runs[mod]["loop"].append(engine_loop(path, name, config=config))
     for mod, name in sessions.items():
-        log(f"{mod}: read floor ...")
-        rf = _best([read_floor(path, name, batch_size=B, prefetch=prefetch)
-                    for _ in range(repeats)], "iter_batches_fps")
-        log(f"{mod}: reference ...")
+        rf = _best(runs[mod]["floor"], "iter_batches_fps")
+        ref = _best(runs[mod]["ref"], "fps")
         if mod == "side_rgb":
-            hb = cold["sessions"][name]["hue_band"]
-            band = tuple(hb[k] for k in ("h_lo", "h_hi", "s_lo", "s_hi", "v_lo", "v_hi", "level"))
-            ref = _best([reference_side(path, name, band, cfg=config.side_rgb)
-                         for _ in range(repeats)], "fps")
             diff = compare_side(cold["frames"][name], ref)
         else:
-            ref = _best([reference_depth(path, name, cfg=config.depth)
-                         for _ in range(repeats)], "fps")
             diff = compare_depth(cold["rows"], name, plot_ids, ref, cold["frames"][name])
+        loops = runs[mod]["loop"]
         ec = cold["sessions"][name]
         ew = _best([w["sessions"][name] for w in warms], "loop_fps")
-        loop = _best([engine_loop(path, name, config=config) for _ in range(repeats)], "fps")
+        loop = _best(loops, "fps")
         eng = {"loop_fps": ew["loop_fps"], "loop_fps_cold": ec["loop_fps"],
                "steady_compute_fps": ec["steady_compute_fps"],
                "steady_compute_fps_warm": ew["steady_compute_fps"],
@@ -590,6 +629,7 @@ def run_bench(path: str, *, profile_dir: str | None = None, repeats: int = 2,
                "first_batch_seconds_warm": ew["compile_seconds"],
                "session_seconds_cold": ec["seconds"], "session_seconds_warm": ew["seconds"],
                "inner_loop_fps": loop["fps"], "cpu_ms_per_frame": loop["cpu_ms_per_frame"],
+               "prepare_seconds_warm": min(r["prepare_seconds"] for r in loops),
                "total_seconds_cold": cold["total_seconds"],
                "total_seconds_warm": min(w["total_seconds"] for w in warms)}
         res["modalities"][mod] = {

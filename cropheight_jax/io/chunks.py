@@ -184,6 +184,41 @@ class ChunkDecoder:
             arr = arr.reshape((c,) + self.frame_shape)
             out[a - start:b - start] = arr[a - c0:b - c0]
 
+        self._run(work, jobs)
+
+    def read_frames(self, frames, out: np.ndarray) -> None:
+        """Decodes the frames of index ``frames`` (any order) into ``out`` ((len, *frame_shape)).
+
+        Each frame's chunk is decoded once per requested frame; meant for a few
+        dozen frames sampled over a session (one frame per chunk: the project's files).
+        """
+        frames = [int(i) for i in frames]
+        if out.shape != (len(frames),) + self.frame_shape or not out.flags.c_contiguous:
+            raise ValueError("output buffer of the wrong shape or layout")
+        if any(not 0 <= i < self.ds.shape[0] for i in frames):
+            raise ValueError("frame index out of range")
+        c = self.frames_per_chunk
+        zeros = (0,) * len(self.frame_shape)
+        jobs = []
+        for k, i in enumerate(frames):
+            mask, raw = self.ds.id.read_direct_chunk((i - i % c,) + zeros)   # under h5py's lock
+            jobs.append((k, i % c, mask, raw))
+        flat = out.reshape(len(frames), -1).view(np.uint8) if out.dtype == self.stored else None
+        direct = self.native and c == 1 and flat is not None
+
+        def work(job):
+            k, j, mask, raw = job
+            if direct:
+                self._decode(raw, mask, flat[k])
+                return
+            arr = self._decode(raw, mask, None).view(self.stored).reshape((c,) + self.frame_shape)
+            out[k] = arr[j]
+
+        self._run(work, jobs)
+
+    @staticmethod
+    def _run(work, jobs) -> None:
+        """``work(job)`` for every job, in the decode pool when there are several."""
         if len(jobs) == 1:
             work(jobs[0])
             return

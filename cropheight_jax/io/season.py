@@ -186,13 +186,34 @@ class Session:
             ) from None
         return out[:n]
 
+    def read_frames(self, frames) -> np.ndarray:
+        """Reads the frames of index ``frames`` (e.g. a sample spread over the session),
+        decoding their chunks in parallel where :mod:`cropheight_jax.io.chunks` applies.
+
+        Returns:
+          ``(len(frames), *frame_shape)`` array in native byte order.
+        """
+        frames = [int(i) for i in frames]
+        out = np.empty((len(frames),) + self.frame_shape, self.dtype)
+        bad = [i for i in frames if not 0 <= i < self.n_frames]
+        if bad:
+            raise self.season.error(f"frame {bad[0]} is out of range (the session has "
+                                    f"{self.n_frames} frames)", self.frames_path)
+        dec = self._chunk_decoder()
+        if dec and len(frames) > 1:
+            try:
+                dec.read_frames(frames, out)
+                return out
+            except Exception:  # noqa: BLE001 - the normal path reads and reports any damage
+                pass
+        for k, i in enumerate(frames):
+            self.read(i, i + 1, out=out[k:k + 1])
+        return out
+
     def _fast_read(self, start: int, stop: int, out: np.ndarray) -> bool:
         """Decodes compressed whole-frame chunks in parallel (:mod:`cropheight_jax.io.chunks`);
         False where that does not apply or fails (h5py then reads, and reports any damage)."""
-        dec = getattr(self, "_decoder", None)
-        if dec is None:
-            from cropheight_jax.io.chunks import ChunkDecoder
-            dec = self._decoder = ChunkDecoder.for_dataset(self.dataset) or False
+        dec = self._chunk_decoder()
         if not dec or out.dtype != self.dtype:
             return False
         try:
@@ -201,9 +222,31 @@ class Session:
             return False
         return True
 
+    def _chunk_decoder(self):
+        """The session's :class:`~cropheight_jax.io.chunks.ChunkDecoder`, or False (made once)."""
+        dec = getattr(self, "_decoder", None)
+        if dec is None:
+            from cropheight_jax.io.chunks import ChunkDecoder
+            dec = self._decoder = ChunkDecoder.for_dataset(self.dataset) or False
+        return dec
+
+    def _decode_parallelism(self) -> int:
+        """Frames the parallel decoder decodes at once: its threads for one frame per
+        chunk (the project's files), else 1."""
+        dec = self._chunk_decoder()
+        if not dec or dec.frames_per_chunk != 1:
+            return 1
+        from cropheight_jax.io.chunks import decode_threads
+        return decode_threads()
+
     def iter_batches(self, batch_size: int, *, start: int = 0, stop: int | None = None,
                      prefetch: int = 2) -> Iterator[Batch]:
         """Yields fixed-shape batches of frames ``[start, stop)``.
+
+        With ``prefetch > 0`` and batches smaller than the decode pool (e.g. one
+        1080p frame per batch), the reader thread reads several consecutive
+        batches in one call so that their chunks decode in parallel; at most
+        ``prefetch`` batches wait in the queue, plus the group being read.
 
         Args:
           batch_size: B, frames per batch.
@@ -214,22 +257,31 @@ class Session:
         pidx = self.plot_index
         starts = list(range(start, stop, batch_size))
 
-        def make(s: int) -> Batch:
-            e = min(s + batch_size, stop)
-            buf = np.zeros((batch_size,) + self.frame_shape, self.dtype)
-            self.read(s, e, out=buf)
-            n = e - s
-            valid = np.zeros(batch_size, bool)
-            valid[:n] = True
-            pi = np.full(batch_size, -1, np.int32)
-            pi[:n] = pidx[s:e]
-            return Batch(s, buf, valid, pi, n)
+        def make_group(ss: list[int]) -> list[Batch]:
+            e = min(ss[-1] + batch_size, stop)
+            buf = np.zeros((len(ss) * batch_size,) + self.frame_shape, self.dtype)
+            self.read(ss[0], e, out=buf)
+            out = []
+            for i, s in enumerate(ss):
+                n = min(s + batch_size, stop) - s
+                valid = np.zeros(batch_size, bool)
+                valid[:n] = True
+                pi = np.full(batch_size, -1, np.int32)
+                pi[:n] = pidx[s:s + n]
+                out.append(Batch(s, buf[i * batch_size:(i + 1) * batch_size], valid, pi, n))
+            return out
 
         if prefetch <= 0:
             for s in starts:
-                yield make(s)
+                yield make_group([s])[0]
             return
-        yield from prefetched((make(s) for s in starts), depth=prefetch)
+        group = -(-self._decode_parallelism() // batch_size)   # ceil: batches per read
+
+        def produce():
+            for a in range(0, len(starts), group):
+                yield from make_group(starts[a:a + group])
+
+        yield from prefetched(produce(), depth=prefetch)
 
 
 def prefetched(items: Iterator, *, depth: int = 2) -> Iterator:

@@ -295,23 +295,34 @@ def grid_resample(values: jnp.ndarray, x_m: jnp.ndarray, half_width_m: jnp.ndarr
     return jnp.where(out == ninf, jnp.asarray(jnp.nan, values.dtype), out)
 
 
-def _edge_aware_pass(z: jnp.ndarray, valid: jnp.ndarray, tol: jnp.ndarray, radius: int,
-                     axis: int) -> jnp.ndarray:
-    """One 1-D edge-aware mean pass along ``axis`` (shifted slices, zero padding)."""
-    n = z.shape[axis]
+def _edge_aware_pass(zq: jnp.ndarray, k_tol, radius: int, axis: int) -> jnp.ndarray:
+    """One 1-D edge-aware mean pass along ``axis`` (shifted slices of a NaN-padded copy).
+
+    ``zq`` holds NaN at unmeasured pixels (and the padding is NaN), so a single
+    comparison ``|z_k - z| <= tol`` rejects unmeasured neighbours, the border and
+    depth edges alike (every comparison with NaN is False). The centre always
+    passes and is added without a test. The taps are summed in the order
+    ``-radius .. radius`` (the value does not depend on the formulation).
+
+    Returns:
+      (H, W) float32 mean of the accepted taps at measured pixels (NaN elsewhere).
+    """
+    n = zq.shape[axis]
+    tol = k_tol * zq * zq
     pad = [(0, 0), (0, 0)]
     pad[axis] = (radius, radius)
-    zp = jnp.pad(z, pad)
-    vp = jnp.pad(valid, pad)
-    s = jnp.zeros_like(z)
-    c = jnp.zeros_like(z)
+    zp = jnp.pad(zq, pad, constant_values=jnp.nan)
+    s = c = None
     for k in range(2 * radius + 1):
-        zk = _static_slice(zp, k, n, axis)
-        vk = _static_slice(vp, k, n, axis)
-        ok = vk & (jnp.abs(zk - z) <= tol)
-        s = s + jnp.where(ok, zk, 0.0)
-        c = c + ok.astype(z.dtype)
-    return jnp.where(valid, s / jnp.maximum(c, 1.0), z)
+        if k == radius:
+            ts, tc = zq, jnp.ones_like(zq)
+        else:
+            zk = _static_slice(zp, k, n, axis)
+            ok = jnp.abs(zk - zq) <= tol
+            ts, tc = jnp.where(ok, zk, 0.0), ok.astype(zq.dtype)
+        s = ts if s is None else s + ts
+        c = tc if c is None else c + tc
+    return s / c
 
 
 def _static_slice(x: jnp.ndarray, start: int, length: int, axis: int) -> jnp.ndarray:
@@ -344,7 +355,7 @@ def edge_aware_mean(z: jnp.ndarray, valid: jnp.ndarray, noise_1m, *, radius: int
     """
     if radius <= 0:
         return z
-    tol = (k_sigma * jnp.asarray(noise_1m, z.dtype)) * z * z
-    z1 = _edge_aware_pass(z, valid, tol, radius, 0)
-    tol1 = (k_sigma * jnp.asarray(noise_1m, z.dtype)) * z1 * z1
-    return _edge_aware_pass(z1, valid, tol1, radius, 1)
+    k_tol = k_sigma * jnp.asarray(noise_1m, z.dtype)
+    nan = jnp.asarray(jnp.nan, z.dtype)
+    z1 = _edge_aware_pass(jnp.where(valid, z, nan), k_tol, radius, 0)   # NaN where invalid
+    return jnp.where(valid, _edge_aware_pass(z1, k_tol, radius, 1), z)

@@ -391,11 +391,15 @@ def _roi_columns(closed, edges, prev_line, rows, *, cfg: SideConfig):
     return t, (t > a) & (t <= b) & at_edge
 
 
-def _frame_step(carry, xs, *, band: HueBand, cfg: SideConfig):
-    """All stages for one frame; ``carry = (ring, ring_count, previous line)``."""
+def _frame_step(carry, xs, *, band: HueBand, cfg: SideConfig, segmented: bool = False):
+    """All stages for one frame; ``carry = (ring, ring_count, previous line)``.
+
+    ``xs = (frame, valid)``: the ``(H, W, 3)`` frame, or with ``segmented``
+    its ``(h, w)`` segmented gray (stages 1-4 already run over the batch).
+    """
     ring, count, prev_line = carry
     frame, valid = xs
-    seg = _segment(frame[None], band, cfg=cfg)[0]                           # stages 1-4
+    seg = frame if segmented else _segment(frame[None], band, cfg=cfg)[0]  # stages 1-4
     h, w = seg.shape
     occ, ring_new, count_new = _window_occupancy(ring, count, seg, cfg=cfg)  # stage 5
     bfield = filters.box_mean(occ, size=cfg.mean_filter_size)              # stage 6
@@ -424,14 +428,24 @@ def _frame_step(carry, xs, *, band: HueBand, cfg: SideConfig):
     return carry, line
 
 
-@functools.partial(jax.jit, static_argnames=("cfg",))
-def process_batch(state: SideState, frames, valid, band: HueBand, *, cfg: SideConfig):
+#: How stages 1-4 (pyramid, HSV, segmentation, gray; independent per frame) run
+#: over a batch: inside the frame scan (``"map"``: intermediates stay
+#: frame-sized, fastest on a CPU) or as one vmapped computation before it
+#: (``"vmap"``: XLA's partitioner splits it over the devices when the batch is
+#: sharded along its frame axis, see :mod:`cropheight_jax.engine.devices`).
+FRAME_MAPS = ("map", "vmap")
+
+
+@functools.partial(jax.jit, static_argnames=("cfg", "frame_map"))
+def process_batch(state: SideState, frames, valid, band: HueBand, *, cfg: SideConfig,
+                  frame_map: str = "map"):
     """One batch of the side-view colour method (all stages, one jitted function).
 
     The frames are processed in order by one ``lax.scan`` (each step runs
     every stage on one frame; ROI2 and the inter-frame ring are its carry), so
     intermediates stay frame-sized and results do not depend on how a
-    session is split into batches.
+    session is split into batches. With ``frame_map="vmap"`` stages 1-4 run
+    over the whole batch first and the scan starts at stage 5 (same results).
 
     Args:
       state: :class:`SideState` from :func:`init_state` or the previous batch.
@@ -439,15 +453,20 @@ def process_batch(state: SideState, frames, valid, band: HueBand, *, cfg: SideCo
       valid: ``(B,)`` bool, False for padding frames (they leave the state unchanged).
       band: :class:`HueBand` of the session (traced).
       cfg: :class:`~cropheight_jax.config.side.SideConfig` (static).
+      frame_map: one of :data:`FRAME_MAPS` (static), ``"map"`` by default.
 
     Returns:
       ``(state, top_row_px)``: the new state and ``(B,)`` float32 boundary
       rows at full resolution, NaN where no line was found and for padding.
     """
+    if frame_map not in FRAME_MAPS:
+        raise ValueError(f"frame_map must be one of {FRAME_MAPS}, got {frame_map!r}")
     valid = jnp.asarray(valid, bool)
-    step = functools.partial(_frame_step, band=band, cfg=cfg)
+    segmented = frame_map == "vmap"
+    xs = _segment(frames, band, cfg=cfg) if segmented else frames             # stages 1-4
+    step = functools.partial(_frame_step, band=band, cfg=cfg, segmented=segmented)
     (ring, count, line), lines = lax.scan(step, (state.ring, state.ring_count, state.line),
-                                          (frames, valid))
+                                          (xs, valid))
     top = jnp.where(valid, pyramid.rows_to_full(lines, levels=cfg.pyramid_levels), jnp.nan)
     return SideState(ring=ring, ring_count=count, line=line), top.astype(jnp.float32)
 
@@ -461,39 +480,111 @@ def _hsv_working(frames, *, cfg: SideConfig):
     return jnp.stack(color.rgb_to_hsv_planes(r, g, b) + (r, g, b), axis=1)
 
 
-_rgb_to_hsv_jit = jax.jit(color.rgb_to_hsv)
+@jax.jit
+def _rgb_to_hsv_jit(rgb):
+    return color.rgb_to_hsv(rgb)
+
+
+def _rgb_to_hsv_np(rgb: np.ndarray) -> np.ndarray:
+    """``(N, 3)`` uint8 RGB -> ``(N, 3)`` uint8 HSV, N padded to a power of two (few compiles)."""
+    n = rgb.shape[0]
+    size = max(1024, 1 << max(n - 1, 1).bit_length())
+    buf = np.zeros((size, 1, 3), np.uint8)
+    buf[:n, 0] = rgb
+    return np.asarray(_rgb_to_hsv_jit(buf))[:n, 0]
 
 
 @functools.partial(jax.jit, static_argnames=("cfg",))
-def _single_frame_columns(frames, band: HueBand, *, cfg: SideConfig):
-    """Per-column boundary rows (working level, int32) of each frame on its own (no ROI, no sum)."""
-    seg = _segment(frames, band, cfg=cfg)
-    occ = (seg > 0).astype(jnp.float32)
+def _single_frame_columns(hsv, band: HueBand, *, cfg: SideConfig):
+    """Per-column boundary rows (working level, int32, -1 = none) of each frame on its own
+    (hue segmentation, no ROI, no inter-frame sum).
+
+    Args:
+      hsv: ``(S, 3+, h, w)`` uint8 H, S, V planes at the working level (from
+        :func:`_hsv_working`; the segmented gray is >= 1 exactly on the band
+        mask, so the mask alone gives the occupancy).
+    """
+    lo, hi = band.bounds()
+    mask = color.hue_band_mask(hsv[:, 0], hsv[:, 1], hsv[:, 2], lo, hi)
+    occ = mask.astype(jnp.float32)
     bfield = filters.box_mean(occ, size=cfg.mean_filter_size)
     closed = bfield >= band.level
     if cfg.morphology_size > 1:
         closed = morphology.close(closed, size=cfg.morphology_size)
-    h = seg.shape[-2]
+    h = hsv.shape[-2]
     edges = contours.rising_edges(closed) & (filters.sobel_dy(closed) > 0)
     t = _large_transition_top(closed, edges, cfg=cfg)
     return jnp.where((t > 0) & (t < h), t, -1)
 
 
-def _chunked(fn, frames, *args, cfg: SideConfig, size: int = 8):
-    """``fn(frames[a:a + size], *args, cfg=cfg)`` over fixed-size chunks (one compile), concatenated."""
-    out = []
+def _chunked(fn, frames, *args, cfg: SideConfig, size: int = 1):
+    """``fn(frames[a:a + size], *args, cfg=cfg)`` over fixed-size chunks (one compile), concatenated.
+
+    One frame per call is the fastest on a CPU (1080p intermediates stay in cache;
+    measured 2.5x less time per frame than chunks of 8) and compiles no slower.
+    """
+    out = None
     for a in range(0, len(frames), size):
         chunk = frames[a:a + size]
         n = len(chunk)
         if n < size and len(frames) > size:  # pad the last chunk to the compiled shape
             chunk = np.concatenate([chunk, np.zeros((size - n,) + chunk.shape[1:], chunk.dtype)])
-        out.append(np.asarray(fn(chunk, *args, cfg=cfg))[:n])
-    return np.concatenate(out)
+        res = np.asarray(fn(chunk, *args, cfg=cfg))
+        if out is None:
+            out = np.empty((len(frames),) + res.shape[1:], res.dtype)
+        out[a:a + n] = res[:n]
+    return out
 
 
 def _circ(h, h0):
-    """Signed hue difference h - h0 in [-90, 90)."""
-    return (np.asarray(h, np.int64) - int(h0) + 90) % 180 - 90
+    """Signed hue difference h - h0 in [-90, 90) (int32)."""
+    return (np.asarray(h, np.int32) - np.int32(h0) + 90) % 180 - 90
+
+
+def _circ_lut(h0: int) -> np.ndarray:
+    """``_circ(v, h0)`` for every uint8 v, as an int16 table (index it with hue planes)."""
+    return _circ(np.arange(256), h0).astype(np.int16)
+
+
+def _percentile_from_counts(counts: np.ndarray, lo: int, q):
+    """``np.percentile(x, q)`` (method "linear") of integer data given as a histogram.
+
+    ``counts[k]`` is how many samples equal ``lo + k``. Same float64 arithmetic
+    as NumPy (virtual index ``(n - 1) q / 100``, its ``_lerp``), so the result is
+    identical without materialising or partitioning the samples.
+
+    Args:
+      counts: (K,) int counts, sum >= 1.
+      lo: value of bin 0.
+      q: percentile (float) or sequence of them.
+
+    Returns:
+      float, or (len(q),) float64 array for a sequence.
+    """
+    cum = np.cumsum(counts)
+    n = int(cum[-1])
+    if n == 0:
+        raise ValueError("percentile of an empty sample")
+
+    def order_stat(i: int) -> int:      # sorted(x)[i]
+        return lo + int(np.searchsorted(cum, i, side="right"))
+
+    def one(qq: float) -> float:
+        qf = float(np.true_divide(qq, 100))
+        virtual = (n - 1) * qf
+        if virtual >= n - 1:
+            return float(order_stat(n - 1))
+        if virtual < 0:
+            return float(order_stat(0))
+        prev = math.floor(virtual)
+        a, b = order_stat(prev), order_stat(prev + 1)
+        t = virtual - prev
+        d = b - a
+        return float(b - d * (1 - t)) if t >= 0.5 else float(a + d * t)
+
+    if np.ndim(q) == 0:
+        return one(q)
+    return np.array([one(x) for x in q], np.float64)
 
 
 def _mixture_bound(crop_vals, bg_vals, mix_vals, crop_pass, mix_pass, kind, current, min_count,
@@ -580,39 +671,45 @@ def estimate_hue_band(frames: np.ndarray, *, cfg: SideConfig) -> HueBand:
     hsv = _chunked(_hsv_working, frames, cfg=cfg)                           # (S, 6, h, w) uint8
     _, _, h, w = hsv.shape
     r0, r1 = (int(round(f * h)) for f in cfg.band_sample_rows)
-    sample = hsv[:, :3, r0:max(r1, r0 + 1)].transpose(0, 2, 3, 1).reshape(-1, 3).astype(np.int32)
-    chrom = sample[(sample[:, 1] >= cfg.scan_min_saturation) & (sample[:, 2] >= cfg.scan_min_value)]
-    if chrom.shape[0] == 0:
+    rows = slice(r0, max(r1, r0 + 1))
+    hs, ss, vs = hsv[:, 0, rows], hsv[:, 1, rows], hsv[:, 2, rows]
+    chrom = (ss >= cfg.scan_min_saturation) & (vs >= cfg.scan_min_value)
+    hc = hs[chrom]
+    if hc.size == 0:
         raise ValueError("no chromatic pixel in the band sample rows: cannot scan the crop hue")
-    hist = np.bincount(chrom[:, 0], minlength=color.HUE_RANGE).astype(np.float64)
+    hist = np.bincount(hc, minlength=color.HUE_RANGE).astype(np.float64)
     k = np.array([1, 2, 3, 2, 1], np.float64)
     smooth = sum(k[i] * np.roll(hist, i - 2) for i in range(5))
     h0 = int(np.argmax(smooth))
-    dh = _circ(chrom[:, 0], h0)
-    crop = chrom[np.abs(dh) <= HUE_SEARCH]
-    dh = _circ(crop[:, 0], h0)
+    dh_all = _circ_lut(h0)[hc]
+    near = np.abs(dh_all) <= HUE_SEARCH
+    # histograms of the crop sample (hue offset, S, V): exact percentiles in O(pixels)
+    dh_counts = np.bincount(dh_all[near] + HUE_SEARCH, minlength=2 * HUE_SEARCH + 1)
+    s_counts = np.bincount(ss[chrom][near], minlength=256)
+    v_counts = np.bincount(vs[chrom][near], minlength=256)
+    pct_dh = functools.partial(_percentile_from_counts, dh_counts, -HUE_SEARCH)
+    pct_s = functools.partial(_percentile_from_counts, s_counts, 0)
     p_lo, p_hi = SCAN_PERCENTILES
     tol = cfg.hue_tolerance
-    band = [(h0 + int(np.floor(np.percentile(dh, p_lo))) - tol) % 180,
-            (h0 + int(np.ceil(np.percentile(dh, p_hi))) + tol) % 180,
-            int(np.percentile(crop[:, 1], p_lo)), 255,
-            max(int(np.percentile(crop[:, 2], p_lo)), MIN_V_LO), 255]
+    band = [(h0 + int(np.floor(pct_dh(p_lo))) - tol) % 180,
+            (h0 + int(np.ceil(pct_dh(p_hi))) + tol) % 180,
+            int(pct_s(p_lo)), 255,
+            max(int(_percentile_from_counts(v_counts, 0, p_lo)), MIN_V_LO), 255]
     level = 0.5
     if cfg.band_refine:
         q = (CROP_RANGE_PERCENTILE, 100 - CROP_RANGE_PERCENTILE)
-        body = {"h": np.percentile(dh, q), "s": np.percentile(crop[:, 1], q)}
-        band, level = _refine_band(frames, hsv, band, h0, body, cfg=cfg)
+        body = {"h": pct_dh(q), "s": pct_s(q)}
+        band, level = _refine_band(hsv, band, h0, body, cfg=cfg)
     if cfg.binarize_level is not None:
         level = cfg.binarize_level
     return HueBand.make(*band, level=level)
 
 
-def _refine_band(frames, hsv, band, h0, body, *, cfg: SideConfig):
+def _refine_band(hsv, band, h0, body, *, cfg: SideConfig):
     """Step 2 of :func:`estimate_hue_band`: bounds placed for unbiased boundary pixels.
 
     Args:
-      frames: (S, H, W, 3) uint8 sample frames.
-      hsv: (S, 6, h, w) uint8 HSV + RGB of the frames at the working level.
+      hsv: (S, 6, h, w) uint8 HSV + RGB of the sample frames at the working level.
       band: first-pass ``[h_lo, h_hi, s_lo, s_hi, v_lo, v_hi]``.
       h0: crop hue mode.
       body: ``{"h": (p5, p95) hue offsets from h0, "s": (p5, p95) saturation}``
@@ -624,7 +721,7 @@ def _refine_band(frames, hsv, band, h0, body, *, cfg: SideConfig):
     _, _, h, w = hsv.shape
     coarse = HueBand.make(*band, level=0.5)
     hue_cfg = dataclasses.replace(cfg, segmentation="hue")
-    tops = _chunked(_single_frame_columns, frames, coarse, cfg=hue_cfg)     # (S, w)
+    tops = _chunked(_single_frame_columns, hsv[:, :3], coarse, cfg=hue_cfg)  # (S, w)
     depth = max(cfg.mean_filter_size, 4)
     # the binarised mean filter cannot follow features narrower than its window
     # (ears, dips), so crop may reach ~half a window above the found boundary
@@ -643,7 +740,7 @@ def _refine_band(frames, hsv, band, h0, body, *, cfg: SideConfig):
     crop = hsv[ff, :, crop_rows[ok][::step], cc].astype(np.int32)          # (N, 6)
     bg = hsv[ff, :, bg_rows[ok][::step], cc].astype(np.int32)
     mix_rgb = ((crop[:, 3:] + bg[:, 3:] + 1) // 2).astype(np.uint8)
-    mix = np.asarray(_rgb_to_hsv_jit(mix_rgb[:, None, :]))[:, 0].astype(np.int32)
+    mix = _rgb_to_hsv_np(mix_rgb).astype(np.int32)
     b = list(band)
     # hue bounds are handled as offsets from the mode (no wrap-around)
     off = [int(_circ(b[0], h0)), int(_circ(b[1], h0))]

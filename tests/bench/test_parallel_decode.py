@@ -151,3 +151,50 @@ def test_decode_pool_works_in_a_forked_child(tmp_path):
 def _read_in_child(path, q):
     with SeasonFile(path) as s:
         q.put(s.sessions["s"].read(0, N))
+
+
+@pytest.mark.parametrize("batch, prefetch", [(1, 2), (2, 1), (3, 2), (1, 0), (8, 2)])
+def test_grouped_read_ahead_gives_the_same_batches(tmp_path, batch, prefetch):
+    """Small batches are read several at a time (their chunks decode in parallel):
+    the same fixed-shape batches, padding, valid flags and plot indices as one by one."""
+    p = tmp_path / "s.h5"
+    frames = _season(p)
+    with SeasonFile(p) as s:
+        sess = s.sessions["s"]
+        got = list(sess.iter_batches(batch, start=1, prefetch=prefetch))
+    starts = list(range(1, N, batch))
+    assert [b.start for b in got] == starts
+    for b, a in zip(got, starts):
+        n = min(a + batch, N) - a
+        assert b.frames.shape == (batch,) + HW + (3,) and b.count == n
+        np.testing.assert_array_equal(b.frames[:n], frames[a:a + n])
+        np.testing.assert_array_equal(b.frames[n:], 0)
+        np.testing.assert_array_equal(b.valid, np.arange(batch) < n)
+        np.testing.assert_array_equal(b.plot_index, np.where(np.arange(batch) < n, 0, -1))
+
+
+@pytest.mark.parametrize("env", ["1", "0"])
+def test_read_frames_matches_h5py(tmp_path, monkeypatch, env):
+    monkeypatch.setenv("CROPHEIGHT_PARALLEL_DECODE", env)
+    p = tmp_path / "s.h5"
+    frames = _season(p)
+    idx = [6, 0, 3, 3, 5]
+    with SeasonFile(p) as s:
+        sess = s.sessions["s"]
+        np.testing.assert_array_equal(sess.read_frames(idx), frames[idx])
+        assert sess.read_frames([]).shape == (0,) + HW + (3,)
+        with pytest.raises(SeasonFormatError, match="frame 7 is out of range"):
+            sess.read_frames([1, 7])
+
+
+def test_decoder_read_frames_several_per_chunk(tmp_path):
+    rng = np.random.default_rng()
+    data = _smooth(rng, (N,) + HW, np.uint16)
+    p = tmp_path / "d.h5"
+    with h5py.File(p, "w") as f:
+        f.create_dataset("x", data=data, chunks=(3,) + HW, compression="lzf")
+    with h5py.File(p, "r") as f:
+        dec = chunks.ChunkDecoder.for_dataset(f["x"])
+        out = np.zeros((4,) + HW, np.uint16)
+        dec.read_frames([5, 1, 6, 2], out)
+    np.testing.assert_array_equal(out, data[[5, 1, 6, 2]])

@@ -17,7 +17,7 @@ by at most a mean-filter window and the frame's line by a fraction of that.
 | side: per-frame top row, median abs. difference | < 0.05 px | rounding only (measured ~1e-5 px) |
 | side: per-frame top row, 90th percentile | < 0.5 px | a flipped column moves the line by < 15 px / W |
 | depth: contour samples, finite in one only | < 0.1 % | a pixel on a band edge |
-| depth: per-plot mean of each method | within 1 % (issue) | the methods' accuracy is ~1-5 % |
+| depth: per-plot median of each method's samples | within 1 % (issue) | the methods' accuracy is ~1-5 % |
 | depth: samples per plot and method | within 10 % (and 1) | a peak on a plateau edge can flip |
 """
 import numpy as np
@@ -67,8 +67,9 @@ def test_depth_reference_matches_engine(bench_field, bench_engine):
         for p in d["plots"]:
             assert p["engine_n"] > 0, (name, p)
             assert abs(p["reference_n"] - p["engine_n"]) <= max(1, 0.1 * p["engine_n"]), (name, p)
-            assert abs(p["reference_mean_m"] - p["engine_mean_m"]) < 0.01 * p["engine_mean_m"], \
-                (name, p)
+            # the samples agree (a row's mean_m may be the method's corrected estimate)
+            assert abs(p["reference_median_m"] - p["engine_median_m"]) \
+                < 0.01 * p["engine_median_m"], (name, p)
         # registration shifts (NaN in alleys and on each plot's first frame) agree
         e = bench_engine["frames"][name]["shift_m"]
         np.testing.assert_array_equal(np.isnan(e), np.isnan(r["shift_m"]))

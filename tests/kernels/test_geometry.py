@@ -347,6 +347,50 @@ def test_edge_aware_mean_matches_numpy():
     assert np.all(np.abs(got[valid & (np.arange(w)[None, :] == 11)] - 1.5) < 0.05)
 
 
+def _edge_aware_mean_previous(z, valid, noise_1m, radius, k_sigma):
+    """The previous formulation of :func:`geometry.edge_aware_mean` (zero padding, a
+    validity plane and a test per tap), kept as an oracle for the faster one."""
+    import jax.numpy as jnp
+
+    def one(z, tol, axis):
+        n = z.shape[axis]
+        pad = [(0, 0), (0, 0)]
+        pad[axis] = (radius, radius)
+        zp, vp = jnp.pad(z, pad), jnp.pad(valid, pad)
+        s = jnp.zeros_like(z)
+        c = jnp.zeros_like(z)
+        for k in range(2 * radius + 1):
+            zk = geometry._static_slice(zp, k, n, axis)
+            vk = geometry._static_slice(vp, k, n, axis)
+            ok = vk & (jnp.abs(zk - z) <= tol)
+            s = s + jnp.where(ok, zk, 0.0)
+            c = c + ok.astype(z.dtype)
+        return jnp.where(valid, s / jnp.maximum(c, 1.0), z)
+
+    kn = k_sigma * jnp.asarray(noise_1m, z.dtype)
+    z1 = one(z, kn * z * z, 0)
+    return one(z1, kn * z1 * z1, 1)
+
+
+@pytest.mark.parametrize("radius", [1, 2, 3])
+def test_edge_aware_mean_matches_previous_formulation(radius):
+    # depth steps, holes (also on the border) and noise at the tolerance's scale
+    rng = np.random.default_rng()
+    h, w = 48, 64
+    base = np.where(np.arange(w)[None, :] < 30, 1.2, 2.6) + 0.3 * (np.arange(h)[:, None] > 30)
+    z = (base + rng.normal(0, 0.02, (h, w))).astype(np.float32)
+    valid = rng.random((h, w)) < 0.8
+    valid[0, :5] = valid[:, -1] = True
+    z = np.where(valid, z, rng.choice([0.0, 7.0], (h, w))).astype(np.float32)
+    noise = np.float32(0.004)
+    got = np.asarray(geometry.edge_aware_mean(z, valid, noise, radius=radius, k_sigma=3.0))
+    ref = np.asarray(_edge_aware_mean_previous(z, valid, noise, radius, 3.0))
+    # float32: the same taps summed in the same order; 1 ulp of slack for the compiler
+    np.testing.assert_allclose(got, ref, rtol=2e-7, atol=0)
+    np.testing.assert_array_equal(got[~valid], z[~valid])
+    assert np.isfinite(got).all()
+
+
 class TestEdgeAwareMean(KernelChecks):
     kernel = staticmethod(functools.partial(geometry.edge_aware_mean, radius=2, k_sigma=3.0))
 
