@@ -20,6 +20,8 @@ FrontRow = Literal["mode", "radial", "none"]
 Grid = Literal["metric", "columns"]
 Estimator = Literal["clusters", "global"]
 Strip = Literal["travel", "full"]
+PlotMean = Literal["censored", "seen"]
+FramesMean = Literal["censored", "samples"]
 
 
 def _odd_samples(length_m: float, step_m: float) -> int:
@@ -54,6 +56,16 @@ class DepthConfig:
         within a few cm of its line, while leaves of the row behind reach up to
         about half a spacing towards it, so the band stops well short of them
         (asymmetric band). Use 0.5 / 0.5 for the paper's symmetric band.
+      row_line_half_m: if > 0, a second, narrow band (m, each side) around the
+        front row's plant line replaces the band above: the line is the median
+        Z of the highest half of the band's column tops (panicles stand over
+        the stalks; within ~1 cm of the synthetic row line, s.d. 1 cm, where
+        the histogram mode lies ~5 cm in front of it). Leaves of the row that
+        reach behind or in front of the line then no longer hide shorter
+        plants. Default 0.0 (off). Measured with 0.05 on the 8 synthetic
+        sessions (see tests/pipelines/test_depth.py): method 1 error 2.8 ->
+        2.2 %, count 4.7 -> 4.2 %, but the censored method-2 mean 0.79 ->
+        0.88 %, and the per-frame step ~1.7x slower (a second column maximum).
       depth_smooth_radius: half-length (pixels) of the separable edge-aware mean
         applied to depth before the contour. Default 2 (5 + 5 taps): the column
         maximum of noisy heights is biased upwards by 1-2 σ of the depth noise
@@ -111,6 +123,27 @@ class DepthConfig:
         plot even when the view spans neighbouring plots; a frame with no
         previous frame reports none. ``"full"``: every peak of the contour (the
         paper).
+      frames_mean: the plot mean of method 1 (the ``frames`` rows' ``mean_m``).
+        ``"censored"`` (default): a frame's peaks are the plants standing out
+        of its profile, the taller ones (~0.55 peaks per plant on the
+        synthetic fields), so their mean is biased upwards (+2.8 %, 8
+        synthetic sessions). The peaks of a plot's frames are placed at their
+        registered positions (X + the frame camera's cumulative shift); the
+        plants hidden in the gaps between them are inferred with the gap rule
+        of ``hidden_plants`` (``plant_spacing_m``), each bounded above by the
+        median-filtered contour within half a spacing of it in the frame whose
+        camera is nearest, and the plot mean is the censored-normal
+        maximum-likelihood mean of the peaks and the hidden plants (as
+        ``registered_mean``). Measured on the 8 synthetic sessions: mean
+        |error| 2.8 -> 1.1 % (worst session 3.6 -> 1.9 %). The peak heights
+        stay the method's samples (histogram, median, percentiles). Computed
+        per plot from the per-frame outputs (no per-frame cost). Meant for the
+        metric grid: with ``grid="columns"`` the paper's 11-column median
+        flattens the apexes (the contour over a hidden plant is then no upper
+        bound) and L = 20 columns keeps peaks ~10 cm apart, so few peaks face
+        many hidden plants (-20 % on a short plot, measured); use
+        ``"samples"`` there. ``"samples"``: the mean of the peak heights (the
+        paper).
       reg_max_shift_m: largest shift searched between consecutive frames (m).
         Default 0.25 (robot speed 1.5 m/s at 6 Hz).
       reg_middle_half_m: half-width of the compared middle range (m). Default 0.5.
@@ -123,6 +156,32 @@ class DepthConfig:
         of all frames, placed at their registered positions, are clustered (one
         cluster = one plant, height = median of the cluster). ``"global"``: the
         paper's, peaks of the global contour (overlaps averaged).
+      hidden_plants: count the plants hidden in the height profile (default
+        True). On the synthetic canopy only ~3/4 of the plants have their apex
+        on the per-column maximum (a taller neighbour's panicle or leaves lie
+        above the others at the same X), so peak counting misses ~1/4. A gap
+        ``d`` between consecutive registered plants holds
+        ``round(d / plant_spacing_m) - 1`` hidden plants, and the ends of the
+        run's stretch of row (first camera - half a travel to the first plant,
+        last plant to last camera + half a travel) hold
+        ``round(d / plant_spacing_m - 1/2)`` (the first plant of a regular
+        row lies half a spacing in). They are counted in ``plant_count``; their
+        heights are unknown and stay out of ``plant_height_m`` (see
+        ``registered_mean``). Set ``plant_spacing_m`` to the seeding spacing.
+        The spacing is not estimated from the data: with a quarter of the
+        plants hidden and apexes scattered by ~2 cm (sowing jitter, lean), the
+        spacing of the registered plants measured 4 % s.d. per plot and gave a
+        worse count (7.3 % vs 4.7 % mean error, 8 synthetic sessions).
+      registered_mean: the plot mean of method 2 (``RegisteredPlot.mean_height_m``).
+        ``"censored"`` (default): maximum-likelihood normal mean of the
+        registered plants' heights together with the hidden plants
+        (``hidden_plants``) as right-censored observations, each bounded
+        above by the global contour's maximum within half a plant spacing of
+        its inferred position (a hidden apex lies below whatever covers it).
+        Taller plants hide shorter ones, so the mean of the seen plants is
+        biased upwards (+1.1 % on the synthetic fields); the censored mean
+        corrects most of it (needs ``hidden_plants``; without it the mean
+        is that of the seen plants). ``"seen"``: the mean of ``plant_height_m``.
       cluster_radius_frac: a peak joins a cluster within this fraction of
         ``plant_spacing_m`` of its centre. Default 0.5.
       cluster_min_support: a cluster is a plant when at least this fraction of
@@ -146,6 +205,7 @@ class DepthConfig:
     front_row: FrontRow = "mode"
     band_near_frac: float = 0.5
     band_far_frac: float = 0.25
+    row_line_half_m: float = 0.0
     depth_smooth_radius: int = 2
     depth_smooth_k_sigma: float = 3.0
     stereo_baseline_m: float = 0.05
@@ -170,12 +230,15 @@ class DepthConfig:
     peak_plateaus: bool = True
     max_peaks: int = 128
     frame_strip: Strip = "travel"
+    frames_mean: FramesMean = "censored"
     reg_max_shift_m: float = 0.25
     reg_middle_half_m: float = 0.5
     reg_max_shift_px: int = 60
     reg_middle_frac: float = 0.5
     reg_min_overlap: float = 0.5
     registered_estimator: Estimator = "clusters"
+    hidden_plants: bool = True
+    registered_mean: PlotMean = "censored"
     cluster_radius_frac: float = 0.5
     cluster_min_support: float = 0.1
     outlier_z: float = 3.5
@@ -194,6 +257,12 @@ class DepthConfig:
         need(self.registered_estimator in ("clusters", "global"),
              "registered_estimator must be 'clusters' or 'global', "
              f"got {self.registered_estimator!r}")
+        need(self.registered_mean in ("censored", "seen"),
+             f"registered_mean must be 'censored' or 'seen', got {self.registered_mean!r}")
+        need(isinstance(self.hidden_plants, bool),
+             f"hidden_plants must be a bool, got {self.hidden_plants!r}")
+        need(self.frames_mean in ("censored", "samples"),
+             f"frames_mean must be 'censored' or 'samples', got {self.frames_mean!r}")
         need(self.frame_strip in ("travel", "full"),
              f"frame_strip must be 'travel' or 'full', got {self.frame_strip!r}")
         for name in ("row_spacing_m", "plant_spacing_m", "band_near_frac", "band_far_frac",
@@ -202,6 +271,7 @@ class DepthConfig:
                      "cluster_radius_frac"):
             need(getattr(self, name) > 0, f"{name} must be > 0, got {getattr(self, name)!r}")
         need(self.depth_smooth_radius >= 0, "depth_smooth_radius must be >= 0")
+        need(self.row_line_half_m >= 0, "row_line_half_m must be >= 0")
         for name in ("depth_smooth_k_sigma", "stereo_baseline_m", "disparity_noise_px"):
             need(getattr(self, name) > 0, f"{name} must be > 0, got {getattr(self, name)!r}")
         need(self.outlier_z >= 0, "outlier_z must be >= 0")

@@ -6,7 +6,7 @@ Per frame (one jitted step per batch, :func:`process_batch`):
 2. transform to the robot frame (X along travel, Y height, Z towards the rows);
 3. keep the front row: a band of Z around the front row's distance Z_fr
    (``cfg.front_row``: nearest dense Z mode by default, the paper's radial rule,
-   or none);
+   or none), optionally narrowed around the plants' line (``cfg.row_line_half_m``);
 4. height contour: per-column max of Y over kept pixels, NaN where a column has
    none; on the default metric grid the columns are resampled onto
    ``cfg.grid_size`` samples of ``cfg.grid_step_m`` along X, centred on the camera;
@@ -18,7 +18,18 @@ Per frame (one jitted step per batch, :func:`process_batch`):
 Per plot (:func:`register_plot`, called by the engine once per contiguous run of
 frames of a plot): cumulative offsets, a global contour (overlaps averaged) and
 the plants, either as the global contour's peaks (the paper, ``"global"``) or as
-clusters of the registered peaks of all frames (``"clusters"``, the default).
+clusters of the registered peaks of all frames (``"clusters"``, the default);
+then the plants hidden in the profile (under a taller neighbour) are inferred
+from the gaps between the plants seen and the plant spacing, and counted
+(``cfg.hidden_plants``), and the plot mean is the censored-normal
+maximum-likelihood mean of the plants seen and the hidden ones, each bounded
+above by the contour over it (``cfg.registered_mean``).
+
+Method 1's plot mean (:func:`frames_plot`, per run of frames of a plot, from
+the per-frame outputs): the frames' peaks at their registered positions, the
+plants hidden in the gaps between them (same gap rule), each bounded above by
+the nearest frame's median-filtered contour, and the censored-normal mean
+(``cfg.frames_mean``); the peak heights stay the method's samples.
 
 Sign of shifts: ``shift_m > 0`` when the camera moved towards +X between the
 two frames; the registered position of a sample at X in frame f is
@@ -40,7 +51,7 @@ import numpy as np
 
 from cropheight_jax.config.depth import DepthConfig
 from cropheight_jax.io.errors import CropHeightError
-from cropheight_jax.kernels import geometry, peaks, registration, signal1d
+from cropheight_jax.kernels import censored, geometry, peaks, registration, signal1d
 
 CALIB_KEYS = ("fx", "fy", "cx", "cy", "depth_scale_m", "camera_pitch_deg", "mast_height_m")
 
@@ -125,13 +136,22 @@ class RegisteredPlot(NamedTuple):
     """Method-2 result for one run of frames of one plot.
 
     Attributes:
-      plant_height_m: (M,) float32 height of each plant.
+      plant_height_m: (M,) float32 height of each plant seen (resolved on the profile).
       plant_x_m: (M,) float32 its registered position (m along travel from the
         camera of the run's first frame).
-      plant_count: M.
+      plant_count: M + Q, the plants seen and the hidden ones inferred
+        (``DepthConfig.hidden_plants``; Q = 0 when off).
       global_x_m: (G,) float32 positions of the global contour's samples.
       global_contour_m: (G,) float32 the global (stitched, median-filtered) contour.
-      estimator: ``"clusters"`` or ``"global"`` (see DepthConfig.registered_estimator).
+      estimator: how the plants and the mean were obtained: the
+        ``DepthConfig.registered_estimator`` (``"clusters"`` or ``"global"``),
+        followed by ``" + hidden plants (spacing S m)"`` and
+        ``" + censored mean"`` when those are on (recorded in run.json).
+      hidden_x_m: (Q,) float32 inferred positions of the hidden plants.
+      hidden_bound_m: (Q,) float32 upper bound of each hidden plant's height:
+        the global contour's maximum within half a plant spacing (NaN if none).
+      mean_height_m: the plot mean of method 2 (``DepthConfig.registered_mean``),
+        NaN when no plant was seen.
     """
     plant_height_m: np.ndarray
     plant_x_m: np.ndarray
@@ -139,6 +159,9 @@ class RegisteredPlot(NamedTuple):
     global_x_m: np.ndarray
     global_contour_m: np.ndarray
     estimator: str
+    hidden_x_m: np.ndarray = np.zeros(0, np.float32)
+    hidden_bound_m: np.ndarray = np.zeros(0, np.float32)
+    mean_height_m: float = math.nan
 
 
 # ---------------------------------------------------------------------------------------
@@ -218,7 +241,37 @@ def frame_planes(depth: jnp.ndarray, calib: DepthCalib, *, cfg: DepthConfig) -> 
         mask = valid
     else:
         mask = geometry.band_mask(Z, valid, zf, near_m=cfg.band_near_m, far_m=cfg.band_far_m)
+        if cfg.row_line_half_m > 0:
+            zf = row_line(Y, Z, mask)
+            mask = geometry.band_mask(Z, valid, zf, near_m=cfg.row_line_half_m,
+                                      far_m=cfg.row_line_half_m)
     return FramePlanes(X, Y, Z, z, valid, jnp.asarray(zf, jnp.float32), mask)
+
+
+def _nan_median(v: jnp.ndarray) -> jnp.ndarray:
+    """Median of the finite entries of a 1-D array (NaN if none)."""
+    return _masked_median(v, ~jnp.isnan(v))[0]
+
+
+def row_line(Y: jnp.ndarray, Z: jnp.ndarray, mask: jnp.ndarray) -> jnp.ndarray:
+    """Z of the front row's plant line: the median Z of the highest column tops.
+
+    The tops of the columns (per-column max of Y over ``mask``) whose height is
+    at least the median top are mostly panicle apexes, which stand over the
+    stalks; their median Z is the line the stalks stand on (the histogram mode
+    of all pixels lies a few cm in front of it: the camera sees the near sides
+    of the plants, and leaves in front).
+
+    Args:
+      Y, Z: (H, W) float32 robot-frame planes.
+      mask: (H, W) bool, the front-row band.
+
+    Returns:
+      () float32, NaN when no column has a pixel.
+    """
+    top, zat = geometry.column_max(Y, mask, Z)
+    high = top >= _nan_median(top)
+    return _nan_median(jnp.where(high, zat, jnp.nan))
 
 
 def frame_contour(depth: jnp.ndarray, calib: DepthCalib, *, cfg: DepthConfig):
@@ -317,10 +370,19 @@ def _plot_travel(state: DepthState, valid, same, shift_any):
     return t, d, t_last, d_last
 
 
-@functools.partial(jax.jit, static_argnames=("cfg",))
-def _process(state: DepthState, depth, valid, plot_index, calib: DepthCalib, *, cfg: DepthConfig):
+#: How the per-frame stages 1-4 run over a batch: a sequential ``lax.map`` (one
+#: frame's planes in cache at a time; fastest on a CPU) or ``vmap`` (one batched
+#: computation that XLA's partitioner can split over devices when the batch is
+#: sharded along its frame axis, see :mod:`cropheight_jax.engine.devices`).
+FRAME_MAPS = ("map", "vmap")
+
+
+@functools.partial(jax.jit, static_argnames=("cfg", "frame_map"))
+def _process(state: DepthState, depth, valid, plot_index, calib: DepthCalib, *, cfg: DepthConfig,
+             frame_map: str = "map"):
     B = depth.shape[0]
-    contour, cx, zf = jax.lax.map(lambda d: frame_contour(d, calib, cfg=cfg), depth)
+    one = lambda d: frame_contour(d, calib, cfg=cfg)   # noqa: E731
+    contour, cx, zf = jax.vmap(one)(depth) if frame_map == "vmap" else jax.lax.map(one, depth)
     if cfg.grid == "metric":
         cx = cx[0]
     k = contour.shape[-1]
@@ -388,7 +450,7 @@ def _process(state: DepthState, depth, valid, plot_index, calib: DepthCalib, *, 
 
 
 def process_batch(state: DepthState, depth, valid, plot_index, calib: DepthCalib, *,
-                  cfg: DepthConfig) -> tuple[DepthState, DepthFrames]:
+                  cfg: DepthConfig, frame_map: str = "map") -> tuple[DepthState, DepthFrames]:
     """One fixed-shape batch of depth frames through the pipeline (jitted, cfg static).
 
     Args:
@@ -399,13 +461,17 @@ def process_batch(state: DepthState, depth, valid, plot_index, calib: DepthCalib
       plot_index: (B,) int32 plot of each frame (-1 = none).
       calib: the session's :class:`DepthCalib` (traced).
       cfg: the method's config (static).
+      frame_map: one of :data:`FRAME_MAPS` (static): ``"map"`` (default) or
+        ``"vmap"`` for a batch sharded over several devices. Same results.
 
     Returns:
       (new state, :class:`DepthFrames`). Results do not depend on how a session
       is split into batches.
     """
+    if frame_map not in FRAME_MAPS:
+        raise ValueError(f"frame_map must be one of {FRAME_MAPS}, got {frame_map!r}")
     return _process(state, jnp.asarray(depth), jnp.asarray(valid, bool),
-                    jnp.asarray(plot_index, jnp.int32), calib, cfg=cfg)
+                    jnp.asarray(plot_index, jnp.int32), calib, cfg=cfg, frame_map=frame_map)
 
 
 # ---------------------------------------------------------------------------------------
@@ -445,6 +511,114 @@ def _drop_outliers(h: np.ndarray, x: np.ndarray, z: float):
     return h[keep], x[keep]
 
 
+def hidden_plant_positions(plant_x_m, *, spacing_m: float, lo_m: float = -np.inf,
+                           hi_m: float = np.inf) -> np.ndarray:
+    """Positions of the plants hidden between (and beyond) the plants seen along a row.
+
+    A gap ``d`` between consecutive plants holds ``round(d / spacing_m) - 1``
+    plants, evenly spread; the stretch from ``lo_m`` to the first plant holds
+    ``round(d / spacing_m - 1/2)`` (the first plant of a regular row lies half
+    a spacing in), spaced ``spacing_m`` back from it, and likewise after the
+    last plant up to ``hi_m`` (infinite ends: none).
+
+    Args:
+      plant_x_m: (M,) positions of the plants seen (any order).
+      spacing_m: the row's plant spacing (m, > 0).
+      lo_m, hi_m: ends of the stretch of row the plants belong to.
+
+    Returns:
+      (Q,) float64 positions, sorted.
+    """
+    if not spacing_m > 0:
+        raise ValueError(f"spacing_m must be > 0, got {spacing_m!r}")
+    x = np.sort(np.asarray(plant_x_m, np.float64).reshape(-1))
+    if x.size == 0:
+        return np.zeros(0)
+    d = np.diff(x)
+    k = np.maximum(np.rint(d / spacing_m), 1).astype(np.int64)
+    gap = np.repeat(np.arange(d.size), k - 1)
+    j = np.arange(gap.size) - np.repeat(np.cumsum(k - 1) - (k - 1), k - 1) + 1
+    inner = x[gap] + d[gap] * j / k[gap]
+    parts = [inner]
+    if np.isfinite(lo_m):
+        n = max(int(np.rint((x[0] - lo_m) / spacing_m - 0.5)), 0)
+        parts.append(x[0] - spacing_m * np.arange(1, n + 1))
+    if np.isfinite(hi_m):
+        n = max(int(np.rint((hi_m - x[-1]) / spacing_m - 0.5)), 0)
+        parts.append(x[-1] + spacing_m * np.arange(1, n + 1))
+    return np.sort(np.concatenate(parts))
+
+
+@jax.jit
+def _censored_mean(h, hm, c, cm):
+    """Censored-normal ML mean (inputs padded to buckets: one compile per bucket pair)."""
+    return censored.censored_normal_mle(h, hm, c, cm)[0]
+
+
+def censored_mean(observed, bounds) -> float:
+    """Censored-normal maximum-likelihood mean of heights seen and hidden ones.
+
+    Args:
+      observed: (N,) heights measured (non-finite entries are ignored).
+      bounds: (Q,) upper bounds of the hidden heights (non-finite = no bound
+        known: ignored).
+
+    Returns:
+      The mean (m); NaN when no height was observed.
+    """
+    h = np.asarray(observed, np.float32).reshape(-1)
+    h = h[np.isfinite(h)]
+    if h.size == 0:
+        return math.nan
+    cb = np.asarray(bounds, np.float32).reshape(-1)
+    cb = cb[np.isfinite(cb)]
+    nh, nc = _bucket(h.size), _bucket(max(cb.size, 1))
+    hp = np.zeros(nh, np.float32)
+    hp[:h.size] = h
+    cp = np.zeros(nc, np.float32)
+    cp[:cb.size] = cb
+    return float(_censored_mean(hp, np.arange(nh) < h.size, cp, np.arange(nc) < cb.size))
+
+
+def _run_offsets(shift_m, F: int) -> tuple[np.ndarray, float]:
+    """Camera offsets (F,) of a run's frames from its first camera, and the median travel.
+
+    ``shift_m[0]`` is ignored; missing shifts are replaced by the run's median
+    (constant travel speed; 0 when none is known).
+    """
+    sh = np.asarray(shift_m, np.float64).reshape(-1)
+    if sh.shape != (F,):
+        raise ValueError(f"shift_m must be ({F},), got {sh.shape}")
+    steps = sh[1:].copy()
+    fin = np.isfinite(steps)
+    steps[~fin] = float(np.median(steps[fin])) if fin.any() else 0.0
+    offset = np.concatenate([[0.0], np.cumsum(steps)])
+    travel = abs(float(np.median(steps))) if steps.size else 0.0
+    return offset, travel
+
+
+def _run_stretch(offset: np.ndarray, travel: float) -> tuple[float, float]:
+    """The stretch of row a run's cameras passed over: first to last camera ± half a
+    travel (infinite when no travel is known: a single frame or no shift)."""
+    if travel > 0:
+        return float(offset.min()) - travel / 2, float(offset.max()) + travel / 2
+    return -np.inf, np.inf
+
+
+def _run_contours(contour_m, contour_x_m) -> tuple[np.ndarray, np.ndarray]:
+    """A run's (F, K) contours and their (F, K) positions ((K,) broadcast), validated."""
+    contour = np.asarray(contour_m, np.float32)
+    if contour.ndim != 2 or contour.shape[0] < 1:
+        raise ValueError(f"contour_m must be (F, K) with F >= 1, got {contour.shape}")
+    F, k = contour.shape
+    cx = np.asarray(contour_x_m, np.float32)
+    if cx.ndim == 1:
+        cx = np.broadcast_to(cx, (F, k))
+    if cx.shape != (F, k):
+        raise ValueError(f"contour_x_m must be ({k},) or ({F}, {k}), got {cx.shape}")
+    return contour, cx
+
+
 def register_plot(contour_m, contour_x_m, shift_m, *, cfg: DepthConfig) -> RegisteredPlot:
     """Method 2 for one contiguous run of frames of one plot.
 
@@ -463,23 +637,9 @@ def register_plot(contour_m, contour_x_m, shift_m, *, cfg: DepthConfig) -> Regis
       or with no shift known, keeps every plant in view). Plants whose height is
       an outlier for the plot (``cfg.outlier_z``) are dropped.
     """
-    contour = np.asarray(contour_m, np.float32)
-    if contour.ndim != 2 or contour.shape[0] < 1:
-        raise ValueError(f"contour_m must be (F, K) with F >= 1, got {contour.shape}")
+    contour, cx = _run_contours(contour_m, contour_x_m)
     F, k = contour.shape
-    cx = np.asarray(contour_x_m, np.float32)
-    if cx.ndim == 1:
-        cx = np.broadcast_to(cx, (F, k))
-    if cx.shape != (F, k):
-        raise ValueError(f"contour_x_m must be ({k},) or ({F}, {k}), got {cx.shape}")
-    sh = np.asarray(shift_m, np.float64).reshape(-1)
-    if sh.shape != (F,):
-        raise ValueError(f"shift_m must be ({F},), got {sh.shape}")
-    steps = sh[1:].copy()
-    fin = np.isfinite(steps)
-    steps[~fin] = float(np.median(steps[fin])) if fin.any() else 0.0
-    offset = np.concatenate([[0.0], np.cumsum(steps)])
-    travel = abs(float(np.median(steps))) if steps.size else 0.0
+    offset, travel = _run_offsets(shift_m, F)
     if cfg.grid == "metric":
         step = cfg.grid_step_m
         x_first = float(metric_grid(cfg)[0])
@@ -503,11 +663,7 @@ def register_plot(contour_m, contour_x_m, shift_m, *, cfg: DepthConfig) -> Regis
     origin = x_first + g_lo * step          # position of global sample 0
     gpos = (origin + np.arange(G) * step).astype(np.float32)
     gmed, gpk = np.asarray(gmed), np.asarray(gpk)
-    if travel > 0:
-        lo_m = float(offset.min()) - travel / 2
-        hi_m = float(offset.max()) + travel / 2
-    else:   # a single frame or no shift known: the stretch of row in view
-        lo_m, hi_m = -np.inf, np.inf
+    lo_m, hi_m = _run_stretch(offset, travel)
     if cfg.registered_estimator == "global":
         sel = gpk & (gpos >= lo_m) & (gpos <= hi_m)
         h, x = gmed[sel], gpos[sel]
@@ -518,7 +674,164 @@ def register_plot(contour_m, contour_x_m, shift_m, *, cfg: DepthConfig) -> Regis
         h, x = height[sel], xm[sel]
     if cfg.outlier_z > 0 and h.size >= 3:
         h, x = _drop_outliers(h, x, cfg.outlier_z)
+    estimator = cfg.registered_estimator
+    hx = np.zeros(0)
+    bound = np.zeros(0)
+    if cfg.hidden_plants:
+        estimator += f" + hidden plants (spacing {cfg.plant_spacing_m:g} m)"
+        if h.size:
+            hx = hidden_plant_positions(x, spacing_m=cfg.plant_spacing_m, lo_m=lo_m, hi_m=hi_m)
+        # upper bound of a hidden apex: the highest contour within half a spacing
+        if hx.size:
+            r = max(int(round(0.5 * cfg.plant_spacing_m / step)), 0)
+            gi = np.rint((hx - origin) / step).astype(np.int64)
+            win = gi[:, None] + np.arange(-r, r + 1)[None, :]
+            inside = (win >= 0) & (win < G)
+            vals = np.where(inside, gmed[np.clip(win, 0, G - 1)], np.nan)
+            fin = np.isfinite(vals)
+            bound = np.where(fin.any(axis=1), np.max(np.where(fin, vals, -np.inf), axis=1),
+                             np.nan)
+    censor = cfg.registered_mean == "censored" and cfg.hidden_plants
+    if censor:
+        estimator += " + censored mean"
+    if h.size == 0:
+        mean = math.nan
+    elif censor:
+        mean = censored_mean(h, bound)
+    else:
+        mean = float(np.mean(h))
     return RegisteredPlot(plant_height_m=h.astype(np.float32), plant_x_m=x.astype(np.float32),
-                          plant_count=int(h.size), global_x_m=gpos,
-                          global_contour_m=gmed.astype(np.float32),
-                          estimator=cfg.registered_estimator)
+                          plant_count=int(h.size + hx.size), global_x_m=gpos,
+                          global_contour_m=gmed.astype(np.float32), estimator=estimator,
+                          hidden_x_m=hx.astype(np.float32),
+                          hidden_bound_m=bound.astype(np.float32), mean_height_m=mean)
+
+
+# ---------------------------------------------------------------------------------------
+class FramesPlot(NamedTuple):
+    """Method-1 plot mean inputs for one run of frames of one plot.
+
+    Attributes:
+      peak_height_m: (N,) float32 the finite peak heights of the run's frames
+        (the method's samples, unchanged).
+      peak_x_m: (N,) float32 their registered positions (m along travel from the
+        camera of the run's first frame).
+      hidden_x_m: (Q,) float32 positions of the plants inferred hidden between
+        (and beyond) the peaks, within the run's stretch of row (none with
+        ``frames_mean="samples"``).
+      hidden_bound_m: (Q,) float32 upper bound of each hidden plant's height:
+        the maximum of the median-filtered contour within half a plant spacing
+        of its position, in the frame whose camera is nearest (the frame whose
+        strip covers it); NaN where that frame has no measurement there.
+      mean_height_m: the run's method-1 mean (:func:`frames_plot_mean`), NaN
+        without peaks.
+      estimator: :func:`frames_estimator` of the config (recorded in run.json).
+    """
+    peak_height_m: np.ndarray
+    peak_x_m: np.ndarray
+    hidden_x_m: np.ndarray
+    hidden_bound_m: np.ndarray
+    mean_height_m: float
+    estimator: str
+
+
+def frames_estimator(cfg: DepthConfig) -> str:
+    """How the method-1 (``frames``) plot mean is computed under ``cfg`` (for run.json)."""
+    if cfg.frames_mean == "samples":
+        return "samples (mean of the frames' peak heights)"
+    return (f"censored (frames' peaks + plants hidden between them, spacing "
+            f"{cfg.plant_spacing_m:g} m, bounded by the frames' contours; censored-normal "
+            "ML mean)")
+
+
+def frames_plot_mean(observed, bounds, *, cfg: DepthConfig) -> float:
+    """The method-1 plot mean from a plot's peak heights and its hidden plants' bounds.
+
+    Args:
+      observed: (N,) the plot's peak heights (non-finite entries ignored).
+      bounds: (Q,) the hidden plants' upper bounds (:attr:`FramesPlot.hidden_bound_m`
+        of the plot's runs, pooled; non-finite ignored).
+      cfg: ``cfg.frames_mean`` picks the estimator: ``"censored"``, the
+        censored-normal ML mean (:func:`censored_mean`), or ``"samples"``, the
+        peaks' mean (bounds unused).
+
+    Returns:
+      The mean (m), NaN without a finite peak height.
+    """
+    h = np.asarray(observed, np.float64).reshape(-1)
+    h = h[np.isfinite(h)]
+    if h.size == 0:
+        return math.nan
+    if cfg.frames_mean == "samples":
+        return float(np.mean(h))
+    return censored_mean(h, bounds)
+
+
+@functools.partial(jax.jit, static_argnames=("cfg",))
+def _median_contours(contour, *, cfg: DepthConfig):
+    """Median-filtered contours (F, K) (frames padded to a bucket: one compile per bucket)."""
+    return signal1d.median_filter(contour, size=cfg.samples("median"))
+
+
+def frames_plot(peak_height_m, peak_x_m, contour_m, contour_x_m, shift_m, *,
+                cfg: DepthConfig) -> FramesPlot:
+    """Method 1's plot mean for one contiguous run of frames of one plot.
+
+    A frame's peaks are the plants that stand out of its height profile, the
+    taller ones: a shorter plant under a taller neighbour's panicle or leaves
+    makes no peak, so the peaks' mean is biased upwards. The run's peaks are
+    placed at their registered positions (the frame's X plus its camera's
+    offset, the cumulative registration shift, as in :func:`register_plot`);
+    with the default ``frame_strip="travel"`` the frames' strips tile the row,
+    so each stretch of row is looked at by one frame. A gap between
+    consecutive peaks holds the plants hidden there
+    (:func:`hidden_plant_positions` with ``cfg.plant_spacing_m``, also towards
+    the ends of the run's stretch of row); each is bounded above by the
+    median-filtered contour over it in the frame whose camera is nearest. The
+    peak heights stay the method's samples; only the plot mean uses the
+    hidden plants (:func:`frames_plot_mean`, ``cfg.frames_mean``).
+
+    Args:
+      peak_height_m: (F, P) the run's peak heights (NaN-padded, from :func:`process_batch`).
+      peak_x_m: (F, P) their X (m, relative to each frame's camera).
+      contour_m: (F, K) the run's contours.
+      contour_x_m: (K,) or (F, K) their sample positions.
+      shift_m: (F,) shifts (``shift_m[0]`` ignored, missing ones replaced by
+        the run's median, as in :func:`register_plot`).
+      cfg: the method's config.
+
+    Returns:
+      :class:`FramesPlot`.
+    """
+    contour, cx = _run_contours(contour_m, contour_x_m)
+    F, k = contour.shape
+    ph = np.asarray(peak_height_m, np.float32)
+    px = np.asarray(peak_x_m, np.float32)
+    if ph.ndim != 2 or ph.shape[0] != F or px.shape != ph.shape:
+        raise ValueError(f"peak_height_m and peak_x_m must both be ({F}, P), got "
+                         f"{ph.shape} and {px.shape}")
+    offset, travel = _run_offsets(shift_m, F)
+    fin = np.isfinite(ph) & np.isfinite(px)
+    h = ph[fin]
+    x = (px.astype(np.float64) + offset[:, None])[fin]
+    hx = np.zeros(0)
+    bound = np.zeros(0)
+    if cfg.frames_mean == "censored" and h.size:
+        lo_m, hi_m = _run_stretch(offset, travel)
+        hx = hidden_plant_positions(x, spacing_m=cfg.plant_spacing_m, lo_m=lo_m, hi_m=hi_m)
+        if np.isfinite(lo_m):   # interior gaps beyond the stretch (peaks of a full view)
+            hx = hx[(hx >= lo_m) & (hx <= hi_m)]
+    if hx.size:
+        Fb = _bucket(F)
+        cpad = np.full((Fb, k), np.nan, np.float32)
+        cpad[:F] = contour
+        med = np.asarray(_median_contours(cpad, cfg=cfg))[:F]
+        near = np.argmin(np.abs(hx[:, None] - offset[None, :]), axis=1)     # (Q,) frame
+        d = cx[near].astype(np.float64) + offset[near, None] - hx[:, None]  # (Q, K)
+        vals = np.where(np.abs(d) <= 0.5 * cfg.plant_spacing_m + 1e-9, med[near], np.nan)
+        ok = np.isfinite(vals)
+        bound = np.where(ok.any(axis=1), np.max(np.where(ok, vals, -np.inf), axis=1), np.nan)
+    mean = frames_plot_mean(h, bound, cfg=cfg)
+    return FramesPlot(peak_height_m=h.astype(np.float32), peak_x_m=x.astype(np.float32),
+                      hidden_x_m=hx.astype(np.float32), hidden_bound_m=bound.astype(np.float32),
+                      mean_height_m=mean, estimator=frames_estimator(cfg))

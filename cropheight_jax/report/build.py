@@ -349,7 +349,7 @@ def registered_panels(d: D.ReportData, s: D.SessionInfo, runs) -> list[dict]:
         xlim = (float(r.global_x_m[ok].min()), float(r.global_x_m[ok].max())) if ok.any() else None
         row = rows_by.get((pid, "registered"), {})
         tc, tm, pc = row.get("truth_plant_count"), row.get("truth_mean_m"), row.get("plant_count")
-        mh = float(np.mean(r.plant_height_m)) if r.plant_count else math.nan
+        mh = float(r.mean_height_m)
         title = (f"{d.plot_label(pid)}: {r.plant_count} plants"
                  + (f" (table: {int(pc)})" if _is_num(pc) and int(pc) != r.plant_count else "")
                  + (f" (truth {int(tc)})" if _is_num(tc) else "")
@@ -357,7 +357,8 @@ def registered_panels(d: D.ReportData, s: D.SessionInfo, runs) -> list[dict]:
                  + (f" (truth {tm:.2f})" if _is_num(tm) else ""))
         panels.append({"plot_id": pid, "plant_count": int(r.plant_count), "title": title,
                        "x": r.global_x_m, "contour": r.global_contour_m,
-                       "plant_x": r.plant_x_m, "plant_h": r.plant_height_m, "truth_x": tx,
+                       "plant_x": r.plant_x_m, "plant_h": r.plant_height_m,
+                       "hidden_x": r.hidden_x_m, "hidden_bound": r.hidden_bound_m, "truth_x": tx,
                        "truth_h": th, "xlim": xlim, "n_plots": len(longest)})
     return panels
 
@@ -373,8 +374,9 @@ def _registered(d: D.ReportData, s: D.SessionInfo, runs, page: _Page) -> str:
                                       max_panels=MAX_REGISTERED_PLOTS),
                     f"depth-registered-{s.name}",
                     "Method 2: each plot's frames registered into one global contour "
-                    f"(estimator {d.config.depth.registered_estimator!r}), the counted plants "
-                    "and, when known, the true plants; recomputed from frames.h5 with the "
+                    f"(estimator {d.config.depth.registered_estimator!r}), the plants seen on it "
+                    "(filled), the plants inferred hidden under it (open, drawn at the "
+                    "contour that covers them; counted, without a height) and, when known, the true plants; recomputed from frames.h5 with the "
                     "installed cropheight_jax (a count that differs from plot_heights.csv is "
                     "shown as 'table: N')." + more)
 
@@ -446,9 +448,10 @@ def _run_section(d: D.ReportData) -> str:
             par.append({"session": s.name, "what": "calibration",
                         "value": ", ".join(f"{k}={v:g}" if isinstance(v, (int, float)) else
                                            f"{k}={v}" for k, v in r["calibration"].items())})
-        if "registered_estimator" in r:
-            par.append({"session": s.name, "what": "registered estimator",
-                        "value": r["registered_estimator"]})
+        for key, what in (("frames_estimator", "frames estimator"),
+                          ("registered_estimator", "registered estimator")):
+            if key in r:
+                par.append({"session": s.name, "what": what, "value": r[key]})
     if par:
         out.append("<h3>Session parameters</h3>" + H.table(
             [("session", "session"), ("what", "parameter"), ("value", "value")], par,

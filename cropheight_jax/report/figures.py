@@ -363,6 +363,8 @@ def plot_registered(panels: list[dict], *, title: str, max_panels: int = 12):
 
     Args:
       panels: ``[{"title", "x" (G,), "contour" (G,), "plant_x" (M,), "plant_h" (M,),
+        "hidden_x" (Q,) and "hidden_bound" (Q,) (optional: plants inferred under the
+        profile, drawn at the contour that covers them),
         "truth_x" (T,) or None, "truth_h" (T,) or None, "xlim" (lo, hi) or None}, ...]``.
     """
     n = min(len(panels), max_panels)
@@ -378,7 +380,10 @@ def plot_registered(panels: list[dict], *, title: str, max_panels: int = 12):
         handles["c"], = ax.plot(p["x"], p["contour"], color="#2ca02c", lw=1.0,
                                 label="global contour")     # NaN (no frame covers it) breaks
         handles["p"], = ax.plot(p["plant_x"], p["plant_h"], "v", color="#d62728", ms=6,
-                                label="counted plants")
+                                label="plants seen")
+        if p.get("hidden_x") is not None and len(p["hidden_x"]):
+            handles["h"], = ax.plot(p["hidden_x"], p["hidden_bound"], "v", mfc="none",
+                                    color="#d62728", ms=5, label="hidden plants (inferred)")
         if p.get("truth_x") is not None and len(p["truth_x"]):
             handles["t"], = ax.plot(p["truth_x"], p["truth_h"], "x", color="k", ms=6,
                                     label="true plants")

@@ -90,7 +90,7 @@ def test_outputs_follow_contract(e2e_run, small_field):
     assert t.num_rows == len(rows) and set(PLOT_HEIGHT_COLUMNS) <= set(t.column_names)
 
 
-def _errors(out):
+def _errors(out, methods=("color", "frames", "registered")):
     rows = []
     for r in read_csv(out / "plot_heights.csv"):
         r = dict(r)
@@ -100,8 +100,7 @@ def _errors(out):
             r[k] = int(r[k]) if r[k] else None
         rows.append(r)
     errs = truth_errors(rows)
-    by = {m: [e for (s, mm), e in errs.items() if mm == m] for m in ("color", "frames",
-                                                                    "registered")}
+    by = {m: [e for (s, mm), e in errs.items() if mm == m] for m in methods}
     assert all(by.values()), errs
     return by
 
@@ -119,13 +118,44 @@ def test_depth_error_against_truth_no_worse_than_the_paper(e2e_run):
     assert np.mean([e["height_pct"] for e in by["registered"]]) < 1.7, by["registered"]
 
 
-@pytest.mark.xfail(strict=True, reason="issue 4's targets (1.5 % / 1.0 % / 8 % plant count) are "
-                   "not reached yet on the synthetic canopy; see tests/pipelines/test_depth.py")
-def test_depth_error_against_truth_within_method_bounds(e2e_run):
-    by = _errors(e2e_run[0])
-    assert np.mean([e["height_pct"] for e in by["frames"]]) < 1.5
-    assert np.mean([e["height_pct"] for e in by["registered"]]) < 1.0
-    assert np.mean([e["count_pct"] for e in by["registered"]]) < 8.0
+@pytest.fixture(scope="module")
+def depth_e2e_run(tmp_path_factory):
+    """The depth accuracy field of issue 4 (7 plots of 30 frames, set-ups A and B) through
+    scripts/process_season.py: plots of ~25 plants, so the per-plot sampling error of a
+    plot mean stays well under the 1 % bound (the 3-plot small_field's plots have ~12)."""
+    from cropheight_jax.synth.field import make_synthetic_field
+    d = tmp_path_factory.mktemp("depth_e2e")
+    field = make_synthetic_field(d / "depth.h5", modality="depth", n_plots=7,
+                                 frames_per_plot=30, seed=1)
+    out = d / "out"
+    r = subprocess.run(script("process_season.py") + [str(field), "--out", str(out), "--quiet"],
+                       capture_output=True, text=True, timeout=900)
+    assert r.returncode == 0, r.stderr
+    return out, r
+
+
+def test_depth_registered_error_against_truth_within_method_bounds(depth_e2e_run):
+    """Issue 4's method-2 targets through the engine: mean height < 1.0 %, count < 8 %.
+
+    Measured: 0.71 % / 3.6 % for this seed (1), 0.79 % / 5.4 % for seed 2."""
+    by = _errors(depth_e2e_run[0], methods=("frames", "registered"))
+    assert np.mean([e["height_pct"] for e in by["registered"]]) < 1.0, by["registered"]
+    assert np.mean([e["count_pct"] for e in by["registered"]]) < 8.0, by["registered"]
+
+
+def test_depth_frames_error_against_truth_within_method_bounds(depth_e2e_run):
+    """Issue 4's method-1 target through the engine: mean height < 1.5 %.
+
+    The ``frames`` rows' mean_m is the censored mean of the frames' peaks and the
+    plants hidden between them (``DepthConfig.frames_mean``; the peaks' own mean
+    is +2.8 % biased). Measured: 1.14 / 0.75 % (A / B, mean 0.94 %) for this seed
+    (1), 1.06 / 1.86 % (mean 1.46 %) for seed 2; see tests/pipelines/test_depth.py.
+    """
+    by = _errors(depth_e2e_run[0], methods=("frames", "registered"))
+    assert np.mean([e["height_pct"] for e in by["frames"]]) < 1.5, by["frames"]
+    run = json.loads((depth_e2e_run[0] / "run.json").read_text())
+    for s in run["sessions"].values():
+        assert s["frames_estimator"].startswith("censored"), s
 
 
 def _tables(out):

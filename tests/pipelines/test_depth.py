@@ -1,25 +1,69 @@
 """Depth pipeline vs synthetic fields whose plant heights are known by construction.
 
-Accuracy is measured as in the brief: per plot, method 1 = mean of the peak
-heights of the plot's frames, method 2 = mean of the registered plant heights,
-truth = mean of ``truth/plant_height_m`` of the plot; errors are |relative
-errors| averaged over the 7 plots, per set-up. Plant-count error likewise.
+Accuracy is measured as in the brief: per plot, method 1 = the frames' plot mean
+(``FramesPlot.mean_height_m``: censored-normal mean of the peaks of the plot's
+frames and the plants hidden between them by default, ``frames_mean="samples"``
+= the peaks' mean), method 2 = the registered plot mean
+(``RegisteredPlot.mean_height_m``: censored-normal mean by default), truth =
+mean of ``truth/plant_height_m`` of the plot; errors are |relative errors|
+averaged over the 7 plots, per set-up. Plant-count error likewise
+(``plant_count``, hidden plants included).
 
-| quantity | measured, 8 sessions (mean / worst) | bound asserted | paper | brief's target |
-| --- | --- | --- | --- | --- |
-| method 1 mean-height error | 2.7 % / 3.2 % | < 4 % (regression) | 3.3 % | < 1.5 % (xfail) |
-| method 2 mean-height error | 1.2 % / 1.6 % | < 1.7 % (paper) | 1.7 % | < 1.0 % (xfail) |
-| method 2 plant-count error | 25.5 % / 27.6 % | < 35 % (regression) | 18.9 % | < 8 % (xfail) |
+| quantity | before (mean / worst) | now (mean / worst) | bound asserted | paper | brief's target |
+| --- | --- | --- | --- | --- | --- |
+| method 1 mean-height error | 2.8 % / 3.6 % | 1.12 % / 1.85 % | < 2.5 %; pair < 1.5 % | 3.3 % | < 1.5 % |
+| method 2 mean-height error | 1.3 % / 1.8 % | 0.79 % / 1.10 % | < 1.5 %; pair < 1.0 % | 1.7 % | < 1.0 % |
+| method 2 plant-count error | 26.2 % / 28.3 % | 4.7 % / 6.5 % | < 10 %; pair < 8 % | 18.9 % | < 8 % |
 
-(8 sessions = set-ups A and B of seeds 1, 1000, 2000, 3000 at 30 frames per plot.)
+(8 sessions = set-ups A and B of seeds s and s + 1 for s in 1, 1000, 2000,
+3000 at 30 frames per plot; the module fixture is the pair of seed 1000:
+method 1 1.14 % / 0.75 %, method 2 0.60 % / 0.82 %, count 3.1 % / 4.1 % for
+A / B. Per seed pair (1, 1000, 2000, 3000), the method-1 error is 0.91, 0.95,
+1.46 and 1.18 %: the target holds on every pair, narrowly on seed 2000 (worst
+session 2000 B, 1.85 %); the method-2 error is 0.61, 0.71, 0.79 and 1.09 %:
+the target holds on average and on three pairs of four; the count error is
+3.8, 3.6, 5.4 and 6.1 %.)
 
-The brief's targets are encoded as strict xfail tests. They are out of reach
-of any height-profile method on this synthetic canopy: rendered WITHOUT noise,
-only 74 % of the plants have their apex on the height profile (the others lie
-under a taller neighbour's panicle or leaves, or under the leaves of a taller
-neighbouring plot at the plot ends), so the count error of a perfect profile
-reader is 26 %, and the visible plants' per-plot mean is 1.2 % above the truth
-(taller plants hide shorter ones). Method 2 sits at that ceiling.
+Why: rendered WITHOUT noise, only 74 % of the plants have their apex on the
+per-column-max height profile (the others lie under a taller neighbour's
+panicle or leaves, or under the leaves of a taller neighbouring plot at the
+plot ends), although 97-98 % have their panicle apex visible in some depth
+image (95-96 % in at least 30 % of the frames that have it in view; apex
+pixel on a front-row panicle within 3 cm of the apex depth, fixture pair,
+noise-free; 98 % / 98 % with the sensor noise). Peak counting
+therefore misses ~26 % of the plants, and the seen plants' mean is 1.1-1.3 %
+above the truth (taller plants hide shorter ones). Method 2 now infers the
+hidden plants from the gaps between the plants seen and the nominal plant
+spacing (``DepthConfig.hidden_plants``) and takes the plot mean as a
+censored-normal maximum-likelihood mean, each hidden plant bounded above by
+the contour covering it (``DepthConfig.registered_mean``); signed errors over
+the 8 sessions: count +1.8 % (the 4 % missing plants are partly counted as
+hidden), mean +0.1 %. The residual |error| is close to the sampling floor of
+estimating a 24-plant mean (CV 6.5 %) from the ~18 plants seen, ~0.6 %.
+
+Method 1's peaks' mean is 2.8 % (signed +2.8 %): each frame reports the peaks
+within half a travel (~5 cm) of its camera, 0.55 peaks per true plant
+(0.41-0.76), and only the plants standing out of the profile in that one
+view, i.e. the taller ones. A frame's strip is narrower than a plant spacing,
+so gaps cannot be read within one frame; but the strips tile the row, so the
+plot's peaks placed at their registered positions (X + the camera's cumulative
+shift) show the gaps where plants stand out in no frame. The plot mean
+(``DepthConfig.frames_mean="censored"``, :func:`P.frames_plot`) infers those
+hidden plants with method 2's gap rule, bounds each by the median-filtered
+contour within half a spacing of it in the nearest frame, and takes the
+censored-normal ML mean: signed error -0.4 % over the 8 sessions (the peaks
+per plot plus hidden plants count +4.6 % too many, mostly a plant reported by
+two neighbouring strips). The bound's half-width is method 2's (half a
+spacing), not tuned: a quarter spacing gave 1.9 % (signed -1.7 %), three
+quarters 1.2 % (+0.45 %). The samples (histograms, median, percentiles)
+remain the peak heights. The optional narrow band around
+the plants' line (``DepthConfig(row_line_half_m=0.05)``, off by default: the
+per-frame step is ~1.7x slower) measured 2.2 % / 3.1 % for the peaks' mean of
+method 1, 0.88 % / 1.14 % for method 2 and 4.2 % / 7.4 % for the count on the
+same 8 sessions.
+Naive 2-D local maxima of Y in the image (apex candidates within 5 cm of the
+line) were tried for method 1 and rejected: leaf arches give ~2 candidates
+per plant and a -30 % bias.
 """
 from __future__ import annotations
 
@@ -65,19 +109,25 @@ def run_session(depth, plot_index, calib, cfg, batch=8, valid=None):
     return state, res
 
 
-def plot_errors(res, plot_index, truth, cfg):
-    """Per-plot relative errors (method 1, method 2, count) as arrays over plots."""
+def plot_errors(res, plot_index, truth, cfg, signed=False):
+    """Per-plot relative errors (method 1, method 2, count) as arrays over plots.
+
+    Method 1's plot mean is :func:`P.frames_plot`'s (``cfg.frames_mean``: the
+    censored mean by default, the peaks' mean with ``"samples"``); ``signed``
+    keeps the sign of the errors.
+    """
     e1, e2, ec = [], [], []
+    f = (lambda v: v) if signed else abs
     for p in np.unique(plot_index[plot_index >= 0]):
         fr = np.flatnonzero(plot_index == p)
         th = truth["plant_height_m"][truth["plant_plot_index"] == p]
-        ph = res["peak_height_m"][fr]
-        ph = ph[np.isfinite(ph)]
         cx = res["contour_x_m"] if res["contour_x_m"].ndim == 1 else res["contour_x_m"][fr]
         rp = P.register_plot(res["contour_m"][fr], cx, res["shift_m"][fr], cfg=cfg)
-        e1.append(abs(ph.mean() / th.mean() - 1) if ph.size else np.inf)
-        e2.append(abs(rp.plant_height_m.mean() / th.mean() - 1) if rp.plant_count else np.inf)
-        ec.append(abs(rp.plant_count / th.size - 1))
+        fp = P.frames_plot(res["peak_height_m"][fr], res["peak_x_m"][fr], res["contour_m"][fr],
+                           cx, res["shift_m"][fr], cfg=cfg)
+        e1.append(f(fp.mean_height_m / th.mean() - 1) if fp.peak_height_m.size else np.inf)
+        e2.append(f(rp.mean_height_m / th.mean() - 1) if rp.plant_height_m.size else np.inf)
+        ec.append(f(rp.plant_count / th.size - 1))
     return np.array(e1), np.array(e2), np.array(ec)
 
 
@@ -109,26 +159,41 @@ def default_errors(field):
 @pytest.mark.parametrize("setup", ["A", "B"])
 def test_accuracy_at_least_paper(default_errors, setup):
     (e1, e2, ec), _ = default_errors[setup]
-    assert e1.mean() < 0.04, e1
-    assert e2.mean() < 0.017, e2
-    assert ec.mean() < 0.35, ec
-    assert e2.mean() < e1.mean()          # registration improves on single frames
+    assert e1.mean() < 0.025, e1
+    assert e2.mean() < 0.015, e2
+    assert ec.mean() < 0.10, ec
 
 
-@pytest.mark.xfail(strict=True, reason="brief's target not reached on this canopy: ~2.7 % "
-                   "(single frames find the taller plants more often), see module docstring")
+def test_registration_improves_on_single_frames(default_errors):
+    """Over the pair of set-ups (not per session: 2 of the 8 measured sessions have
+    method 1 below method 2, e.g. 0.75 % vs 0.82 % for the fixture's B)."""
+    e1, e2 = ([default_errors[s][0][i].mean() for s in "AB"] for i in (0, 1))
+    assert np.mean(e2) < np.mean(e1), (e1, e2)
+
+
 def test_method1_brief_target(default_errors):
     assert np.mean([default_errors[s][0][0].mean() for s in "AB"]) < 0.015
 
 
-@pytest.mark.xfail(strict=True, reason="brief's target not reached: ~1.2 %, the ceiling of a "
-                   "profile method here, see docstring")
+def test_method1_censored_mean_beats_the_peaks_mean(default_errors, field):
+    """The peaks' mean is biased upwards (taller plants hide shorter ones in a frame's
+    profile); the censored mean with the plants hidden between the peaks removes most
+    of the bias, and the samples (peak heights) are the same."""
+    samples = DepthConfig(frames_mean="samples")
+    for setup, (_, pidx, _, truth, _) in field.items():
+        (e1, _, _), res = default_errors[setup]
+        s1, _, _ = plot_errors(res, pidx, truth, samples, signed=True)
+        c1, _, _ = plot_errors(res, pidx, truth, DepthConfig(), signed=True)
+        np.testing.assert_allclose(np.abs(c1), e1)
+        assert s1.mean() > 0.015, s1                      # seen peaks: the taller plants
+        assert abs(c1.mean()) < 0.5 * s1.mean(), (c1, s1)
+        assert e1.mean() < np.abs(s1).mean(), (e1, s1)
+
+
 def test_method2_brief_target(default_errors):
     assert np.mean([default_errors[s][0][1].mean() for s in "AB"]) < 0.010
 
 
-@pytest.mark.xfail(strict=True, reason="brief's target not reached: ~25 %; 26 % of the plants "
-                   "are hidden in the height profile, see docstring")
 def test_count_brief_target(default_errors):
     assert np.mean([default_errors[s][0][2].mean() for s in "AB"]) < 0.08
 
@@ -151,7 +216,8 @@ def test_paper_variant_runs_and_is_worse(field, default_errors):
     depth, pidx = depth[:n], pidx[:n]
     paper = DepthConfig(front_row="radial", band_near_frac=0.5, band_far_frac=0.5,
                         depth_smooth_radius=0, grid="columns", registered_estimator="global",
-                        frame_strip="full", outlier_z=0.0)
+                        frame_strip="full", outlier_z=0.0, hidden_plants=False,
+                        registered_mean="seen", frames_mean="samples")
     _, res = run_session(depth, pidx, calib, paper)
     assert res["contour_m"].shape[1] == depth.shape[2] and res["contour_x_m"].ndim == 2
     e1, e2, _ = plot_errors(res, pidx, truth, paper)
@@ -194,6 +260,19 @@ def test_front_row_paper_rule_is_pulled_to_the_taller_row(short_in_front):
     assert np.median(res["front_row_z_m"]) > row_z[0] + 0.2
     e1, e2, _ = plot_errors(res, pidx, truth, cfg)
     assert e1[0] > 0.2 and e2[0] > 0.2                              # leaves of the tall row
+
+
+def test_row_line_band_finds_the_plants_line(short_in_front):
+    """The optional narrow band is centred on the stalks' line, not on the Z mode."""
+    depth, pidx, calib, truth, row_z = short_in_front
+    _, mode = run_session(depth, pidx, calib, DepthConfig())
+    cfg = DepthConfig(row_line_half_m=0.05)
+    _, line = run_session(depth, pidx, calib, cfg)
+    err_line = np.abs(line["front_row_z_m"] - row_z[0])
+    assert np.median(err_line) < 0.02 and np.all(err_line < 0.05)
+    assert np.median(err_line) < np.median(np.abs(mode["front_row_z_m"] - row_z[0]))
+    e1, e2, _ = plot_errors(line, pidx, truth, cfg)
+    assert e1[0] < 0.04 and e2[0] < 0.02
 
 
 def test_without_front_row_filter_errors_are_large(short_in_front):
@@ -288,29 +367,49 @@ def test_output_shapes_and_conventions(small_session):
 
 
 # ---- register_plot ------------------------------------------------------------------------
-def test_register_plot_on_an_exact_profile():
-    """Frames cut from one known profile at known offsets give that profile's peaks back."""
-    cfg = DepthConfig()
+def _exact_run(cfg, hidden=None):
+    """A run of frames cut from one known profile of plants 6 cm apart, 5 cm of travel
+    between frames (the row's last plant at the last camera): parabolic domes with 9 mm
+    deep cusps between them; plants marked ``hidden`` lie under a canopy plateau at
+    0.97 m across their cell instead.
+
+    Returns:
+      x_world, plants, hts, prof, grid, cams, frames (F, K), shifts (F,).
+    """
     step = cfg.grid_step_m
     x_world = np.arange(-3.0, 5.0, step)
     plants = np.arange(0.03, 2.0, 0.06)
     hts = 1.0 + 0.02 * np.sin(plants * 7.0)
+    hidden = np.zeros(plants.size, bool) if hidden is None else hidden
     prof = np.full(x_world.size, 0.5)
-    for p, h in zip(plants, hts):              # parabolic domes, 9 mm deep cusps between
-        prof = np.maximum(prof, h - 10.0 * (x_world - p) ** 2)
+    for p, h, hid in zip(plants, hts, hidden):
+        if hid:
+            prof = np.where(np.abs(x_world - p) <= 0.03, np.maximum(prof, 0.97), prof)
+        else:
+            prof = np.maximum(prof, h - 10.0 * (x_world - p) ** 2)
     grid = P.metric_grid(cfg)
-    travel = 0.05
-    cams = np.arange(0.0, 2.0 + 1e-9, travel)
+    cams = np.arange(0.0, 1.95 + 1e-9, 0.05)
     frames = np.stack([np.interp(grid + c, x_world, prof) for c in cams]).astype(np.float32)
     frames[:, np.abs(grid) > 1.2] = np.nan     # limited field of view
-    shifts = np.full(cams.size, travel, np.float32)
+    shifts = np.full(cams.size, 0.05, np.float32)
     shifts[0] = np.nan
+    return x_world, plants, hts, prof, grid, cams, frames, shifts
+
+
+def test_register_plot_on_an_exact_profile():
+    """Frames cut from one known profile at known offsets give that profile's peaks back."""
+    cfg = DepthConfig()
+    step = cfg.grid_step_m
+    travel = 0.05
+    x_world, plants, hts, prof, grid, cams, frames, shifts = _exact_run(cfg)
     for est in ("clusters", "global"):
         rp = P.register_plot(frames, grid, shifts, cfg=dataclasses.replace(
             cfg, registered_estimator=est))
-        assert rp.estimator == est
+        assert rp.estimator.startswith(est) and "hidden plants" in rp.estimator
         inside = (plants >= -travel / 2) & (plants <= cams[-1] + travel / 2)
         assert rp.plant_count == inside.sum(), est
+        assert rp.hidden_x_m.size == 0                       # every plant is seen
+        np.testing.assert_allclose(rp.mean_height_m, hts[inside].mean(), atol=2e-3)
         np.testing.assert_allclose(rp.plant_x_m, plants[inside], atol=step)
         np.testing.assert_allclose(rp.plant_height_m, hts[inside], atol=2e-3)
         # the global contour is the median-filtered profile (frames agree exactly here)
@@ -321,6 +420,144 @@ def test_register_plot_on_an_exact_profile():
         g[len(g) - np.argmax(g[::-1]) - 5:] = False
         assert g.sum() > 500
         np.testing.assert_allclose(rp.global_contour_m[g], ref[g], atol=1e-3)
+
+
+def _brute_hidden(x, s, lo, hi):
+    x = sorted(float(v) for v in x)
+    out = []
+    for a, b in zip(x[:-1], x[1:]):
+        k = max(int(np.rint((b - a) / s)), 1)
+        out += [a + (b - a) * j / k for j in range(1, k)]
+    out += [x[0] - s * j for j in range(1, max(int(np.rint((x[0] - lo) / s - 0.5)), 0) + 1)]
+    out += [x[-1] + s * j for j in range(1, max(int(np.rint((hi - x[-1]) / s - 0.5)), 0) + 1)]
+    return np.sort(np.array(out))
+
+
+def test_hidden_plant_positions_match_brute_force():
+    rng = np.random.default_rng(11)
+    for _ in range(20):
+        x = np.cumsum(rng.uniform(0.03, 0.25, rng.integers(1, 30)))
+        lo, hi = x.min() - rng.uniform(0, 0.3), x.max() + rng.uniform(0, 0.3)
+        got = P.hidden_plant_positions(rng.permutation(x), spacing_m=0.06, lo_m=lo, hi_m=hi)
+        np.testing.assert_allclose(got, _brute_hidden(x, 0.06, lo, hi), atol=1e-12)
+    assert P.hidden_plant_positions(np.zeros(0), spacing_m=0.06).size == 0
+    np.testing.assert_allclose(P.hidden_plant_positions([0.0, 0.18], spacing_m=0.06),
+                               [0.06, 0.12])                 # two hidden, no ends
+    with pytest.raises(ValueError):
+        P.hidden_plant_positions([0.0], spacing_m=0.0)
+
+
+def test_register_plot_counts_plants_hidden_under_the_canopy():
+    """Every third plant's dome removed under a canopy plateau: counted, not measured."""
+    cfg = DepthConfig()
+    step = cfg.grid_step_m
+    n_plants = _exact_run(cfg)[1].size
+    hidden = np.arange(n_plants) % 3 == 1
+    x_world, plants, hts, prof, grid, cams, frames, shifts = _exact_run(cfg, hidden=hidden)
+    rp = P.register_plot(frames, grid, shifts, cfg=cfg)
+    assert rp.plant_height_m.size == (~hidden).sum()
+    assert rp.plant_count == plants.size
+    np.testing.assert_allclose(rp.hidden_x_m, plants[hidden], atol=2 * step)
+    # a hidden apex lies below what covers it: bounds between the canopy and its neighbours
+    assert np.all(rp.hidden_bound_m >= 0.97 - 1e-3) and np.all(rp.hidden_bound_m <= hts.max())
+    assert "censored mean" in rp.estimator
+    # the censored mean lies below the seen plants' mean (hidden ones are below 0.97-1.0 m)
+    assert rp.mean_height_m < rp.plant_height_m.mean() - 1e-3
+    off = P.register_plot(frames, grid, shifts, cfg=dataclasses.replace(
+        cfg, hidden_plants=False, registered_mean="seen"))
+    assert off.plant_count == (~hidden).sum() and off.estimator == "clusters"
+    assert off.mean_height_m == pytest.approx(float(np.mean(off.plant_height_m)))
+
+
+def test_hidden_plants_and_censored_mean_beat_the_seen_plants(default_errors, field):
+    """On the synthetic fields: counting hidden plants and censoring both help."""
+    seen = DepthConfig(hidden_plants=False, registered_mean="seen")
+    for setup, (_, pidx, _, truth, _) in field.items():
+        (_, e2, ec), res = default_errors[setup]
+        _, s2, sc = plot_errors(res, pidx, truth, seen)
+        assert ec.mean() < 0.5 * sc.mean() and sc.mean() > 0.15, (ec, sc)
+        assert e2.mean() < s2.mean(), (e2, s2)
+
+
+def _hidden_profile_frames(cfg):
+    """Frames cut from a known profile (every third plant under a canopy plateau at 0.97 m)
+    and the frames' method-1 peaks: the seen plants within half a travel of each camera."""
+    travel = 0.05                                  # _exact_run's travel between frames
+    hidden = np.arange(_exact_run(cfg)[1].size) % 3 == 1
+    _, plants, hts, _, grid, cams, frames, shifts = _exact_run(cfg, hidden=hidden)
+    ph = np.full((cams.size, 4), np.nan, np.float32)
+    px = np.full((cams.size, 4), np.nan, np.float32)
+    for f, c in enumerate(cams):
+        sel = np.flatnonzero(~hidden & (np.abs(plants - c) <= travel / 2))
+        ph[f, :sel.size], px[f, :sel.size] = hts[sel], plants[sel] - c
+    return frames, grid, shifts, ph, px, plants, hts, hidden, cams
+
+
+def test_frames_plot_infers_the_plants_hidden_between_peaks():
+    cfg = DepthConfig()
+    frames, grid, shifts, ph, px, plants, hts, hidden, cams = _hidden_profile_frames(cfg)
+    fp = P.frames_plot(ph, px, frames, grid, shifts, cfg=cfg)
+    inside = (plants >= -0.025) & (plants <= cams[-1] + 0.025)
+    seen = inside & ~hidden
+    np.testing.assert_allclose(np.sort(fp.peak_x_m), plants[seen], atol=1e-5)
+    np.testing.assert_allclose(np.sort(fp.peak_height_m), np.sort(hts[seen]), atol=1e-6)
+    np.testing.assert_allclose(fp.hidden_x_m, plants[inside & hidden], atol=1e-5)
+    # a hidden apex lies below what covers it: between the plateau and the neighbours' apexes
+    assert np.all(fp.hidden_bound_m >= 0.97 - 1e-3) and np.all(fp.hidden_bound_m <= hts.max())
+    assert fp.mean_height_m == pytest.approx(P.censored_mean(fp.peak_height_m,
+                                                             fp.hidden_bound_m), abs=1e-6)
+    assert fp.mean_height_m < fp.peak_height_m.mean() - 1e-3      # hidden ones are lower
+    assert fp.estimator.startswith("censored") and fp.estimator == P.frames_estimator(cfg)
+    # the paper's variant: the peaks' mean, no hidden plants
+    s = P.frames_plot(ph, px, frames, grid, shifts, cfg=dataclasses.replace(
+        cfg, frames_mean="samples"))
+    assert s.hidden_x_m.size == 0 and s.estimator.startswith("samples")
+    assert s.mean_height_m == pytest.approx(float(np.mean(hts[seen])), abs=1e-6)
+    np.testing.assert_array_equal(s.peak_height_m, fp.peak_height_m)
+
+
+def test_frames_plot_every_plant_seen_gives_the_peaks_mean():
+    """No gap, no hidden plant: the censored mean is the peaks' (normal ML) mean."""
+    cfg = DepthConfig()
+    frames, grid, shifts, _, _, plants, hts, _, cams = _hidden_profile_frames(cfg)
+    ph = np.full((cams.size, 4), np.nan, np.float32)
+    px = np.full((cams.size, 4), np.nan, np.float32)
+    for f, c in enumerate(cams):
+        sel = np.flatnonzero(np.abs(plants - c) <= 0.025)
+        ph[f, :sel.size], px[f, :sel.size] = hts[sel], plants[sel] - c
+    fp = P.frames_plot(ph, px, frames, grid, shifts, cfg=cfg)
+    assert fp.hidden_x_m.size == 0
+    assert fp.mean_height_m == pytest.approx(float(np.nanmean(ph)), abs=1e-5)
+    none = P.frames_plot(np.full_like(ph, np.nan), px, frames, grid, shifts, cfg=cfg)
+    assert np.isnan(none.mean_height_m) and none.hidden_x_m.size == 0
+
+
+def test_frames_plot_mean_options():
+    rng = np.random.default_rng()
+    h = rng.normal(1.5, 0.1, 20)
+    c = rng.normal(1.45, 0.1, 7)
+    cens = DepthConfig()
+    samp = DepthConfig(frames_mean="samples")
+    assert P.frames_plot_mean(np.r_[h, np.nan], c, cfg=samp) == pytest.approx(h.mean())
+    assert P.frames_plot_mean(h, np.r_[c, np.nan], cfg=cens) == pytest.approx(
+        P.censored_mean(h, c), abs=1e-6)
+    assert P.frames_plot_mean(h, np.zeros(0), cfg=cens) == pytest.approx(h.mean(), abs=1e-5)
+    assert P.frames_plot_mean(h, c, cfg=cens) < h.mean()            # bounds below the mean
+    assert np.isnan(P.frames_plot_mean(np.array([np.nan]), c, cfg=cens))
+    assert np.isnan(P.frames_plot_mean(np.zeros(0), c, cfg=samp))
+
+
+def test_frames_plot_validates_shapes():
+    cfg = DepthConfig()
+    c = np.zeros((3, 10), np.float32)
+    with pytest.raises(ValueError):
+        P.frames_plot(np.zeros((2, 4)), np.zeros((2, 4)), c, np.zeros(10), np.zeros(3), cfg=cfg)
+    with pytest.raises(ValueError):
+        P.frames_plot(np.zeros((3, 4)), np.zeros((3, 5)), c, np.zeros(10), np.zeros(3), cfg=cfg)
+    with pytest.raises(ValueError):
+        P.frames_plot(np.zeros((3, 4)), np.zeros((3, 4)), c, np.zeros(9), np.zeros(3), cfg=cfg)
+    with pytest.raises(ValueError):
+        P.frames_plot(np.zeros((3, 4)), np.zeros((3, 4)), c, np.zeros(10), np.zeros(2), cfg=cfg)
 
 
 def test_register_plot_validates_shapes():
@@ -339,7 +576,14 @@ def test_config_validation_and_toml_round_trip(tmp_path):
         DepthConfig(median_size=4)
     with pytest.raises(ValueError):
         DepthConfig(band_far_frac=0.0)
-    cfg = DepthConfig(front_row="radial", peak_half_window_m=0.02, grid="columns")
+    with pytest.raises(ValueError):
+        DepthConfig(registered_mean="mode")
+    with pytest.raises(ValueError):
+        DepthConfig(row_line_half_m=-0.01)
+    with pytest.raises(ValueError):
+        DepthConfig(frames_mean="censor")
+    cfg = DepthConfig(front_row="radial", peak_half_window_m=0.02, grid="columns",
+                      frames_mean="samples")
     path = tmp_path / "p.toml"
     path.write_text(RunConfig(depth=cfg).to_toml())
     assert RunConfig.from_toml(path).depth == cfg

@@ -169,7 +169,9 @@ def test_registered_counts_match_the_table(results):
              if r["session"] == s.name and r["method"] == "registered"}
     assert {p["plot_id"]: p["plant_count"] for p in panels} == table
     for p in panels:
-        assert len(p["plant_x"]) == p["plant_count"] == len(p["plant_h"])
+        assert len(p["plant_x"]) == len(p["plant_h"]) > 0
+        assert len(p["plant_x"]) + len(p["hidden_x"]) == p["plant_count"]
+        assert len(p["hidden_bound"]) == len(p["hidden_x"])
         assert p["truth_x"] is not None and len(p["truth_x"]) > 0
 
 
