@@ -25,6 +25,12 @@ class EngineConfig:
       dask_unit_frames: frames per Dask unit of work (rounded to whole batches).
       dask_warmup_frames: frames run before each Dask unit (results discarded)
         so the stateful stages enter the unit as in an uninterrupted run.
+      devices: local devices of JAX's default backend the batches are sharded
+        over along their frame axis (:mod:`cropheight_jax.engine.devices`):
+        ``"all"`` (default) or a count ``"N"`` (the first N; a Python int is
+        accepted and stored as its string). ``"1"``, or a machine with one
+        device, runs unsharded. With N > 1 each batch is rounded up to a
+        multiple of N frames (recorded in ``run.json``).
     """
     batch_size: int = 8
     side_rgb_batch_size: Optional[int] = 1
@@ -35,8 +41,13 @@ class EngineConfig:
     band_sample_frames: int = 32
     dask_unit_frames: int = 512
     dask_warmup_frames: int = 32
+    devices: str = "all"
 
     def __post_init__(self):
+        from cropheight_jax.engine.devices import parse_devices
+        if not isinstance(self.devices, bool) and isinstance(self.devices, int):
+            object.__setattr__(self, "devices", str(self.devices))
+        parse_devices(self.devices)  # ValueError names the bad value
         if self.batch_size < 1:
             raise ValueError("batch_size must be >= 1")
         if self.side_rgb_batch_size is not None and self.side_rgb_batch_size < 1:

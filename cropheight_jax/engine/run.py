@@ -25,6 +25,11 @@ the HDF5 library loop or crash); frames or tables declared but never written
 are refused; every session's frames are checked against its pipeline's
 smallest frame. A session with no frames gives a warning and no rows. Session
 names and plot ids never become paths (work files are ``sNNN``).
+
+Where JAX sees several local devices (``[engine] devices``), every batch is
+sharded over them along its frame axis (:mod:`cropheight_jax.engine.devices`),
+its size rounded up to a multiple of the device count; ``run.json`` records
+the devices and each session's batch.
 """
 from __future__ import annotations
 
@@ -46,10 +51,11 @@ import numpy as np
 
 import cropheight_jax
 from cropheight_jax.config import RunConfig
+from cropheight_jax.engine import devices as _devices
 from cropheight_jax.engine.aggregate import histogram, summarize
 from cropheight_jax.engine.runners import RUNNERS, state_from_arrays, state_to_arrays
 from cropheight_jax.io import results
-from cropheight_jax.io.errors import CropHeightError, OutputError, SeasonFormatError
+from cropheight_jax.io.errors import ConfigError, CropHeightError, OutputError, SeasonFormatError
 from cropheight_jax.io.season import SeasonFile, Session
 
 OUTPUT_FILES = ("plot_heights.csv", "plot_heights.parquet", "plot_histograms.csv", "frames.h5")
@@ -202,7 +208,10 @@ def run_session(session: Session, runner, workdir: str, *, batch_size: int, pref
     pending: dict[str, list] = {}
     pending_start = position
     nb = 0
-    bar = tqdm(total=n, initial=position, unit="frame", desc=session.name, leave=True,
+    sharding = getattr(runner, "sharding", None)
+    desc = session.name if sharding is None else \
+        f"{session.name} (sharded over {sharding.count} {sharding.platform} devices)"
+    bar = tqdm(total=n, initial=position, unit="frame", desc=desc, leave=True,
                disable=None if progress else True, dynamic_ncols=True, file=sys.stderr)
     try:
         first = True
@@ -273,6 +282,8 @@ def session_tables(season: SeasonFile, session: Session, runner, parts, *,
                "method": s.method, "plot_id": pid,
                "genotype": plots.genotype[s.plot] if plots.genotype is not None else None}
         row.update(summarize(s.samples))
+        if s.mean_m is not None and row["n"] > 0:   # the method's own plot mean (run.json says how)
+            row["mean_m"] = float(s.mean_m)
         row["plant_count"] = s.plant_count
         row["n_frames"] = int((pidx == s.plot).sum())
         row["truth_mean_m"] = truth.get(s.plot, math.nan)
@@ -406,6 +417,9 @@ def process_season(path: str, out_dir: str | None = None, *, config: RunConfig |
             results.write_json(manifest_path, manifest)
         all_rows, all_hists, summaries, done = [], [], [], []
         details = {}
+        devinfo = run_devices(config)
+        if devinfo["sharded"]:
+            log(f"batches sharded over {devinfo['count']} {devinfo['platform']} devices")
         runners = _make_runners(path, season, names, config)
         for name in names:
             session = season.sessions[name]
@@ -418,14 +432,17 @@ def process_season(path: str, out_dir: str | None = None, *, config: RunConfig |
                                                 math.nan, {"note": "no frames"}))
                 done.append((session, runner, wd))
                 continue
+            batch = session_batch(config, session.modality, devinfo)
+            if batch["batch_size"] != batch["batch_size_requested"]:
+                log(f"{name}: {batch['batch_note']}")
             try:
                 summ = (executor or run_session)(
-                    session, runner, wd, batch_size=config.engine.batch_for(session.modality),
+                    session, runner, wd, batch_size=batch["batch_size"],
                     prefetch=config.engine.prefetch,
                     checkpoint_every=config.engine.checkpoint_every, resume=resume,
                     progress=progress, on_checkpoint=on_checkpoint)
             except MemoryError:
-                b = config.engine.batch_for(session.modality)
+                b = batch["batch_size"]
                 gib = b * int(np.prod(session.frame_shape)) * session.dtype.itemsize / 2**30
                 raise CropHeightError(
                     f"not enough memory for batches of {b} frames of "
@@ -433,7 +450,7 @@ def process_season(path: str, out_dir: str | None = None, *, config: RunConfig |
                     f"try a smaller --batch", file=path, h5path=session.frames_path) from None
             rows, hists, info = session_tables(season, session, runner, _session_parts(wd),
                                                bin_m=config.engine.hist_bin_m)
-            summ.details = info
+            summ.details = dict(info, **batch)
             all_rows += rows
             all_hists += hists
             summaries.append(summ)
@@ -449,6 +466,7 @@ def process_season(path: str, out_dir: str | None = None, *, config: RunConfig |
             "cropheight_jax_version": cropheight_jax.__version__,
             "input": fingerprint,
             "config": config.to_dict(),
+            "devices": devinfo,
             "sessions": {s.name: {"modality": s.modality, "frames": s.frames, "plots": s.plots,
                                   "missing_frames": s.missing_frames,
                                   "seconds": round(s.seconds, 4),
@@ -460,6 +478,36 @@ def process_season(path: str, out_dir: str | None = None, *, config: RunConfig |
         _write_outputs(out_dir, all_rows, all_hists, done, config, run_json, log)
         _remove_tree(work)
         return RunResult(out_dir, all_rows, all_hists, summaries, run_json)
+
+
+def run_devices(config: RunConfig) -> dict:
+    """The devices a run shards its batches over (``run.json["devices"]``):
+    ``{"platform", "count", "ids", "sharded"}``.
+
+    Raises:
+      ConfigError: ``engine.devices`` asks for more devices than JAX sees.
+    """
+    try:
+        return _devices.describe_devices(config.engine.devices)
+    except ValueError as e:
+        raise ConfigError(f"[engine] {e}") from None
+
+
+def session_batch(config: RunConfig, modality: str, devinfo: dict) -> dict:
+    """Frames per jitted call of a ``modality`` session on the run's devices: the
+    configured batch, rounded up to a multiple of the device count when sharded.
+
+    Returns:
+      ``{"batch_size", "batch_size_requested"}``, plus ``"batch_note"`` where
+      the batch was rounded up.
+    """
+    req = config.engine.batch_for(modality)
+    eff = _devices.round_batch(req, devinfo["count"]) if devinfo["sharded"] else req
+    out = {"batch_size": eff, "batch_size_requested": req}
+    if eff != req:
+        out["batch_note"] = (f"batch rounded up from {req} to {eff} frames (a multiple of "
+                             f"the {devinfo['count']} devices it is sharded over)")
+    return out
 
 
 def _make_runners(path: str, season: SeasonFile, names: list[str], config: RunConfig) -> dict:

@@ -14,16 +14,24 @@ from typing import Iterator, NamedTuple
 import numpy as np
 
 from cropheight_jax.config import RunConfig
+from cropheight_jax.engine.devices import frame_sharding
 from cropheight_jax.io.errors import SeasonFormatError
 from cropheight_jax.io.season import Session
 
 
 class PlotSamples(NamedTuple):
-    """Height samples of one plot and method (plant_count None if not counted)."""
+    """Height samples of one plot and method (plant_count None if not counted).
+
+    ``mean_m`` is the method's own estimate of the plot mean where it is not
+    the samples' mean (the depth methods' censored means, which also account
+    for the plants hidden in the profile: ``DepthConfig.frames_mean`` and
+    ``registered_mean``); None = the mean of ``samples``.
+    """
     plot: int
     method: str
     samples: np.ndarray
     plant_count: int | None
+    mean_m: float | None = None
 
 
 def sample_indices(n: int, k: int) -> np.ndarray:
@@ -55,6 +63,8 @@ class SideRunner:
         self.engine_cfg = config.engine
         self.band = None
         self.band_note = None
+        #: batch placement over several local devices (None: one device, nothing placed)
+        self.sharding = frame_sharding(config.engine.devices)
 
     # ---- session parameters -------------------------------------------------
     def prepare(self, saved: dict | None = None) -> dict:
@@ -64,8 +74,9 @@ class SideRunner:
             self.band = self.pipe.HueBand(**{k: np.asarray(saved[f"band__{k}"]) for k in fields})
         else:
             idx = sample_indices(self.session.n_frames, self.engine_cfg.band_sample_frames)
-            frames = np.stack([self.session.read(int(i), int(i) + 1)[0] for i in idx]) \
-                if idx.size else np.zeros((0,) + self.session.frame_shape, np.uint8)
+            # sampled frames decode in parallel (one chunk per frame)
+            frames = self.session.read_frames(idx) if idx.size \
+                else np.zeros((0,) + self.session.frame_shape, np.uint8)
             try:
                 self.band = self.pipe.estimate_hue_band(frames, cfg=self.cfg)
             except ValueError as e:
@@ -94,8 +105,13 @@ class SideRunner:
         return self.pipe.init_state(self.session.frame_shape, cfg=self.cfg)
 
     def step(self, state, batch):
-        state, top = self.pipe.process_batch(state, batch.frames, batch.valid, self.band,
-                                             cfg=self.cfg)
+        frames, valid, band = batch.frames, batch.valid, self.band
+        if self.sharding is not None:  # frames split over the devices, state/band replicated
+            state, (frames, valid), band = self.sharding.place_step(state, (frames, valid), band)
+        # sharded: stages 1-4 vmapped over the batch, so the partitioner splits them
+        fmap = "map" if self.sharding is None else "vmap"
+        state, top = self.pipe.process_batch(state, frames, valid, band, cfg=self.cfg,
+                                             frame_map=fmap)
         top = np.asarray(top, np.float32)[:batch.count]
         c = self.session.calibration
         h = np.asarray(self.pipe.height_m_from_top_row(
@@ -140,6 +156,8 @@ class DepthRunner:
         self.calib = depth.DepthCalib.from_attrs(session.calibration)
         self._layout = None
         self.estimator = None
+        #: batch placement over several local devices (None: one device, nothing placed)
+        self.sharding = frame_sharding(config.engine.devices)
 
     def prepare(self, saved: dict | None = None) -> dict:
         return {}
@@ -148,14 +166,19 @@ class DepthRunner:
         d = {"calibration": dict(self.session.calibration)}
         if self.estimator is not None:
             d["registered_estimator"] = self.estimator
+        d["frames_estimator"] = self.pipe.frames_estimator(self.cfg)
         return d
 
     def init_state(self):
         return self.pipe.init_state(self.session.frame_shape, cfg=self.cfg)
 
     def step(self, state, batch):
-        state, fr = self.pipe.process_batch(state, batch.frames, batch.valid, batch.plot_index,
-                                            self.calib, cfg=self.cfg)
+        arrays, calib = (batch.frames, batch.valid, batch.plot_index), self.calib
+        if self.sharding is not None:  # frames split over the devices, state/calib replicated
+            state, arrays, calib = self.sharding.place_step(state, arrays, calib)
+        # sharded: stages 1-4 as one vmapped computation, so the partitioner splits them
+        fmap = "map" if self.sharding is None else "vmap"
+        state, fr = self.pipe.process_batch(state, *arrays, calib, cfg=self.cfg, frame_map=fmap)
         n = batch.count
         out = {}
         for k, v in fr._asdict().items():
@@ -190,7 +213,10 @@ class DepthRunner:
         peaks: dict[int, list[np.ndarray]] = {}
         plants: dict[int, list[np.ndarray]] = {}
         counts: dict[int, int] = {}
-        run_plot, run = -1, {"contour_m": [], "contour_x_m": [], "shift_m": []}
+        means: dict[int, list[tuple[float, int]]] = {}
+        bounds: dict[int, list[np.ndarray]] = {}   # method 1: hidden plants' bounds
+        keys = ("contour_m", "contour_x_m", "shift_m", "peak_height_m", "peak_x_m")
+        run_plot, run = -1, {k: [] for k in keys}
 
         def close_run():
             if run_plot < 0 or not run["contour_m"]:
@@ -199,8 +225,16 @@ class DepthRunner:
             res = self.pipe.register_plot(np.concatenate(run["contour_m"]), cx,
                                           np.concatenate(run["shift_m"]), cfg=self.cfg)
             self.estimator = res.estimator
+            fp = self.pipe.frames_plot(np.concatenate(run["peak_height_m"]),
+                                       np.concatenate(run["peak_x_m"]),
+                                       np.concatenate(run["contour_m"]), cx,
+                                       np.concatenate(run["shift_m"]), cfg=self.cfg)
+            bounds.setdefault(run_plot, []).append(fp.hidden_bound_m)
             plants.setdefault(run_plot, []).append(np.asarray(res.plant_height_m, np.float64))
             counts[run_plot] = counts.get(run_plot, 0) + int(res.plant_count)
+            if np.isfinite(res.mean_height_m):   # runs of one plot: weighted by their plants
+                means.setdefault(run_plot, []).append((float(res.mean_height_m),
+                                                       int(res.plant_count)))
 
         pos = 0
         for part in parts:
@@ -217,20 +251,28 @@ class DepthRunner:
                 p = int(pi[seg[0]])
                 if p != run_plot:
                     close_run()
-                    run_plot, run = p, {"contour_m": [], "contour_x_m": [], "shift_m": []}
+                    run_plot, run = p, {k: [] for k in keys}
                 if p >= 0:
-                    run["contour_m"].append(part["contour_m"][seg])
-                    run["contour_x_m"].append(part["contour_x_m"][seg])
-                    run["shift_m"].append(part["shift_m"][seg])
+                    for k in keys:
+                        run[k].append(part[k][seg])
             pos += n
         close_run()
         out = []
         for plot in np.unique(plot_index[plot_index >= 0]):
             p = int(plot)
             pk = np.concatenate(peaks.get(p, [np.zeros(0)]))
-            out.append(PlotSamples(p, "frames", pk, None))
+            # the method's plot mean: the peaks and the plants hidden between them
+            # (DepthConfig.frames_mean; run.json's frames_estimator says how)
+            fm = self.pipe.frames_plot_mean(
+                pk, np.concatenate(bounds.get(p, [np.zeros(0)])), cfg=self.cfg)
+            out.append(PlotSamples(p, "frames", pk, None,
+                                   fm if self.cfg.frames_mean == "censored" and np.isfinite(fm)
+                                   else None))
             pl = np.concatenate(plants.get(p, [np.zeros(0)]))
-            out.append(PlotSamples(p, "registered", pl, counts.get(p, 0)))
+            mm = means.get(p)
+            mean = (float(np.average([m for m, _ in mm], weights=[max(w, 1) for _, w in mm]))
+                    if mm else None)
+            out.append(PlotSamples(p, "registered", pl, counts.get(p, 0), mean))
         return out
 
     def truth_means(self, plot_index: np.ndarray) -> dict[int, float]:
