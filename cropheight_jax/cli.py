@@ -132,6 +132,8 @@ def _demo(args, cfg) -> int:
         make_demo_field(field)
     res = _run_and_report(args, cfg, field, args.out or os.path.join(base, "demo_field_results"))
     print(format_truth_table(res.rows))
+    print("(the demo's depth plots are 1 m of row, ~16 plants each, so a plot mean carries "
+          "~1-2 % of sampling error; README 'Accuracy' gives the errors on 7 plots x 30 frames)")
     return EXIT_OK
 
 
