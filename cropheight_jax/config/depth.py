@@ -182,6 +182,8 @@ class DepthConfig:
         biased upwards (+1.1 % on the synthetic fields); the censored mean
         corrects most of it (needs ``hidden_plants``; without it the mean
         is that of the seen plants). ``"seen"``: the mean of ``plant_height_m``.
+        The engine fits all runs of frames of a plot together
+        (:func:`~cropheight_jax.pipelines.depth.registered_plot_mean`).
       cluster_radius_frac: a peak joins a cluster within this fraction of
         ``plant_spacing_m`` of its centre. Default 0.5.
       cluster_min_support: a cluster is a plant when at least this fraction of

@@ -213,8 +213,8 @@ class DepthRunner:
         peaks: dict[int, list[np.ndarray]] = {}
         plants: dict[int, list[np.ndarray]] = {}
         counts: dict[int, int] = {}
-        means: dict[int, list[tuple[float, int]]] = {}
-        bounds: dict[int, list[np.ndarray]] = {}   # method 1: hidden plants' bounds
+        # hidden plants' upper bounds, pooled per plot (methods 1 and 2)
+        bounds: dict[str, dict[int, list[np.ndarray]]] = {"frames": {}, "registered": {}}
         keys = ("contour_m", "contour_x_m", "shift_m", "peak_height_m", "peak_x_m")
         run_plot, run = -1, {k: [] for k in keys}
 
@@ -229,12 +229,10 @@ class DepthRunner:
                                        np.concatenate(run["peak_x_m"]),
                                        np.concatenate(run["contour_m"]), cx,
                                        np.concatenate(run["shift_m"]), cfg=self.cfg)
-            bounds.setdefault(run_plot, []).append(fp.hidden_bound_m)
+            bounds["frames"].setdefault(run_plot, []).append(fp.hidden_bound_m)
+            bounds["registered"].setdefault(run_plot, []).append(res.hidden_bound_m)
             plants.setdefault(run_plot, []).append(np.asarray(res.plant_height_m, np.float64))
             counts[run_plot] = counts.get(run_plot, 0) + int(res.plant_count)
-            if np.isfinite(res.mean_height_m):   # runs of one plot: weighted by their plants
-                means.setdefault(run_plot, []).append((float(res.mean_height_m),
-                                                       int(res.plant_count)))
 
         pos = 0
         for part in parts:
@@ -257,22 +255,23 @@ class DepthRunner:
                         run[k].append(part[k][seg])
             pos += n
         close_run()
+        def plot_mean(method, mean_fn, p, samples):
+            """The method's plot mean over all runs of the plot (None: no sample)."""
+            b = np.concatenate(bounds[method].get(p, [np.zeros(0)]))
+            m = mean_fn(samples, b, cfg=self.cfg)
+            return m if np.isfinite(m) else None
+
+        # each method's plot mean accounts for the plants hidden in the profile
+        # (DepthConfig.frames_mean / registered_mean; run.json's estimators say how)
         out = []
         for plot in np.unique(plot_index[plot_index >= 0]):
             p = int(plot)
             pk = np.concatenate(peaks.get(p, [np.zeros(0)]))
-            # the method's plot mean: the peaks and the plants hidden between them
-            # (DepthConfig.frames_mean; run.json's frames_estimator says how)
-            fm = self.pipe.frames_plot_mean(
-                pk, np.concatenate(bounds.get(p, [np.zeros(0)])), cfg=self.cfg)
             out.append(PlotSamples(p, "frames", pk, None,
-                                   fm if self.cfg.frames_mean == "censored" and np.isfinite(fm)
-                                   else None))
+                                   plot_mean("frames", self.pipe.frames_plot_mean, p, pk)))
             pl = np.concatenate(plants.get(p, [np.zeros(0)]))
-            mm = means.get(p)
-            mean = (float(np.average([m for m, _ in mm], weights=[max(w, 1) for _, w in mm]))
-                    if mm else None)
-            out.append(PlotSamples(p, "registered", pl, counts.get(p, 0), mean))
+            out.append(PlotSamples(p, "registered", pl, counts.get(p, 0),
+                                   plot_mean("registered", self.pipe.registered_plot_mean, p, pl)))
         return out
 
     def truth_means(self, plot_index: np.ndarray) -> dict[int, float]:

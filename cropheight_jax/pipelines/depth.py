@@ -150,7 +150,7 @@ class RegisteredPlot(NamedTuple):
       hidden_x_m: (Q,) float32 inferred positions of the hidden plants.
       hidden_bound_m: (Q,) float32 upper bound of each hidden plant's height:
         the global contour's maximum within half a plant spacing (NaN if none).
-      mean_height_m: the plot mean of method 2 (``DepthConfig.registered_mean``),
+      mean_height_m: the run's method-2 mean (:func:`registered_plot_mean`),
         NaN when no plant was seen.
     """
     plant_height_m: np.ndarray
@@ -580,6 +580,35 @@ def censored_mean(observed, bounds) -> float:
     return float(_censored_mean(hp, np.arange(nh) < h.size, cp, np.arange(nc) < cb.size))
 
 
+def _row_max(vals: np.ndarray) -> np.ndarray:
+    """Max of the finite entries of each row of a (Q, n) array (NaN for a row without)."""
+    ok = np.isfinite(vals)
+    return np.where(ok.any(axis=1), np.max(np.where(ok, vals, -np.inf), axis=1), np.nan)
+
+
+def registered_plot_mean(observed, bounds, *, cfg: DepthConfig) -> float:
+    """The method-2 plot mean from a plot's plant heights and its hidden plants' bounds.
+
+    Args:
+      observed: (N,) the heights of the plants seen (non-finite entries ignored).
+      bounds: (Q,) the hidden plants' upper bounds (:attr:`RegisteredPlot.hidden_bound_m`
+        of the plot's runs, pooled; non-finite ignored).
+      cfg: ``cfg.registered_mean == "censored"`` with ``cfg.hidden_plants``: the
+        censored-normal ML mean (:func:`censored_mean`); otherwise the mean of
+        the plants seen.
+
+    Returns:
+      The mean (m), NaN without a finite height.
+    """
+    h = np.asarray(observed, np.float64).reshape(-1)
+    h = h[np.isfinite(h)]
+    if h.size == 0:
+        return math.nan
+    if cfg.registered_mean == "censored" and cfg.hidden_plants:
+        return censored_mean(h, bounds)
+    return float(np.mean(h))
+
+
 def _run_offsets(shift_m, F: int) -> tuple[np.ndarray, float]:
     """Camera offsets (F,) of a run's frames from its first camera, and the median travel.
 
@@ -687,19 +716,10 @@ def register_plot(contour_m, contour_x_m, shift_m, *, cfg: DepthConfig) -> Regis
             gi = np.rint((hx - origin) / step).astype(np.int64)
             win = gi[:, None] + np.arange(-r, r + 1)[None, :]
             inside = (win >= 0) & (win < G)
-            vals = np.where(inside, gmed[np.clip(win, 0, G - 1)], np.nan)
-            fin = np.isfinite(vals)
-            bound = np.where(fin.any(axis=1), np.max(np.where(fin, vals, -np.inf), axis=1),
-                             np.nan)
-    censor = cfg.registered_mean == "censored" and cfg.hidden_plants
-    if censor:
+            bound = _row_max(np.where(inside, gmed[np.clip(win, 0, G - 1)], np.nan))
+    if cfg.registered_mean == "censored" and cfg.hidden_plants:
         estimator += " + censored mean"
-    if h.size == 0:
-        mean = math.nan
-    elif censor:
-        mean = censored_mean(h, bound)
-    else:
-        mean = float(np.mean(h))
+    mean = registered_plot_mean(h, bound, cfg=cfg)
     return RegisteredPlot(plant_height_m=h.astype(np.float32), plant_x_m=x.astype(np.float32),
                           plant_count=int(h.size + hx.size), global_x_m=gpos,
                           global_contour_m=gmed.astype(np.float32), estimator=estimator,
@@ -828,9 +848,8 @@ def frames_plot(peak_height_m, peak_x_m, contour_m, contour_x_m, shift_m, *,
         med = np.asarray(_median_contours(cpad, cfg=cfg))[:F]
         near = np.argmin(np.abs(hx[:, None] - offset[None, :]), axis=1)     # (Q,) frame
         d = cx[near].astype(np.float64) + offset[near, None] - hx[:, None]  # (Q, K)
-        vals = np.where(np.abs(d) <= 0.5 * cfg.plant_spacing_m + 1e-9, med[near], np.nan)
-        ok = np.isfinite(vals)
-        bound = np.where(ok.any(axis=1), np.max(np.where(ok, vals, -np.inf), axis=1), np.nan)
+        bound = _row_max(np.where(np.abs(d) <= 0.5 * cfg.plant_spacing_m + 1e-9, med[near],
+                                  np.nan))
     mean = frames_plot_mean(h, bound, cfg=cfg)
     return FramesPlot(peak_height_m=h.astype(np.float32), peak_x_m=x.astype(np.float32),
                       hidden_x_m=hx.astype(np.float32), hidden_bound_m=bound.astype(np.float32),

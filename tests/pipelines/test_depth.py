@@ -532,19 +532,57 @@ def test_frames_plot_every_plant_seen_gives_the_peaks_mean():
     assert np.isnan(none.mean_height_m) and none.hidden_x_m.size == 0
 
 
-def test_frames_plot_mean_options():
+@pytest.mark.parametrize("mean_fn, plain", [
+    (P.frames_plot_mean, [{"frames_mean": "samples"}]),
+    (P.registered_plot_mean, [{"registered_mean": "seen"}, {"hidden_plants": False}]),
+])
+def test_plot_mean_options(mean_fn, plain):
+    """Both methods' plot means: censored by default, the plain mean in the paper's variants."""
     rng = np.random.default_rng()
     h = rng.normal(1.5, 0.1, 20)
     c = rng.normal(1.45, 0.1, 7)
     cens = DepthConfig()
-    samp = DepthConfig(frames_mean="samples")
-    assert P.frames_plot_mean(np.r_[h, np.nan], c, cfg=samp) == pytest.approx(h.mean())
-    assert P.frames_plot_mean(h, np.r_[c, np.nan], cfg=cens) == pytest.approx(
-        P.censored_mean(h, c), abs=1e-6)
-    assert P.frames_plot_mean(h, np.zeros(0), cfg=cens) == pytest.approx(h.mean(), abs=1e-5)
-    assert P.frames_plot_mean(h, c, cfg=cens) < h.mean()            # bounds below the mean
-    assert np.isnan(P.frames_plot_mean(np.array([np.nan]), c, cfg=cens))
-    assert np.isnan(P.frames_plot_mean(np.zeros(0), c, cfg=samp))
+    assert mean_fn(h, np.r_[c, np.nan], cfg=cens) == pytest.approx(P.censored_mean(h, c),
+                                                                    abs=1e-6)
+    assert mean_fn(h, np.zeros(0), cfg=cens) == pytest.approx(h.mean(), abs=1e-5)
+    assert mean_fn(h, c, cfg=cens) < h.mean()            # bounds below the mean
+    assert np.isnan(mean_fn(np.array([np.nan]), c, cfg=cens))
+    for kw in plain:
+        samp = DepthConfig(**kw)
+        assert mean_fn(np.r_[h, np.nan], c, cfg=samp) == pytest.approx(h.mean())
+        assert np.isnan(mean_fn(np.zeros(0), c, cfg=samp))
+
+
+def test_engine_pools_a_plots_runs_into_one_plot_mean():
+    """A plot visited in two runs (one with every second plant hidden, one 30 % taller with
+    every plant seen): the method-2 mean is one censored fit of both runs' plants and
+    bounds, as for method 1; the plant-weighted average of the runs' means is 2 cm off."""
+    from cropheight_jax.engine.runners import DepthRunner
+    cfg = DepthConfig()
+    hidden = np.arange(_exact_run(cfg)[1].size) % 2 == 1
+    *_, fa, sa = _exact_run(cfg, hidden=hidden)
+    *_, fb, sb = _exact_run(cfg)
+    fb = fb * np.float32(1.3)
+    grid = P.metric_grid(cfg)
+    F = fa.shape[0]
+    frames = np.concatenate([fa, fb])
+    nan = np.full((2 * F, 4), np.nan, np.float32)
+    part = {"contour_m": frames, "contour_x_m": np.broadcast_to(grid, (2 * F, grid.size)),
+            "shift_m": np.concatenate([sa, sb]), "peak_height_m": nan, "peak_x_m": nan}
+    plot_index = np.zeros(2 * F, np.int32)
+    plot_index[F - 1] = -1                               # an alley frame ends the first run
+    runner = DepthRunner.__new__(DepthRunner)             # only plot_samples is exercised
+    runner.pipe, runner.cfg, runner.estimator = P, cfg, None
+    reg = [s for s in runner.plot_samples(iter([part]), plot_index) if s.method == "registered"]
+    runs = [P.register_plot(frames[a:b], grid, part["shift_m"][a:b], cfg=cfg)
+            for a, b in ((0, F - 1), (F, 2 * F))]
+    assert runs[0].hidden_x_m.size > 10 and runs[1].hidden_x_m.size == 0
+    want = P.censored_mean(np.concatenate([r.plant_height_m for r in runs]),
+                           np.concatenate([r.hidden_bound_m for r in runs]))
+    weighted = np.average([r.mean_height_m for r in runs], weights=[r.plant_count for r in runs])
+    assert abs(want - weighted) > 0.01
+    assert reg[0].plant_count == sum(r.plant_count for r in runs)
+    assert reg[0].mean_m == pytest.approx(want, abs=1e-6)
 
 
 def test_frames_plot_validates_shapes():
