@@ -87,6 +87,8 @@ def machine_info() -> dict:
         except ImportError:
             info[mod] = None
     info["ld_preload"] = os.environ.get("LD_PRELOAD", "")
+    from cropheight_jax.engine.devices import limit_cpu_threads
+    info["xla_cpu_threads"] = limit_cpu_threads(None)["threads"]   # what this process set
     info["effective_cores_2_threads"] = round(parallel_probe(), 2)
     return info
 
@@ -476,7 +478,8 @@ def print_report(res: dict, file=sys.stdout) -> None:
     p(f"\nmachine: {m['cpu_model']}, {m['cpu_count']} CPUs (affinity "
       f"{m.get('sched_affinity_cpus', '?')}), load {m.get('load_average_1m', '?')}, 2-thread "
       f"speed-up {m.get('effective_cores_2_threads', '?')}; "
-      f"jax {m['jax']} on {m['device']}; OpenCV {m['cv2']}, h5py {m['h5py']}")
+      f"jax {m['jax']} on {m['device']} (XLA CPU threads {m.get('xla_cpu_threads') or 'default'}); "
+      f"OpenCV {m['cv2']}, h5py {m['h5py']}")
     p(f"field: {res['field']}")
     hdr = ("modality", "frames", "frame MB", "read floor fps", "h5py fps", "engine fps",
            "engine compute fps", "compile s", "ref fps", "ref compute fps", "eng/ref",
@@ -702,6 +705,12 @@ def main(argv=None) -> int:
                     "default; blosc needs hdf5plugin)")
     args = ap.parse_args(argv)
     log = lambda s: print(f"[bench] {s}", file=sys.stderr, flush=True)
+    # before anything starts JAX: the XLA CPU pool the engine would size for a user's run
+    from cropheight_jax.config import RunConfig
+    from cropheight_jax.engine import devices
+    threads = devices.limit_cpu_threads(
+        devices.cpu_threads_wanted(RunConfig().engine.xla_cpu_threads))
+    log(f"XLA CPU threads: {threads['note']}")
 
     if args.memory:
         here = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))

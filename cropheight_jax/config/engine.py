@@ -31,6 +31,14 @@ class EngineConfig:
         accepted and stored as its string). ``"1"``, or a machine with one
         device, runs unsharded. With N > 1 each batch is rounded up to a
         multiple of N frames (recorded in ``run.json``).
+      xla_cpu_threads: threads of XLA's CPU intra-op pool
+        (:func:`cropheight_jax.engine.devices.limit_cpu_threads`). None (default) =
+        half the usable cores, at least 1, so the jitted steps and the frame decode
+        pool do not oversubscribe the cores; 0 = XLA's own default (every usable
+        core); N = N threads. Only settable before JAX's backends start in the
+        process (a fresh ``process_season.py`` run), else recorded as not applied;
+        not applied automatically where an accelerator plugin is installed.
+        Speed only: outputs do not depend on it.
     """
     batch_size: int = 8
     side_rgb_batch_size: Optional[int] = 1
@@ -42,12 +50,15 @@ class EngineConfig:
     dask_unit_frames: int = 512
     dask_warmup_frames: int = 32
     devices: str = "all"
+    xla_cpu_threads: Optional[int] = None
 
     def __post_init__(self):
         from cropheight_jax.engine.devices import parse_devices
         if not isinstance(self.devices, bool) and isinstance(self.devices, int):
             object.__setattr__(self, "devices", str(self.devices))
         parse_devices(self.devices)  # ValueError names the bad value
+        if self.xla_cpu_threads is not None and self.xla_cpu_threads < 0:
+            raise ValueError("xla_cpu_threads must be >= 0 (0 = XLA's default)")
         if self.batch_size < 1:
             raise ValueError("batch_size must be >= 1")
         if self.side_rgb_batch_size is not None and self.side_rgb_batch_size < 1:

@@ -16,12 +16,21 @@ rounds the configured batch up to a multiple of the device count (the engine
 records both in ``run.json``). With one device nothing is placed and the
 engine's code path is the single-device one.
 
+On XLA's CPU backend the engine also sizes XLA's intra-op thread pool
+(:func:`limit_cpu_threads`, ``EngineConfig.xla_cpu_threads``): by default half
+the usable cores, because the frame decode pool runs on every core beside the
+jitted steps, and XLA's split of one frame's small loops over several threads
+costs more CPU than it saves (measured in ``README.md``, "Speed").
+
 References:
   JAX documentation, "Distributed arrays and automatic parallelization"
   (``jax.sharding.NamedSharding``, computation follows data).
+  jax-ml/jax issue #1539: JAX sizes its CPU thread pool from the process's
+  CPU affinity when the backend starts.
 """
 from __future__ import annotations
 
+import os
 from typing import Any, Sequence
 
 #: Name of the mesh axis the batches' frame axis is split over.
@@ -148,3 +157,86 @@ def describe_devices(spec: str | int = "all") -> dict:
     devs = select_devices(spec)
     return {"platform": devs[0].platform, "count": len(devs),
             "ids": [int(d.id) for d in devs], "sharded": len(devs) > 1}
+
+
+#: what :func:`limit_cpu_threads` set in this process (None: it set nothing)
+_cpu_threads_set: dict | None = None
+
+
+def _usable_cpus() -> list[int]:
+    try:
+        return sorted(os.sched_getaffinity(0))
+    except AttributeError:  # pragma: no cover - not Linux
+        return list(range(os.cpu_count() or 1))
+
+
+def _accelerator_plugins() -> list[str]:
+    """Installed JAX PJRT plugins (``jax_plugins`` entry points and namespace modules)."""
+    import importlib.metadata
+    import pkgutil
+    names = [ep.name for ep in importlib.metadata.entry_points(group="jax_plugins")]
+    try:
+        import jax_plugins
+        names += [m.name for m in pkgutil.iter_modules(jax_plugins.__path__)]
+    except ImportError:
+        pass
+    return sorted(set(names))
+
+
+def cpu_threads_wanted(spec: int | None) -> int | None:
+    """XLA CPU threads that ``EngineConfig.xla_cpu_threads`` asks for (None = XLA's default).
+
+    ``None`` (auto) is half the usable cores, at least 1, and XLA's default
+    where an accelerator plugin is installed (its own host threads are left as
+    they are); ``0`` is XLA's default; ``N`` is N, at most the usable cores.
+    """
+    n_cpu = len(_usable_cpus())
+    if spec is None:
+        return None if _accelerator_plugins() else max(1, n_cpu // 2)
+    if spec == 0:
+        return None
+    return min(int(spec), n_cpu)
+
+
+def limit_cpu_threads(n: int | None) -> dict:
+    """Starts JAX's backends with an XLA CPU intra-op pool of ``n`` threads.
+
+    JAX sizes that pool from the CPU affinity of the thread that starts the CPU
+    backend and offers no other setting, so the affinity is narrowed to ``n``
+    usable cores while the backends start, then every thread of the process
+    (the pool's included) gets all usable cores back: nothing stays pinned.
+    Must run before anything in the process starts JAX's backends.
+
+    Args:
+      n: threads (None: leave XLA's default, the backends are not started here).
+
+    Returns:
+      ``{"threads": n or None, "note": str}`` for ``run.json``.
+    """
+    global _cpu_threads_set
+    from jax._src import xla_bridge
+    cpus = _usable_cpus()
+    if xla_bridge.backends_are_initialized():
+        if _cpu_threads_set is not None:      # sized by an earlier call in this process
+            return dict(_cpu_threads_set)
+        if n is None:
+            return {"threads": None, "note": "XLA's default (every usable core)"}
+        return {"threads": None, "note": f"{n} asked, not applied: JAX's backends had "
+                                         f"already started in this process"}
+    if n is None:
+        return {"threads": None, "note": "XLA's default (every usable core)"}
+    if n >= len(cpus) or not hasattr(os, "sched_setaffinity"):
+        return {"threads": len(cpus), "note": "every usable core"}
+    import jax
+    os.sched_setaffinity(0, cpus[:n])
+    try:
+        jax.devices()
+    finally:
+        for tid in os.listdir("/proc/self/task"):
+            try:
+                os.sched_setaffinity(int(tid), cpus)
+            except OSError:  # the thread ended meanwhile
+                pass
+    _cpu_threads_set = {"threads": n,
+                        "note": f"{n} of {len(cpus)} usable cores (the rest decode frames)"}
+    return dict(_cpu_threads_set)

@@ -419,7 +419,9 @@ def process_season(path: str, out_dir: str | None = None, *, config: RunConfig |
             results.write_json(manifest_path, manifest)
         all_rows, all_hists, summaries, done = [], [], [], []
         details = {}
-        devinfo = run_devices(config)
+        threads = _devices.limit_cpu_threads(
+            _devices.cpu_threads_wanted(config.engine.xla_cpu_threads))
+        devinfo = {**run_devices(config), "xla_cpu_threads": threads}
         if devinfo["sharded"]:
             log(f"batches sharded over {devinfo['count']} {devinfo['platform']} devices")
         runners = _make_runners(path, season, names, config)

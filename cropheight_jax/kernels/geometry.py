@@ -231,7 +231,10 @@ def column_max(Y: jnp.ndarray, mask: jnp.ndarray, *aux: jnp.ndarray) -> tuple[jn
     """Per-column maximum of Y over masked pixels, and ``aux`` planes at that pixel.
 
     The argmax row is found as the smallest row index where Y equals the column
-    maximum (masked min over an index plane, faster than ``argmax`` on CPU).
+    maximum (masked min over an index plane, faster than ``argmax`` on CPU). One
+    plane, ``Y`` where masked and ``-inf`` elsewhere, serves the maximum, the
+    test for an empty column (maximum ``-inf``) and the hit test (a masked-out
+    pixel only equals an empty column's maximum), so the mask is read once.
 
     Args:
       Y: (H, W) float32.
@@ -243,11 +246,11 @@ def column_max(Y: jnp.ndarray, mask: jnp.ndarray, *aux: jnp.ndarray) -> tuple[jn
     """
     h, w = Y.shape
     ninf = jnp.asarray(-jnp.inf, Y.dtype)
-    ymax = jnp.max(jnp.where(mask, Y, ninf), axis=0)
-    has = jnp.any(mask, axis=0)
+    key = jnp.where(mask, Y, ninf)
+    ymax = jnp.max(key, axis=0)
+    has = ymax > ninf                  # Y is finite where masked (NaN Y: no maximum)
     rows = jnp.arange(h, dtype=jnp.int32)[:, None]
-    hit = mask & (Y == ymax[None, :])
-    r = jnp.min(jnp.where(hit, rows, h), axis=0)
+    r = jnp.min(jnp.where(key == ymax[None, :], rows, h), axis=0)
     r = jnp.minimum(r, h - 1)
     nan = jnp.asarray(jnp.nan, Y.dtype)
     out = [jnp.where(has, ymax, nan)]

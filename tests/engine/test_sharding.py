@@ -186,7 +186,10 @@ def test_per_frame_stages_are_split_not_gathered(two_devices):
 def test_odd_batch_is_rounded_up_and_recorded(two_devices):
     rep, _ = two_devices
     run = rep["runs"]["sharded"]
+    threads = run["devices"].pop("xla_cpu_threads")
     assert run["devices"] == {"platform": "cpu", "count": 2, "ids": [0, 1], "sharded": True}
+    # the child started JAX (placement checks) before process_season: recorded, not applied
+    assert threads["threads"] is None and "not applied" in threads["note"]
     assert any("sharded over 2 cpu devices" in s for s in run["log"])
     for name, b in run["batches"].items():
         if _modality(name) == "side_rgb":
@@ -197,6 +200,7 @@ def test_odd_batch_is_rounded_up_and_recorded(two_devices):
             assert b == {"batch_size": DEPTH_BATCH, "batch_size_requested": DEPTH_BATCH,
                          "batch_note": None}
     single = rep["runs"]["single"]
+    single["devices"].pop("xla_cpu_threads")
     assert single["devices"] == {"platform": "cpu", "count": 1, "ids": [0], "sharded": False}
     assert all(b["batch_note"] is None for b in single["batches"].values())
     assert not any("sharded" in s for s in single["log"])

@@ -1,0 +1,101 @@
+"""XLA's CPU intra-op pool sized by the engine (``EngineConfig.xla_cpu_threads``).
+
+JAX sizes the pool from the CPU affinity when its backends start, so the
+checks that it is sized run in fresh child processes: the pool's threads
+(XLA names them ``tf_XLAEigen``) are counted after a jitted call, and every
+thread of the child must have all usable cores back afterwards (nothing stays
+pinned). In this test process JAX has long started: the engine must say that
+it did not apply a size, and never change anything.
+"""
+import json
+import os
+import subprocess
+import sys
+
+import pytest
+
+from cropheight_jax.config import RunConfig
+from cropheight_jax.engine import devices
+from cropheight_jax.io.errors import ConfigError
+from tests.conftest import REPO, script
+
+N_CPU = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else 1
+
+CHILD = r"""
+import json, os, sys
+from cropheight_jax.engine import devices
+n = json.loads(sys.argv[1])
+info = devices.limit_cpu_threads(n)
+import jax, jax.numpy as jnp
+x = jnp.ones((2048, 2048), jnp.float32)
+jax.jit(lambda a: jnp.sin(a) @ a)(x).block_until_ready()
+names, masks = [], set()
+for t in os.listdir("/proc/self/task"):
+    try:
+        names.append(open(f"/proc/self/task/{t}/comm").read().strip())
+        masks.add(tuple(sorted(os.sched_getaffinity(int(t)))))
+    except OSError:
+        pass
+print("REPORT " + json.dumps({"info": info, "pool": names.count("tf_XLAEigen"),
+                              "masks": sorted(masks), "again": devices.limit_cpu_threads(None)}))
+"""
+
+
+def _child(n):
+    env = dict(os.environ, JAX_PLATFORMS="cpu",
+               PYTHONPATH=REPO + os.pathsep + os.environ.get("PYTHONPATH", ""))
+    env.pop("XLA_FLAGS", None)
+    out = subprocess.run([sys.executable, "-c", CHILD, json.dumps(n)], env=env,
+                         capture_output=True, text=True, timeout=300)
+    assert out.returncode == 0, out.stderr[-2000:]
+    line = [ln for ln in out.stdout.splitlines() if ln.startswith("REPORT ")][-1]
+    return json.loads(line[len("REPORT "):])
+
+
+@pytest.mark.skipif(N_CPU < 2, reason="needs 2 usable cores to size the pool below them")
+def test_pool_sized_and_nothing_left_pinned():
+    one = _child(1)
+    assert one["info"]["threads"] == 1 and one["pool"] == 1
+    assert one["masks"] == [sorted(os.sched_getaffinity(0))]   # every thread: all cores back
+    assert one["again"] == one["info"]                         # a later call reports the size
+    default = _child(None)
+    assert default["info"]["threads"] is None and default["pool"] == N_CPU
+    assert default["masks"] == [sorted(os.sched_getaffinity(0))]
+
+
+def test_not_applied_once_jax_has_started():
+    import jax
+    jax.devices()
+    before = os.sched_getaffinity(0)
+    info = devices.limit_cpu_threads(1)
+    if devices._cpu_threads_set is None:
+        assert info["threads"] is None and "not applied" in info["note"]
+    assert os.sched_getaffinity(0) == before
+
+
+@pytest.mark.parametrize("spec, n_cpu, plugins, want", [
+    (None, 2, [], 1), (None, 16, [], 8), (None, 1, [], 1), (None, 16, ["cuda"], None),
+    (0, 16, [], None), (3, 16, ["cuda"], 3), (64, 16, [], 16)])
+def test_threads_wanted(monkeypatch, spec, n_cpu, plugins, want):
+    monkeypatch.setattr(devices, "_usable_cpus", lambda: list(range(n_cpu)))
+    monkeypatch.setattr(devices, "_accelerator_plugins", lambda: plugins)
+    assert devices.cpu_threads_wanted(spec) == want
+
+
+def test_negative_threads_is_a_config_error():
+    with pytest.raises(ConfigError, match="xla_cpu_threads"):
+        RunConfig().override({"engine": {"xla_cpu_threads": -1}})
+
+
+@pytest.mark.skipif(N_CPU < 2, reason="needs 2 usable cores")
+def test_fresh_run_records_the_size(tiny_field, tmp_path):
+    out = tmp_path / "out"
+    env = dict(os.environ, JAX_PLATFORMS="cpu")
+    env.pop("XLA_FLAGS", None)
+    r = subprocess.run(script("process_season.py") + [tiny_field, "--out", str(out),
+                       "--sessions", "depth_A"], env=env, capture_output=True, text=True,
+                       timeout=600)
+    assert r.returncode == 0, r.stderr[-2000:]
+    with open(out / "run.json") as fh:
+        threads = json.load(fh)["devices"]["xla_cpu_threads"]
+    assert threads["threads"] == max(1, N_CPU // 2), threads
