@@ -382,9 +382,8 @@ def _plot_travel(state: DepthState, valid, same, shift_any):
 FRAME_MAPS = ("map", "vmap")
 
 
-@functools.partial(jax.jit, static_argnames=("cfg", "frame_map"))
 def _process(state: DepthState, depth, valid, plot_index, calib: DepthCalib, *, cfg: DepthConfig,
-             frame_map: str = "map"):
+             frame_map: str):
     B = depth.shape[0]
     one = lambda d: frame_contour(d, calib, cfg=cfg)   # noqa: E731
     contour, cx, zf = jax.vmap(one)(depth) if frame_map == "vmap" else jax.lax.map(one, depth)
@@ -459,6 +458,7 @@ def _process(state: DepthState, depth, valid, plot_index, calib: DepthCalib, *, 
     return new_state, out
 
 
+@functools.partial(jax.jit, static_argnames=("cfg", "frame_map"))
 def process_batch(state: DepthState, depth, valid, plot_index, calib: DepthCalib, *,
                   cfg: DepthConfig, frame_map: str = "map") -> tuple[DepthState, DepthFrames]:
     """One fixed-shape batch of depth frames through the pipeline (jitted, cfg static).
@@ -477,6 +477,9 @@ def process_batch(state: DepthState, depth, valid, plot_index, calib: DepthCalib
     Returns:
       (new state, :class:`DepthFrames`). Results do not depend on how a session
       is split into batches.
+
+    Jitted as a whole (NumPy batches go to the compiled call as they are: an
+    eager ``jnp.asarray`` outside it cost a dispatch, and on CPU a copy, per batch).
     """
     if frame_map not in FRAME_MAPS:
         raise ValueError(f"frame_map must be one of {FRAME_MAPS}, got {frame_map!r}")

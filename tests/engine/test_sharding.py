@@ -89,8 +89,8 @@ with SeasonFile(field) as season:
                                                       frame_map=fmap)
             else:
                 pidx = runner.sharding.place_frames(first.plot_index)[0]
-                low = runner.pipe._process.lower(st, *arrays, pidx, pp, cfg=runner.cfg,
-                                                 frame_map=fmap)
+                low = runner.pipe.process_batch.lower(st, *arrays, pidx, pp, cfg=runner.cfg,
+                                                      frame_map=fmap)
             hlo = low.compile().as_text()
             full = "[" + ",".join(str(d) for d in (b,) + tuple(first.frames.shape[1:])) + "]"
             gathered[fmap] = any("all-gather" in ln and full in ln.split("all-gather")[0]

@@ -345,10 +345,10 @@ def test_no_recompile_across_sessions(small_session):
     depth, pidx, calib = small_session
     cfg = DepthConfig(max_peaks=32)
     run_session(depth[:4], pidx[:4], calib, cfg, batch=4)
-    n = P._process._cache_size()
+    n = P.process_batch._cache_size()
     other = dict(calib, fx=calib["fx"] * 1.1, camera_pitch_deg=40.0, mast_height_m=2.0)
     run_session(depth[4:8], pidx[4:8], other, cfg, batch=4)
-    assert P._process._cache_size() == n                           # calibration is traced
+    assert P.process_batch._cache_size() == n                           # calibration is traced
 
 
 def test_output_shapes_and_conventions(small_session):
