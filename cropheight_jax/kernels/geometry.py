@@ -18,6 +18,8 @@ from __future__ import annotations
 
 import jax.numpy as jnp
 
+from cropheight_jax.kernels import signal1d
+
 _F32 = jnp.float32
 
 
@@ -116,18 +118,6 @@ def front_row_radial(R: jnp.ndarray, Z: jnp.ndarray, valid: jnp.ndarray) -> jnp.
     return jnp.where(n > 0, zsum / jnp.maximum(n, 1).astype(R.dtype), jnp.nan)
 
 
-def _smooth_triangle(h: jnp.ndarray, half: int) -> jnp.ndarray:
-    """Triangular smoothing (weights half+1-|k|) of a 1-D histogram by shifted slices."""
-    if half <= 0:
-        return h
-    hp = jnp.pad(h, (half, half))
-    n = h.shape[0]
-    out = jnp.zeros_like(h)
-    for k in range(-half, half + 1):
-        out = out + (half + 1 - abs(k)) * hp[half + k:half + k + n]
-    return out
-
-
 def prominences(h: jnp.ndarray) -> jnp.ndarray:
     """Topographic prominence of every sample of a short 1-D array.
 
@@ -195,7 +185,7 @@ def front_row_mode(Y: jnp.ndarray, Z: jnp.ndarray, valid: jnp.ndarray, *, bin_m:
     b = jnp.clip(jnp.floor(Z / bin_m).astype(jnp.int32), 0, nb - 1)
     b = jnp.where(keep, b, nb).reshape(-1)
     counts = jnp.zeros((nb,), _F32).at[b].add(1.0, mode="drop")
-    hs = _smooth_triangle(counts, smooth_bins)
+    hs = signal1d.triangle_smooth(counts, half=smooth_bins)
     left = jnp.concatenate([jnp.zeros((1,), _F32), hs[:-1]])
     right = jnp.concatenate([hs[1:], jnp.zeros((1,), _F32)])
     top = jnp.max(hs)

@@ -22,7 +22,7 @@ import jax.numpy as jnp
 PAPER_PEAK_HALF_WINDOW = 20
 
 
-def _shift_fwd(x: jnp.ndarray, k: int, fill) -> jnp.ndarray:
+def shift_forward(x: jnp.ndarray, k: int, fill) -> jnp.ndarray:
     """y[i] = x[i + k] along the last axis (``fill`` past the end); k >= 0 static."""
     if k == 0:
         return x
@@ -33,7 +33,7 @@ def _shift_fwd(x: jnp.ndarray, k: int, fill) -> jnp.ndarray:
     return jnp.pad(x[..., k:], pad, constant_values=fill)
 
 
-def _shift_back(x: jnp.ndarray, k: int, fill) -> jnp.ndarray:
+def shift_back(x: jnp.ndarray, k: int, fill) -> jnp.ndarray:
     """y[i] = x[i - k] along the last axis (``fill`` before the start); k >= 0 static."""
     if k == 0:
         return x
@@ -60,11 +60,11 @@ def sliding_max_forward(x: jnp.ndarray, *, length: int) -> jnp.ndarray:
     m = x
     p = 1
     while 2 * p <= length:
-        m = jnp.maximum(m, _shift_fwd(m, p, fill))
+        m = jnp.maximum(m, shift_forward(m, p, fill))
         p *= 2
     if p == length:
         return m
-    return jnp.maximum(m, _shift_fwd(m, length - p, fill))
+    return jnp.maximum(m, shift_forward(m, length - p, fill))
 
 
 def local_peaks(x: jnp.ndarray, *, half_window: int = PAPER_PEAK_HALF_WINDOW,
@@ -93,8 +93,8 @@ def local_peaks(x: jnp.ndarray, *, half_window: int = PAPER_PEAK_HALF_WINDOW,
     finite = ~jnp.isnan(x)
     xf = jnp.where(finite, x, -jnp.inf)
     m = sliding_max_forward(xf, length=L)
-    right = _shift_fwd(m, 1, -jnp.inf)        # max x[i+1 .. i+L]
-    left = _shift_back(m, L, -jnp.inf)        # max x[i-L .. i-1]
+    right = shift_forward(m, 1, -jnp.inf)        # max x[i+1 .. i+L]
+    left = shift_back(m, L, -jnp.inf)        # max x[i-L .. i-1]
     k = x.shape[-1]
     idx = jnp.arange(k)
     first = jnp.min(jnp.where(finite, idx, k), axis=-1, keepdims=True)

@@ -18,7 +18,8 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
-from cropheight_jax.kernels.peaks import sliding_max_forward
+from cropheight_jax.kernels import signal1d
+from cropheight_jax.kernels.peaks import shift_back, shift_forward, sliding_max_forward
 
 
 def shift_losses(prev: jnp.ndarray, cur: jnp.ndarray, *, max_shift: int, middle_start: int,
@@ -161,15 +162,11 @@ def cluster_peaks(pos: jnp.ndarray, height: jnp.ndarray, valid: jnp.ndarray,
     ok = ok & (b >= 0) & (b < G)
     bi = jnp.where(ok, b, G).astype(jnp.int32)
     c = jnp.zeros((G,), jnp.int32).at[bi].add(1, mode="drop")
-    hw = max(R // 2, 1)
-    dens = jnp.zeros((G,), jnp.float32)
-    cp = jnp.pad(c, (hw, hw)).astype(jnp.float32)
-    for k in range(-hw, hw + 1):
-        dens = dens + float(hw + 1 - abs(k)) * cp[hw + k:hw + k + G]
+    dens = signal1d.triangle_smooth(c.astype(jnp.float32), half=max(R // 2, 1))
+    # local maxima at least R apart, as peaks.local_peaks finds them
     m = sliding_max_forward(dens, length=R)
-    right = jnp.concatenate([m[1:], jnp.full((1,), -jnp.inf, m.dtype)])
-    left = jnp.concatenate([jnp.full((R,), -jnp.inf, m.dtype), m[:-R]]) if R < G else \
-        jnp.full((G,), -jnp.inf, m.dtype)
+    right = shift_forward(m, 1, -jnp.inf)        # max dens[i+1 .. i+R]
+    left = shift_back(m, R, -jnp.inf)            # max dens[i-R .. i-1]
     centre = (dens > 0) & (dens > left) & (dens >= right)
     # nearest centre of every global sample, left and right
     g = jnp.arange(G, dtype=jnp.int32)

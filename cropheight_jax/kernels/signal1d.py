@@ -1,4 +1,4 @@
-"""1-D signal kernels for height contours: median filter and Hamming smoothing.
+"""1-D signal kernels for height contours: median filter, Hamming and triangular smoothing.
 
 Conventions (every function here):
   * Signals are float arrays whose LAST axis is the sample axis; any leading
@@ -165,3 +165,27 @@ def hamming_smooth(x: jnp.ndarray, *, size: int) -> jnp.ndarray:
         den = den + ok.astype(x.dtype) * float(w[k])
     out = num / jnp.where(den > 0, den, 1.0)
     return jnp.where(jnp.isnan(x), jnp.asarray(jnp.nan, x.dtype), out)
+
+
+def triangle_smooth(counts: jnp.ndarray, *, half: int) -> jnp.ndarray:
+    """Triangular smoothing of counts (weights ``half + 1 - |k|``, not normalised).
+
+    ``y[i] = sum_{|k| <= half} (half + 1 - |k|) counts[i + k]``, zero beyond the
+    ends: for histograms and densities, which have no missing samples. Taps are
+    summed in the order ``k = -half .. half``.
+
+    Args:
+      counts: (..., K) float counts.
+      half: half-width in samples (static); 0 = identity.
+
+    Returns:
+      (..., K) same dtype.
+    """
+    if half <= 0:
+        return counts
+    n = counts.shape[-1]
+    cp = jnp.pad(counts, [(0, 0)] * (counts.ndim - 1) + [(half, half)])
+    out = jnp.zeros_like(counts)
+    for k in range(-half, half + 1):
+        out = out + (half + 1 - abs(k)) * cp[..., half + k:half + k + n]
+    return out

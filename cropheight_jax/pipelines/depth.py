@@ -51,7 +51,7 @@ import numpy as np
 
 from cropheight_jax.config.depth import DepthConfig
 from cropheight_jax.io.errors import CropHeightError
-from cropheight_jax.kernels import censored, geometry, peaks, registration, signal1d
+from cropheight_jax.kernels import censored, contours, geometry, peaks, registration, signal1d
 
 CALIB_KEYS = ("fx", "fy", "cx", "cy", "depth_scale_m", "camera_pitch_deg", "mast_height_m")
 
@@ -250,7 +250,7 @@ def frame_planes(depth: jnp.ndarray, calib: DepthCalib, *, cfg: DepthConfig) -> 
 
 def _nan_median(v: jnp.ndarray) -> jnp.ndarray:
     """Median of the finite entries of a 1-D array (NaN if none)."""
-    return _masked_median(v, ~jnp.isnan(v))[0]
+    return contours.masked_median(v, ~jnp.isnan(v))
 
 
 def row_line(Y: jnp.ndarray, Z: jnp.ndarray, mask: jnp.ndarray) -> jnp.ndarray:
@@ -349,16 +349,6 @@ def _peak_positions(contour_x: jnp.ndarray, b: int) -> jnp.ndarray:
                                                                    contour_x.shape)
 
 
-def _masked_median(x: jnp.ndarray, mask: jnp.ndarray) -> tuple[jnp.ndarray, jnp.ndarray]:
-    """Median over the last axis of the masked entries (NaN if none) and their count."""
-    s = jnp.sort(jnp.where(mask, x, jnp.inf), axis=-1)
-    n = jnp.sum(mask, axis=-1)
-    k = x.shape[-1]
-    lo = jnp.take_along_axis(s, jnp.clip((n - 1) // 2, 0, k - 1)[..., None], axis=-1)[..., 0]
-    hi = jnp.take_along_axis(s, jnp.clip(n // 2, 0, k - 1)[..., None], axis=-1)[..., 0]
-    return jnp.where(n > 0, 0.5 * (lo + hi), jnp.nan), n
-
-
 def _plot_travel(state: DepthState, valid, same, shift_any):
     """Travel since the first frame of each frame's plot run, and the travel direction."""
     def step(carry, inp):
@@ -434,8 +424,9 @@ def _process(state: DepthState, depth, valid, plot_index, calib: DepthCalib, *, 
         # median heights are finite: a peak of the smoothed contour has a finite median)
         vals = jax.vmap(functools.partial(peaks.pack_peaks, max_peaks=_max_peaks(k, cfg)))(
             win, med, med)[0]
-        ref, n = _masked_median(vals, ~jnp.isnan(vals))
-        mad, _ = _masked_median(jnp.abs(vals - ref[:, None]), ~jnp.isnan(vals))
+        have = ~jnp.isnan(vals)
+        ref, n = contours.masked_median(vals, have), jnp.sum(have, axis=-1)
+        mad = contours.masked_median(jnp.abs(vals - ref[:, None]), have)
         scale = jnp.maximum(mad, cfg.outlier_mad_floor * ref)
         zscore = 0.6745 * jnp.abs(med - ref[:, None]) / scale[:, None]
         # not "zscore <= z": with a zero scale (outlier_mad_floor = 0) 0/0 keeps the peak

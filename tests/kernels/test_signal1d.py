@@ -7,6 +7,7 @@ Tolerances:
 | median, odd count of finite samples | float32 | scipy.signal.medfilt / ndimage | exact (a median is one of the inputs) |
 | median, even count (mean of the middle two) | float32 | np.nanmedian (float64) | rtol 1e-6 |
 | Hamming smoothing | float32 | np.convolve / brute force (float64) | rtol 1e-5, atol 1e-6 |
+| triangular smoothing of integer counts | float32 | np.convolve (float64) | exact (integer sums < 2**24) |
 | NaN positions | bool | input | exact |
 """
 from __future__ import annotations
@@ -111,6 +112,16 @@ def test_hamming_matches_convolve_and_brute_force(size):
     np.testing.assert_array_equal(np.isnan(got), np.isnan(xn))
 
 
+@pytest.mark.parametrize("half", [0, 1, 2, 5])
+def test_triangle_matches_convolve(half):
+    rng = np.random.default_rng(half + 7)
+    counts = rng.integers(0, 500, (3, 120)).astype(np.float32)
+    w = np.array([half + 1 - abs(k) for k in range(-half, half + 1)], np.float64)
+    got = np.asarray(signal1d.triangle_smooth(counts, half=half))
+    for row, g in zip(counts, got):
+        np.testing.assert_array_equal(g, np.convolve(row.astype(np.float64), w, "same"))
+
+
 def test_median_batched_leading_axes():
     rng = np.random.default_rng(3)
     x = _with_nans(rng, rng.random((2, 3, 64)).astype(np.float32), 0.1)
@@ -148,6 +159,13 @@ class TestHammingSmooth(KernelChecks):
 
     def make_args(self, rng):
         return (_with_nans(rng, rng.random(128).astype(np.float32), 0.1),)
+
+
+class TestTriangleSmooth(KernelChecks):
+    kernel = staticmethod(functools.partial(signal1d.triangle_smooth, half=2))
+
+    def make_args(self, rng):
+        return (rng.integers(0, 100, 64).astype(np.float32),)
 
 
 def test_median_is_not_jnp_median_speed_trap():

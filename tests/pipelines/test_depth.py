@@ -661,16 +661,17 @@ def test_peaks_never_exceed_the_packing_bound(plateaus):
 
 
 def test_masked_median_of_packed_peaks_equals_the_full_masked_median():
+    from cropheight_jax.kernels.contours import masked_median
     rng = np.random.default_rng(12)
     x = rng.normal(size=(16, 1024)).astype(np.float32)
     mask = rng.random((16, 1024)) < 0.03
     mask[0] = False                                          # no entry: NaN, count 0
-    full = P._masked_median(x, mask)
+    full = masked_median(x, mask)
     slot = np.cumsum(mask, -1) - 1
     packed = np.full((16, 64), np.nan, np.float32)
     for r, c in zip(*np.nonzero(mask)):
         packed[r, slot[r, c]] = x[r, c]
     assert mask.sum(-1).max() <= 64
-    got = P._masked_median(packed, ~np.isnan(packed))
-    for a, b in zip(full, got):
-        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+    got = masked_median(packed, ~np.isnan(packed))
+    np.testing.assert_array_equal(np.asarray(full), np.asarray(got))
+    assert np.isnan(np.asarray(full)[0])
