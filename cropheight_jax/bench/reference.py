@@ -600,7 +600,6 @@ def _cluster_plants(pos, height, valid, coverage, *, radius, min_support, length
 
 def register_plot(frames: list[DepthFrame], *, cfg: DepthConfig) -> RegisteredPlot:
     """Method 2 for one contiguous run of frames of one plot (mirrors the pipeline's)."""
-    F = len(frames)
     k = cfg.grid_size
     med = np.stack([f.med for f in frames])
     sm = np.stack([f.smooth for f in frames])

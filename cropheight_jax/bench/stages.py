@@ -292,7 +292,7 @@ def reference_side_stages(frames: np.ndarray, band: tuple, *, cfg, repeats: int 
         small = cv2.pyrDown(small)
     seg = ref._segment(f0)
     occ = ref._occupancy(seg)
-    k, s = cfg.mean_filter_size, cfg.morphology_size
+    k = cfg.mean_filter_size
     blur = lambda o: cv2.blur(o, (k, k), borderType=cv2.BORDER_REFLECT_101)
     bfield = blur(occ)
     closed0 = (bfield >= ref.level).astype(np.uint8)

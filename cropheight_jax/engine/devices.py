@@ -30,6 +30,7 @@ References:
 """
 from __future__ import annotations
 
+import functools
 import os
 from typing import Any, Sequence
 
@@ -145,9 +146,11 @@ class FrameSharding:
         return f"FrameSharding({self.count} {self.platform} devices)"
 
 
+@functools.lru_cache(maxsize=None)
 def frame_sharding(spec: str | int = "all") -> FrameSharding | None:
-    """A new batch placement for ``EngineConfig.devices``: None with one device
-    (the engine then places nothing: the single-device code path)."""
+    """The batch placement for ``EngineConfig.devices``: None with one device
+    (the engine then places nothing: the single-device code path). One per spec
+    and process (the local devices do not change), shared by every session."""
     devs = select_devices(spec)
     return FrameSharding(devs) if len(devs) > 1 else None
 

@@ -33,7 +33,6 @@ the devices and each session's batch.
 """
 from __future__ import annotations
 
-import errno
 import fcntl
 import glob
 import hashlib
@@ -53,7 +52,8 @@ import cropheight_jax
 from cropheight_jax.config import RunConfig
 from cropheight_jax.engine import devices as _devices
 from cropheight_jax.engine.aggregate import histogram, summarize
-from cropheight_jax.engine.runners import RUNNERS, state_from_arrays, state_to_arrays
+from cropheight_jax.engine.runners import (RUNNERS, check_frame_shape, state_from_arrays,
+                                           state_to_arrays)
 from cropheight_jax.io import results
 from cropheight_jax.io.errors import ConfigError, CropHeightError, OutputError, SeasonFormatError
 from cropheight_jax.io.season import SeasonFile, Session
@@ -418,7 +418,6 @@ def process_season(path: str, out_dir: str | None = None, *, config: RunConfig |
             _makedirs(work)
             results.write_json(manifest_path, manifest)
         all_rows, all_hists, summaries, done = [], [], [], []
-        details = {}
         threads = _devices.limit_cpu_threads(
             _devices.cpu_threads_wanted(config.engine.xla_cpu_threads))
         devinfo = {**run_devices(config), "xla_cpu_threads": threads}
@@ -521,15 +520,8 @@ def _make_runners(path: str, season: SeasonFile, names: list[str], config: RunCo
     for name in names:
         session = season.sessions[name]
         runner = RUNNERS[session.modality](session, config)
-        min_shape = getattr(runner.pipe, "min_frame_shape", None)
-        if min_shape is not None and session.n_frames > 0:
-            hmin, wmin = min_shape(runner.cfg)
-            h, w = session.frame_shape[:2]
-            if h < hmin or w < wmin:
-                raise SeasonFormatError(
-                    f"expected frames of at least {hmin} x {wmin} pixels (H x W) for the "
-                    f"{session.modality} method with this config (pyramid levels and window "
-                    f"sizes), got {h} x {w}", file=path, h5path=session.frames_path)
+        if session.n_frames > 0:
+            check_frame_shape(session, runner.pipe, runner.cfg)
         runners[name] = runner
     return runners
 

@@ -49,6 +49,21 @@ def state_from_arrays(template, arrays) -> object:
     return type(template)(**{k: np.asarray(arrays[f"state__{k}"]) for k in template._fields})
 
 
+def check_frame_shape(session: Session, pipe, cfg) -> None:
+    """Raises SeasonFormatError when the session's frames are smaller than the
+    pipeline's smallest frame under ``cfg`` (``pipe.min_frame_shape``, if it has one)."""
+    min_shape = getattr(pipe, "min_frame_shape", None)
+    if min_shape is None:
+        return
+    hmin, wmin = min_shape(cfg)
+    h, w = session.frame_shape[:2]
+    if h < hmin or w < wmin:
+        raise SeasonFormatError(
+            f"expected frames of at least {hmin} x {wmin} pixels (H x W) for the "
+            f"{session.modality} method with this config (pyramid levels and window sizes), "
+            f"got {h} x {w}", file=session.season.path, h5path=session.frames_path)
+
+
 class SideRunner:
     """side_rgb sessions: the colour method (``color``)."""
 
@@ -94,14 +109,7 @@ class SideRunner:
         return d
 
     def init_state(self):
-        need = self.pipe.min_frame_shape(self.cfg)
-        h, w = self.session.frame_shape[:2]
-        if h < need[0] or w < need[1]:
-            raise SeasonFormatError(
-                f"frames of {h}x{w} px are too small for the side_rgb windows of this config "
-                f"(need at least {need[0]}x{need[1]}; lower pyramid_levels, mean_filter_size "
-                f"or morphology_size)", file=self.session.season.path,
-                h5path=self.session.frames_path)
+        check_frame_shape(self.session, self.pipe, self.cfg)
         return self.pipe.init_state(self.session.frame_shape, cfg=self.cfg)
 
     def step(self, state, batch):

@@ -53,11 +53,12 @@ from cropheight_jax.config.depth import DepthConfig
 from cropheight_jax.io.errors import CropHeightError
 from cropheight_jax.kernels import censored, contours, geometry, peaks, registration, signal1d
 
-CALIB_KEYS = ("fx", "fy", "cx", "cy", "depth_scale_m", "camera_pitch_deg", "mast_height_m")
-
-
 class DepthCalib(NamedTuple):
-    """Calibration of a depth session: float32 scalars, traced (no recompile per session)."""
+    """Calibration of a depth session: float32 scalars, traced (no recompile per session).
+
+    The fields are the depth calibration attributes of SEASON_FORMAT.md
+    (``io.season.CALIBRATION_ATTRS["depth"]``, the same names; a test holds them equal).
+    """
     fx: jnp.ndarray
     fy: jnp.ndarray
     cx: jnp.ndarray
@@ -73,11 +74,11 @@ class DepthCalib(NamedTuple):
         Raises:
           CropHeightError: a key is missing or not a finite number.
         """
-        vals = []
-        for k in CALIB_KEYS:
+        vals = {}
+        for k in cls._fields:
             if k not in mapping:
                 raise CropHeightError(f"missing depth calibration attribute {k!r} "
-                                      f"(expected {', '.join(CALIB_KEYS)})", file=source)
+                                      f"(expected {', '.join(cls._fields)})", file=source)
             try:
                 v = float(np.asarray(mapping[k]).reshape(()))
             except (TypeError, ValueError):
@@ -86,10 +87,10 @@ class DepthCalib(NamedTuple):
             if not math.isfinite(v):
                 raise CropHeightError(f"depth calibration attribute {k!r} must be finite, "
                                       f"got {v}", file=source)
-            vals.append(jnp.float32(v))
-        if not (vals[0] > 0 and vals[1] > 0 and vals[4] > 0):
+            vals[k] = jnp.float32(v)
+        if not (vals["fx"] > 0 and vals["fy"] > 0 and vals["depth_scale_m"] > 0):
             raise CropHeightError("fx, fy and depth_scale_m must be > 0", file=source)
-        return cls(*vals)
+        return cls(**vals)
 
 
 class DepthState(NamedTuple):
@@ -489,20 +490,26 @@ def _bucket(n: int, lo: int = 8) -> int:
 @functools.partial(jax.jit, static_argnames=("cfg", "G", "radius"))
 def _register(contour, start, *, cfg: DepthConfig, G: int,
               radius: int):
-    """Jitted core of :func:`register_plot` (frames padded to a bucket with NaN rows)."""
+    """Jitted core of :func:`register_plot` (frames padded to a bucket with NaN rows).
+
+    Returns ``(gmed, gpk, clusters)``: the global median contour, and the
+    estimator's result only (``gpk`` for ``"global"``, ``clusters`` for
+    ``"clusters"``, the other None).
+    """
     F, k = contour.shape
     med, sm = smooth_contours(contour, cfg=cfg)
     gmed, gcount = registration.stitch(med, start, length=G)
-    gsm, _ = registration.stitch(sm, start, length=G)
     L = cfg.samples("peak")
-    gpk = peaks.local_peaks(gsm, half_window=L, plateaus=cfg.peak_plateaus)
+    if cfg.registered_estimator == "global":
+        gsm, _ = registration.stitch(sm, start, length=G)
+        return gmed, peaks.local_peaks(gsm, half_window=L, plateaus=cfg.peak_plateaus), None
     # per-frame peaks at their registered positions, in global samples
     fpk = peaks.local_peaks(sm, half_window=L, plateaus=cfg.peak_plateaus)
     fpos = jnp.arange(k, dtype=jnp.float32)[None, :] + start[:, None].astype(jnp.float32)
     cl = registration.cluster_peaks(fpos.reshape(-1), med.reshape(-1), fpk.reshape(-1),
                                     gcount, radius=radius, min_support=cfg.cluster_min_support,
                                     length=G)
-    return gmed, gpk, cl
+    return gmed, None, cl
 
 
 def _drop_outliers(h: np.ndarray, x: np.ndarray, z: float):
@@ -604,13 +611,18 @@ def registered_plot_mean(observed, bounds, *, cfg: DepthConfig) -> float:
     Returns:
       The mean (m), NaN without a finite height.
     """
+    return _plot_mean(observed, bounds,
+                      censored=cfg.registered_mean == "censored" and cfg.hidden_plants)
+
+
+def _plot_mean(observed, bounds, *, censored: bool) -> float:
+    """Censored-normal ML mean of the finite ``observed`` with the hidden plants'
+    ``bounds`` (``censored``), else their mean; NaN without a finite height."""
     h = np.asarray(observed, np.float64).reshape(-1)
     h = h[np.isfinite(h)]
     if h.size == 0:
         return math.nan
-    if cfg.registered_mean == "censored" and cfg.hidden_plants:
-        return censored_mean(h, bounds)
-    return float(np.mean(h))
+    return censored_mean(h, bounds) if censored else float(np.mean(h))
 
 
 def _run_offsets(shift_m, F: int) -> tuple[np.ndarray, float]:
@@ -695,10 +707,10 @@ def register_plot(contour_m, contour_x_m, shift_m, *, cfg: DepthConfig) -> Regis
     gmed, gpk, cl = _register(cpad, spad, cfg=cfg, G=G, radius=radius)
     origin = x_first + g_lo * step          # position of global sample 0
     gpos = (origin + np.arange(G) * step).astype(np.float32)
-    gmed, gpk = np.asarray(gmed), np.asarray(gpk)
+    gmed = np.asarray(gmed)
     lo_m, hi_m = _run_stretch(offset, travel)
     if cfg.registered_estimator == "global":
-        sel = gpk & (gpos >= lo_m) & (gpos <= hi_m)
+        sel = np.asarray(gpk) & (gpos >= lo_m) & (gpos <= hi_m)
         h, x = gmed[sel], gpos[sel]
     else:
         plant, height, pos, _ = (np.asarray(a) for a in cl)
@@ -782,13 +794,7 @@ def frames_plot_mean(observed, bounds, *, cfg: DepthConfig) -> float:
     Returns:
       The mean (m), NaN without a finite peak height.
     """
-    h = np.asarray(observed, np.float64).reshape(-1)
-    h = h[np.isfinite(h)]
-    if h.size == 0:
-        return math.nan
-    if cfg.frames_mean == "samples":
-        return float(np.mean(h))
-    return censored_mean(h, bounds)
+    return _plot_mean(observed, bounds, censored=cfg.frames_mean == "censored")
 
 
 @functools.partial(jax.jit, static_argnames=("cfg",))

@@ -642,6 +642,15 @@ def test_calib_from_attrs():
         P.DepthCalib.from_attrs(dict(attrs, fx="wide"))
     with pytest.raises(CropHeightError):
         P.DepthCalib.from_attrs(dict(attrs, depth_scale_m=0.0))
+    for k in ("fx", "fy"):
+        with pytest.raises(CropHeightError, match="must be > 0"):
+            P.DepthCalib.from_attrs(dict(attrs, **{k: -1.0}))
+    P.DepthCalib.from_attrs(dict(attrs, cx=-5.0))                  # only fx, fy, scale > 0
+
+
+def test_calib_fields_are_the_formats_depth_attributes():
+    from cropheight_jax.io.season import CALIBRATION_ATTRS
+    assert sorted(P.DepthCalib._fields) == sorted(CALIBRATION_ATTRS["depth"])
 
 
 @pytest.mark.parametrize("plateaus", [False, True])
