@@ -198,9 +198,10 @@ class DepthConfig:
         its own plot (completed ahead of the camera early in a plot).
       outlier_window_m: length of row of the method-1 reference (m). Default 0.5
         (about 8 plant spacings: enough peaks for a median, short against a plot).
-      outlier_min_ref: fewest reference peaks for the method-1 rule to apply. Default 3.
-      outlier_mad_floor: lower bound of the MAD as a fraction of the median.
-        Default 0.02 (a genotype's plant heights vary by several %).
+      outlier_min_ref: fewest heights for the rule to apply (a plot's plants in
+        method 2, the reference peaks in method 1). Default 3.
+      outlier_mad_floor: lower bound of the MAD as a fraction of the median, in
+        both methods. Default 0.02 (a genotype's plant heights vary by several %).
     """
     row_spacing_m: float = 0.75
     plant_spacing_m: float = 0.06

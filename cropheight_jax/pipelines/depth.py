@@ -512,13 +512,21 @@ def _register(contour, start, *, cfg: DepthConfig, G: int,
     return gmed, None, cl
 
 
-def _drop_outliers(h: np.ndarray, x: np.ndarray, z: float):
-    """Drops heights whose modified z-score (Iglewicz & Hoaglin) exceeds ``z``."""
-    med = np.median(h)
-    mad = np.median(np.abs(h - med))
-    if mad <= 0:
+def _drop_outliers(h: np.ndarray, x: np.ndarray, *, cfg: DepthConfig):
+    """Drops plants whose modified z-score (Iglewicz & Hoaglin) exceeds ``cfg.outlier_z``.
+
+    Method 1's rule (in :func:`_process`, per frame) on a plot's plants: the
+    scale is the MAD, at least ``cfg.outlier_mad_floor`` of the median; a zero
+    scale keeps every plant; fewer than ``cfg.outlier_min_ref`` plants are kept as
+    they are.
+    """
+    if cfg.outlier_z <= 0 or h.size < max(cfg.outlier_min_ref, 1):
         return h, x
-    keep = 0.6745 * np.abs(h - med) / mad <= z
+    med = np.median(h)
+    scale = max(float(np.median(np.abs(h - med))), cfg.outlier_mad_floor * float(med))
+    if not scale > 0:
+        return h, x
+    keep = ~(0.6745 * np.abs(h - med) / scale > cfg.outlier_z)
     return h[keep], x[keep]
 
 
@@ -717,8 +725,7 @@ def register_plot(contour_m, contour_x_m, shift_m, *, cfg: DepthConfig) -> Regis
         xm = origin + pos * step
         sel = plant & (xm >= lo_m) & (xm <= hi_m)
         h, x = height[sel], xm[sel]
-    if cfg.outlier_z > 0 and h.size >= 3:
-        h, x = _drop_outliers(h, x, cfg.outlier_z)
+    h, x = _drop_outliers(h, x, cfg=cfg)
     estimator = cfg.registered_estimator
     hx = np.zeros(0)
     bound = np.zeros(0)

@@ -684,3 +684,22 @@ def test_masked_median_of_packed_peaks_equals_the_full_masked_median():
     got = masked_median(packed, ~np.isnan(packed))
     np.testing.assert_array_equal(np.asarray(full), np.asarray(got))
     assert np.isnan(np.asarray(full)[0])
+
+
+def test_method2_outlier_rule_is_method1s():
+    """Method 2 drops a plot's outlying plants with method 1's rule: the MAD floored at
+    outlier_mad_floor of the median (a plot of equal heights still loses a foreign
+    plant), no rule under outlier_min_ref plants, a zero scale keeps everything."""
+    cfg = DepthConfig()
+    h = np.array([1.0] * 5 + [1.2]); x = np.arange(6.0)
+    kept, kx = P._drop_outliers(h, x, cfg=cfg)                  # MAD 0, floor 0.02 m
+    np.testing.assert_array_equal(kept, [1.0] * 5)
+    np.testing.assert_array_equal(kx, np.arange(5.0))
+    assert P._drop_outliers(h[-2:], x[-2:], cfg=cfg)[0].size == 2          # < min_ref
+    for c in (dataclasses.replace(cfg, outlier_mad_floor=0.0),            # zero scale
+              dataclasses.replace(cfg, outlier_z=0.0)):                    # rule off
+        assert P._drop_outliers(h, x, cfg=c)[0].size == 6
+    spread = np.array([0.9, 1.0, 1.1, 1.0, 0.95, 1.05, 1.0])
+    assert P._drop_outliers(spread, np.arange(7.0), cfg=cfg)[0].size == 7  # no outlier
+    wide = np.append(spread, 1.6)
+    assert P._drop_outliers(wide, np.arange(8.0), cfg=cfg)[0].max() == 1.1
