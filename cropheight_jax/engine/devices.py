@@ -201,6 +201,16 @@ def cpu_threads_wanted(spec: int | None) -> int | None:
     return min(int(spec), n_cpu)
 
 
+def _backends_started() -> bool:
+    """Whether JAX's backends have started in this process (True when JAX cannot say:
+    a later JAX without the private check gets nothing changed, never a wrong size)."""
+    try:
+        from jax._src import xla_bridge
+        return bool(xla_bridge.backends_are_initialized())
+    except (ImportError, AttributeError):  # pragma: no cover - depends on the JAX version
+        return True
+
+
 def limit_cpu_threads(n: int | None) -> dict:
     """Starts JAX's backends with an XLA CPU intra-op pool of ``n`` threads.
 
@@ -217,9 +227,8 @@ def limit_cpu_threads(n: int | None) -> dict:
       ``{"threads": n or None, "note": str}`` for ``run.json``.
     """
     global _cpu_threads_set
-    from jax._src import xla_bridge
     cpus = _usable_cpus()
-    if xla_bridge.backends_are_initialized():
+    if _backends_started():
         if _cpu_threads_set is not None:      # sized by an earlier call in this process
             return dict(_cpu_threads_set)
         if n is None:

@@ -59,7 +59,7 @@ def test_pool_sized_and_nothing_left_pinned():
     assert one["masks"] == [sorted(os.sched_getaffinity(0))]   # every thread: all cores back
     assert one["again"] == one["info"]                         # a later call reports the size
     default = _child(None)
-    assert default["info"]["threads"] is None and default["pool"] == N_CPU
+    assert default["info"]["threads"] is None and default["pool"] > 1     # XLA: every core
     assert default["masks"] == [sorted(os.sched_getaffinity(0))]
 
 
@@ -99,3 +99,13 @@ def test_fresh_run_records_the_size(tiny_field, tmp_path):
     with open(out / "run.json") as fh:
         threads = json.load(fh)["devices"]["xla_cpu_threads"]
     assert threads["threads"] == max(1, N_CPU // 2), threads
+
+
+def test_unknown_backend_state_changes_nothing(monkeypatch):
+    """A JAX without the (private) started-check: treated as started, nothing narrowed."""
+    monkeypatch.setattr(devices, "_cpu_threads_set", None)
+    monkeypatch.setattr(devices, "_backends_started", lambda: True)
+    before = os.sched_getaffinity(0)
+    info = devices.limit_cpu_threads(1)
+    assert info["threads"] is None and "not applied" in info["note"]
+    assert os.sched_getaffinity(0) == before

@@ -78,6 +78,15 @@ class KillReport:
     final_stderr: str = ""
 
 
+def _count_parts(out: Path) -> int:
+    """Part files of the run in ``out`` so far (0 while a fresh run replaces ``.work``:
+    it renames the old one away, so a directory being listed can vanish)."""
+    try:
+        return len(list(out.glob(".work/s*/part_*.npz")))
+    except FileNotFoundError:
+        return 0
+
+
 def _kill_after(p: subprocess.Popen, out: Path, kind: str, rng: random.Random,
                 t_ref: float) -> str | None:
     """Waits for the kind's moment, then SIGKILLs ``p``; returns what it did, or
@@ -91,9 +100,9 @@ def _kill_after(p: subprocess.Popen, out: Path, kind: str, rng: random.Random,
                 return None
             time.sleep(0.005)
     elif kind == "parts":
-        before = len(list(out.glob(".work/s*/part_*.npz")))
+        before = _count_parts(out)
         want = before + rng.randint(1, 4)
-        while len(list(out.glob(".work/s*/part_*.npz"))) < want:
+        while _count_parts(out) < want:
             if p.poll() is not None or time.perf_counter() > deadline:
                 return None
             time.sleep(0.002)
@@ -152,7 +161,12 @@ def kill_and_resume(field: Path, out: Path, config: Path, *, kills: int, seed: i
         p = subprocess.Popen(_cmd(field, out, config, resume=not first),
                              stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
                              env=subprocess_env(env))
-        did = _kill_after(p, out, kind, rng, t_ref)
+        try:
+            did = _kill_after(p, out, kind, rng, t_ref)
+        except BaseException:       # never leave the run behind (its pipe open)
+            p.kill()
+            p.communicate()
+            raise
         err = p.communicate()[1]
         if did is None:
             rep.missed += 1
