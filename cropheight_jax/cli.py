@@ -88,6 +88,9 @@ def _process(args) -> int:
     if args.print_config:
         sys.stdout.write(cfg.to_toml())
         return EXIT_OK
+    # this process is the run's own: the run sizes XLA's CPU pool when it starts JAX
+    from cropheight_jax.engine import devices
+    devices.request_cpu_threads()
     if args.demo is not None:
         return _demo(args, cfg)
     if not args.field:

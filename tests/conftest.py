@@ -7,6 +7,12 @@ import pytest
 # Runs must not depend on what an earlier run left in a persistent compile cache.
 os.environ["CROPHEIGHT_COMPILE_CACHE"] = "off"
 
+# JAX starts here, before any test: a CLI entry point called in this process (which
+# sizes XLA's CPU pool when it starts JAX itself) then leaves the pool as it is.
+import jax  # noqa: E402
+
+jax.devices()
+
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 SCRIPTS = os.path.join(REPO, "scripts")
 

@@ -32,13 +32,15 @@ class EngineConfig:
         device, runs unsharded. With N > 1 each batch is rounded up to a
         multiple of N frames (recorded in ``run.json``).
       xla_cpu_threads: threads of XLA's CPU intra-op pool
-        (:func:`cropheight_jax.engine.devices.limit_cpu_threads`). None (default) =
-        half the usable cores, at least 1, so the jitted steps and the frame decode
-        pool do not oversubscribe the cores; 0 = XLA's own default (every usable
-        core); N = N threads. Only settable before JAX's backends start in the
-        process (a fresh ``process_season.py`` run), else recorded as not applied;
-        not applied automatically where an accelerator plugin is installed.
-        Speed only: outputs do not depend on it.
+        (:func:`cropheight_jax.engine.devices.limit_cpu_threads`). None (default):
+        ``process_season.py`` (and ``bench.py``) size it to half the usable cores,
+        at least 1, so the jitted steps and the frame decode pool do not
+        oversubscribe the cores (not where an accelerator plugin is installed);
+        the library's ``process_season`` leaves the calling process's JAX as it
+        is. 0 = XLA's own default (every usable core); N = N threads, from the CLI
+        and the library alike. Only settable before JAX's backends start in the
+        process, else recorded in ``run.json`` as not applied. Speed only:
+        outputs do not depend on it.
     """
     batch_size: int = 8
     side_rgb_batch_size: Optional[int] = 1

@@ -16,11 +16,13 @@ rounds the configured batch up to a multiple of the device count (the engine
 records both in ``run.json``). With one device nothing is placed and the
 engine's code path is the single-device one.
 
-On XLA's CPU backend the engine also sizes XLA's intra-op thread pool
-(:func:`limit_cpu_threads`, ``EngineConfig.xla_cpu_threads``): by default half
-the usable cores, because the frame decode pool runs on every core beside the
-jitted steps, and XLA's split of one frame's small loops over several threads
-costs more CPU than it saves (measured in ``README.md``, "Speed").
+On XLA's CPU backend ``process_season.py`` also sizes XLA's intra-op thread
+pool (:func:`limit_cpu_threads`, ``EngineConfig.xla_cpu_threads``): by default
+half the usable cores, because the frame decode pool runs on every core beside
+the jitted steps, and XLA's split of one frame's small loops over several
+threads costs more CPU than it saves (measured in ``README.md``, "Speed"). The
+library's ``process_season`` does so only when a size is configured: the pool
+is the whole process's, and a notebook's other JAX work shares it.
 
 References:
   JAX documentation, "Distributed arrays and automatic parallelization"
@@ -199,6 +201,32 @@ def cpu_threads_wanted(spec: int | None) -> int | None:
     if spec == 0:
         return None
     return min(int(spec), n_cpu)
+
+
+#: whether an entry point that owns its process asked runs to size XLA's CPU pool
+#: (:func:`request_cpu_threads`)
+_cpu_threads_requested = False
+
+
+def request_cpu_threads() -> None:
+    """Asks the ``process_season`` runs of this process to size XLA's CPU pool by
+    ``EngineConfig.xla_cpu_threads`` also when it is None (half the cores).
+
+    For entry points that own their process (``process_season.py``). The size is
+    worked out and applied where the run starts JAX, so an early error (a bad
+    file) never waits for JAX or the plugin scan.
+    """
+    global _cpu_threads_requested
+    _cpu_threads_requested = True
+
+
+def run_cpu_threads(spec: int | None) -> int | None:
+    """The size a run applies: ``EngineConfig.xla_cpu_threads`` when set, the
+    automatic size when the entry point asked for it, else None (a library call:
+    the caller's pool stays as it is)."""
+    if spec is None and not _cpu_threads_requested:
+        return None
+    return cpu_threads_wanted(spec)
 
 
 def _backends_started() -> bool:

@@ -418,8 +418,10 @@ def process_season(path: str, out_dir: str | None = None, *, config: RunConfig |
             _makedirs(work)
             results.write_json(manifest_path, manifest)
         all_rows, all_hists, summaries, done = [], [], [], []
+        # a library call leaves the caller's JAX as it is unless a size is configured (the
+        # CLI asks for one for its own process); either way run.json says what is set
         threads = _devices.limit_cpu_threads(
-            _devices.cpu_threads_wanted(config.engine.xla_cpu_threads))
+            _devices.run_cpu_threads(config.engine.xla_cpu_threads))
         devinfo = {**run_devices(config), "xla_cpu_threads": threads}
         if devinfo["sharded"]:
             log(f"batches sharded over {devinfo['count']} {devinfo['platform']} devices")

@@ -41,11 +41,25 @@ print("REPORT " + json.dumps({"info": info, "pool": names.count("tf_XLAEigen"),
 """
 
 
-def _child(n):
+LIBRARY_CHILD = r"""
+import json, os, sys
+from cropheight_jax.config import RunConfig
+from cropheight_jax.engine.run import process_season
+field, out, spec = sys.argv[1], sys.argv[2], json.loads(sys.argv[3])
+cfg = RunConfig().override({"engine": {"xla_cpu_threads": spec}}) if spec is not None \
+    else RunConfig()
+res = process_season(field, out, config=cfg, sessions=["depth_A"], progress=False)
+names = [open(f"/proc/self/task/{t}/comm").read().strip() for t in os.listdir("/proc/self/task")]
+print("REPORT " + json.dumps({"info": res.run_json["devices"]["xla_cpu_threads"],
+                              "pool": names.count("tf_XLAEigen")}))
+"""
+
+
+def _child(n, code=CHILD, args=()):
     env = dict(os.environ, JAX_PLATFORMS="cpu",
                PYTHONPATH=REPO + os.pathsep + os.environ.get("PYTHONPATH", ""))
     env.pop("XLA_FLAGS", None)
-    out = subprocess.run([sys.executable, "-c", CHILD, json.dumps(n)], env=env,
+    out = subprocess.run([sys.executable, "-c", code, *args, json.dumps(n)], env=env,
                          capture_output=True, text=True, timeout=300)
     assert out.returncode == 0, out.stderr[-2000:]
     line = [ln for ln in out.stdout.splitlines() if ln.startswith("REPORT ")][-1]
@@ -109,3 +123,23 @@ def test_unknown_backend_state_changes_nothing(monkeypatch):
     info = devices.limit_cpu_threads(1)
     assert info["threads"] is None and "not applied" in info["note"]
     assert os.sched_getaffinity(0) == before
+
+
+@pytest.mark.skipif(N_CPU < 2, reason="needs 2 usable cores")
+def test_library_call_leaves_the_pool_unless_configured(tiny_field, tmp_path):
+    """process_season as a library call (a notebook's process): the default setting
+    leaves XLA's pool as JAX makes it; a configured size is applied (JAX not started yet)."""
+    dflt = _child(None, LIBRARY_CHILD, (tiny_field, str(tmp_path / "a")))
+    assert dflt["info"]["threads"] is None and dflt["pool"] > 1
+    one = _child(1, LIBRARY_CHILD, (tiny_field, str(tmp_path / "b")))
+    assert one["info"]["threads"] == 1 and one["pool"] == 1
+
+
+def test_run_size_comes_from_config_or_the_entry_point(monkeypatch):
+    monkeypatch.setattr(devices, "_usable_cpus", lambda: list(range(4)))
+    monkeypatch.setattr(devices, "_accelerator_plugins", lambda: [])
+    monkeypatch.setattr(devices, "_cpu_threads_requested", False)
+    assert devices.run_cpu_threads(None) is None           # library call: pool left alone
+    assert devices.run_cpu_threads(3) == 3 and devices.run_cpu_threads(0) is None
+    devices.request_cpu_threads()                            # process_season.py
+    assert devices.run_cpu_threads(None) == 2 and devices.run_cpu_threads(3) == 3

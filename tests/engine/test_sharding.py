@@ -188,8 +188,8 @@ def test_odd_batch_is_rounded_up_and_recorded(two_devices):
     run = rep["runs"]["sharded"]
     threads = run["devices"].pop("xla_cpu_threads")
     assert run["devices"] == {"platform": "cpu", "count": 2, "ids": [0, 1], "sharded": True}
-    # the child started JAX (placement checks) before process_season: recorded, not applied
-    assert threads["threads"] is None and "not applied" in threads["note"]
+    # a library call with the default setting leaves the child's XLA pool as it is
+    assert threads == {"threads": None, "note": "XLA's default (every usable core)"}
     assert any("sharded over 2 cpu devices" in s for s in run["log"])
     for name, b in run["batches"].items():
         if _modality(name) == "side_rgb":
