@@ -707,8 +707,8 @@ def main(argv=None) -> int:
     # before anything starts JAX: the XLA CPU pool the engine would size for a user's run
     from cropheight_jax.config import RunConfig
     from cropheight_jax.engine import devices
-    threads = devices.limit_cpu_threads(
-        devices.cpu_threads_wanted(RunConfig().engine.xla_cpu_threads))
+    devices.request_cpu_threads()          # as process_season.py does
+    threads = devices.limit_cpu_threads(devices.run_cpu_threads(RunConfig().engine.xla_cpu_threads))
     log(f"XLA CPU threads: {threads['note']}")
 
     if args.memory:

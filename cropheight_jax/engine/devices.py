@@ -34,6 +34,7 @@ from __future__ import annotations
 
 import functools
 import os
+import threading
 from typing import Any, Sequence
 
 #: Name of the mesh axis the batches' frame axis is split over.
@@ -166,6 +167,7 @@ def describe_devices(spec: str | int = "all") -> dict:
 
 #: what :func:`limit_cpu_threads` set in this process (None: it set nothing)
 _cpu_threads_set: dict | None = None
+_cpu_threads_lock = threading.Lock()
 
 
 def _usable_cpus() -> list[int]:
@@ -175,7 +177,8 @@ def _usable_cpus() -> list[int]:
         return list(range(os.cpu_count() or 1))
 
 
-def _accelerator_plugins() -> list[str]:
+@functools.lru_cache(maxsize=None)
+def _accelerator_plugins() -> tuple[str, ...]:
     """Installed JAX PJRT plugins (``jax_plugins`` entry points and namespace modules)."""
     import importlib.metadata
     import pkgutil
@@ -185,19 +188,21 @@ def _accelerator_plugins() -> list[str]:
         names += [m.name for m in pkgutil.iter_modules(jax_plugins.__path__)]
     except ImportError:
         pass
-    return sorted(set(names))
+    return tuple(sorted(set(names)))
 
 
 def cpu_threads_wanted(spec: int | None) -> int | None:
     """XLA CPU threads that ``EngineConfig.xla_cpu_threads`` asks for (None = XLA's default).
 
     ``None`` (auto) is half the usable cores, at least 1, and XLA's default
-    where an accelerator plugin is installed (its own host threads are left as
-    they are); ``0`` is XLA's default; ``N`` is N, at most the usable cores.
+    where an accelerator plugin is installed and JAX may use it (``JAX_PLATFORMS``
+    other than ``cpu``: its host threads are left as they are); ``0`` is XLA's
+    default; ``N`` is N, at most the usable cores.
     """
     n_cpu = len(_usable_cpus())
     if spec is None:
-        return None if _accelerator_plugins() else max(1, n_cpu // 2)
+        cpu_only = os.environ.get("JAX_PLATFORMS", "").strip().lower() == "cpu"
+        return None if _accelerator_plugins() and not cpu_only else max(1, n_cpu // 2)
     if spec == 0:
         return None
     return min(int(spec), n_cpu)
@@ -244,8 +249,9 @@ def limit_cpu_threads(n: int | None) -> dict:
 
     JAX sizes that pool from the CPU affinity of the thread that starts the CPU
     backend and offers no other setting, so the affinity is narrowed to ``n``
-    usable cores while the backends start, then every thread of the process
-    (the pool's included) gets all usable cores back: nothing stays pinned.
+    usable cores while the backends start; then the caller and every thread
+    started meanwhile (the pool's) get the caller's cores back: nothing stays
+    pinned, and the masks of threads that were already running are not touched.
     Must run before anything in the process starts JAX's backends.
 
     Args:
@@ -255,28 +261,32 @@ def limit_cpu_threads(n: int | None) -> dict:
       ``{"threads": n or None, "note": str}`` for ``run.json``.
     """
     global _cpu_threads_set
-    cpus = _usable_cpus()
-    if _backends_started():
+    with _cpu_threads_lock:       # check, narrow, start and restore as one step
         if _cpu_threads_set is not None:      # sized by an earlier call in this process
             return dict(_cpu_threads_set)
         if n is None:
             return {"threads": None, "note": "XLA's default (every usable core)"}
-        return {"threads": None, "note": f"{n} asked, not applied: JAX's backends had "
-                                         f"already started in this process"}
-    if n is None:
-        return {"threads": None, "note": "XLA's default (every usable core)"}
-    if n >= len(cpus) or not hasattr(os, "sched_setaffinity"):
-        return {"threads": len(cpus), "note": "every usable core"}
-    import jax
-    os.sched_setaffinity(0, cpus[:n])
-    try:
-        jax.devices()
-    finally:
-        for tid in os.listdir("/proc/self/task"):
-            try:
-                os.sched_setaffinity(int(tid), cpus)
-            except OSError:  # the thread ended meanwhile
-                pass
-    _cpu_threads_set = {"threads": n,
-                        "note": f"{n} of {len(cpus)} usable cores (the rest decode frames)"}
-    return dict(_cpu_threads_set)
+        if _backends_started():
+            return {"threads": None, "note": f"{n} asked, not applied: JAX's backends had "
+                                             f"already started in this process"}
+        if not hasattr(os, "sched_setaffinity"):  # pragma: no cover - not Linux
+            return {"threads": None, "note": f"{n} asked, not applied: no CPU affinity here"}
+        cpus = _usable_cpus()
+        if n >= len(cpus):
+            _cpu_threads_set = {"threads": len(cpus), "note": "every usable core"}
+            return dict(_cpu_threads_set)
+        import jax
+        before = set(os.listdir("/proc/self/task"))   # their masks are left as they are
+        os.sched_setaffinity(0, cpus[:n])
+        try:
+            jax.devices()
+        finally:
+            os.sched_setaffinity(0, cpus)
+            for tid in set(os.listdir("/proc/self/task")) - before:  # started meanwhile
+                try:
+                    os.sched_setaffinity(int(tid), cpus)
+                except OSError:  # the thread ended meanwhile
+                    pass
+        _cpu_threads_set = {"threads": n,
+                            "note": f"{n} of {len(cpus)} usable cores (the rest decode frames)"}
+        return dict(_cpu_threads_set)

@@ -517,22 +517,18 @@ def _single_frame_columns(hsv, band: HueBand, *, cfg: SideConfig):
     return jnp.where((t > 0) & (t < h), t, -1)
 
 
-def _chunked(fn, frames, *args, cfg: SideConfig, size: int = 1):
-    """``fn(frames[a:a + size], *args, cfg=cfg)`` over fixed-size chunks (one compile), concatenated.
+def _chunked(fn, frames, *args, cfg: SideConfig):
+    """``fn(frames[a:a + 1], *args, cfg=cfg)`` frame by frame (one compile), concatenated.
 
     One frame per call is the fastest on a CPU (1080p intermediates stay in cache;
     measured 2.5x less time per frame than chunks of 8) and compiles no slower.
     """
     out = None
-    for a in range(0, len(frames), size):
-        chunk = frames[a:a + size]
-        n = len(chunk)
-        if n < size and len(frames) > size:  # pad the last chunk to the compiled shape
-            chunk = np.concatenate([chunk, np.zeros((size - n,) + chunk.shape[1:], chunk.dtype)])
-        res = np.asarray(fn(chunk, *args, cfg=cfg))
+    for a in range(len(frames)):
+        res = np.asarray(fn(frames[a:a + 1], *args, cfg=cfg))
         if out is None:
             out = np.empty((len(frames),) + res.shape[1:], res.dtype)
-        out[a:a + n] = res[:n]
+        out[a] = res[0]
     return out
 
 

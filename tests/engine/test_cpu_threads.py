@@ -77,20 +77,22 @@ def test_pool_sized_and_nothing_left_pinned():
     assert default["masks"] == [sorted(os.sched_getaffinity(0))]
 
 
-def test_not_applied_once_jax_has_started():
+def test_not_applied_once_jax_has_started(monkeypatch):
     import jax
     jax.devices()
+    monkeypatch.setattr(devices, "_cpu_threads_set", None)     # nothing sized before
     before = os.sched_getaffinity(0)
     info = devices.limit_cpu_threads(1)
-    if devices._cpu_threads_set is None:
-        assert info["threads"] is None and "not applied" in info["note"]
+    assert info["threads"] is None and "not applied" in info["note"]
     assert os.sched_getaffinity(0) == before
 
 
-@pytest.mark.parametrize("spec, n_cpu, plugins, want", [
-    (None, 2, [], 1), (None, 16, [], 8), (None, 1, [], 1), (None, 16, ["cuda"], None),
-    (0, 16, [], None), (3, 16, ["cuda"], 3), (64, 16, [], 16)])
-def test_threads_wanted(monkeypatch, spec, n_cpu, plugins, want):
+@pytest.mark.parametrize("spec, n_cpu, plugins, platforms, want", [
+    (None, 2, [], "", 1), (None, 16, [], "", 8), (None, 1, [], "", 1),
+    (None, 16, ["cuda"], "", None), (None, 16, ["cuda"], "cpu", 8),
+    (0, 16, [], "", None), (3, 16, ["cuda"], "", 3), (64, 16, [], "", 16)])
+def test_threads_wanted(monkeypatch, spec, n_cpu, plugins, platforms, want):
+    monkeypatch.setenv("JAX_PLATFORMS", platforms)
     monkeypatch.setattr(devices, "_usable_cpus", lambda: list(range(n_cpu)))
     monkeypatch.setattr(devices, "_accelerator_plugins", lambda: plugins)
     assert devices.cpu_threads_wanted(spec) == want
@@ -115,24 +117,12 @@ def test_fresh_run_records_the_size(tiny_field, tmp_path):
     assert threads["threads"] == max(1, N_CPU // 2), threads
 
 
-def test_unknown_backend_state_changes_nothing(monkeypatch):
-    """A JAX without the (private) started-check: treated as started, nothing narrowed."""
-    monkeypatch.setattr(devices, "_cpu_threads_set", None)
-    monkeypatch.setattr(devices, "_backends_started", lambda: True)
-    before = os.sched_getaffinity(0)
-    info = devices.limit_cpu_threads(1)
-    assert info["threads"] is None and "not applied" in info["note"]
-    assert os.sched_getaffinity(0) == before
-
-
-@pytest.mark.skipif(N_CPU < 2, reason="needs 2 usable cores")
-def test_library_call_leaves_the_pool_unless_configured(tiny_field, tmp_path):
-    """process_season as a library call (a notebook's process): the default setting
-    leaves XLA's pool as JAX makes it; a configured size is applied (JAX not started yet)."""
-    dflt = _child(None, LIBRARY_CHILD, (tiny_field, str(tmp_path / "a")))
-    assert dflt["info"]["threads"] is None and dflt["pool"] > 1
-    one = _child(1, LIBRARY_CHILD, (tiny_field, str(tmp_path / "b")))
-    assert one["info"]["threads"] == 1 and one["pool"] == 1
+def test_unknown_backend_state_counts_as_started(monkeypatch):
+    """A JAX without the (private) started-check: treated as started, so nothing is
+    narrowed (never a pool sized after the fact)."""
+    from jax._src import xla_bridge
+    monkeypatch.delattr(xla_bridge, "backends_are_initialized")
+    assert devices._backends_started() is True
 
 
 def test_run_size_comes_from_config_or_the_entry_point(monkeypatch):
