@@ -7,4 +7,5 @@ import sys
 
 from cropheight_jax.bench.harness import main
 
-sys.exit(main())
+if __name__ == "__main__":  # Dask's worker processes re-import the main script
+    sys.exit(main())

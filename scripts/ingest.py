@@ -3,4 +3,5 @@ import sys
 
 from cropheight_jax.io.ingest import ingest_main
 
-sys.exit(ingest_main(sys.argv[1:], prog="ingest.py"))
+if __name__ == "__main__":  # Dask's worker processes re-import the main script
+    sys.exit(ingest_main(sys.argv[1:], prog="ingest.py"))

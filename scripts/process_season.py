@@ -3,4 +3,5 @@ import sys
 
 from cropheight_jax.cli import main
 
-sys.exit(main(["process", *sys.argv[1:]]))
+if __name__ == "__main__":  # Dask's worker processes re-import the main script
+    sys.exit(main(["process", *sys.argv[1:]]))

@@ -3,4 +3,5 @@ import sys
 
 from cropheight_jax.report import report_main
 
-sys.exit(report_main(sys.argv[1:], prog="report.py"))
+if __name__ == "__main__":  # Dask's worker processes re-import the main script
+    sys.exit(report_main(sys.argv[1:], prog="report.py"))
