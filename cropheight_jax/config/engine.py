@@ -40,7 +40,15 @@ class EngineConfig:
         is. 0 = XLA's own default (every usable core); N = N threads, from the CLI
         and the library alike. Only settable before JAX's backends start in the
         process, else recorded in ``run.json`` as not applied. Speed only:
-        outputs do not depend on it.
+        outputs do not depend on it. Dask workers (``--workers``, a scheduler
+        address) size their own pools by it when they join, before their tasks
+        (:mod:`cropheight_jax.engine.distributed`): None = ``max(1, usable cores
+        // (2 * worker processes on that host))``, the local split (half of the
+        cores to XLA, the decode pool beside it) within each worker's share of
+        the machine, on a cluster the run starts or from ``process_season.py``
+        (a library call on an existing cluster leaves its workers as they are);
+        0 and N as above, per worker. What the workers applied is recorded in
+        ``run.json`` under ``devices.worker_xla_cpu_threads``.
     """
     batch_size: int = 8
     side_rgb_batch_size: Optional[int] = 1

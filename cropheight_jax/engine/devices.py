@@ -290,3 +290,25 @@ def limit_cpu_threads(n: int | None) -> dict:
         _cpu_threads_set = {"threads": n,
                             "note": f"{n} of {len(cpus)} usable cores (the rest decode frames)"}
         return dict(_cpu_threads_set)
+
+
+def cpu_threads_requested() -> bool:
+    """Whether an entry point of this process asked for the automatic size
+    (:func:`request_cpu_threads`)."""
+    return _cpu_threads_requested
+
+
+def worker_cpu_threads_wanted(spec: int | None, workers_on_host: int) -> int | None:
+    """XLA CPU threads for one of ``workers_on_host`` Dask worker processes on a machine.
+
+    ``None`` (auto) splits the cores as the local run splits them, within each
+    worker's share: ``max(1, usable cores // (2 * workers_on_host))`` (each worker
+    process has its own XLA pool and its own frame decode pool, and runs one
+    task at a time), and XLA's default where an accelerator plugin may be used
+    (as :func:`cpu_threads_wanted`). ``0`` and ``N`` as :func:`cpu_threads_wanted`.
+    """
+    if spec is None:
+        if cpu_threads_wanted(None) is None:      # accelerator: host threads left alone
+            return None
+        return max(1, len(_usable_cpus()) // (2 * max(1, int(workers_on_host))))
+    return cpu_threads_wanted(spec)

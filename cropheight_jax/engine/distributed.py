@@ -10,22 +10,101 @@ estimated once on the client and sent to every unit.
 
 Workers must see the season file and the output directory at the same paths
 (a local cluster, or a shared file system).
+
+Each worker process sizes its XLA CPU intra-op pool by
+``EngineConfig.xla_cpu_threads`` (:class:`XlaCpuThreadsPlugin`, a worker plugin
+registered before any task is sent, so it runs before anything in the worker
+starts JAX): auto is ``max(1, usable cores // (2 * worker processes on the
+host))`` (:func:`cropheight_jax.engine.devices.worker_cpu_threads_wanted`), on a
+cluster this run starts or from ``process_season.py``; a library call on an
+existing cluster leaves its workers' pools as they are unless a size is set.
+What the workers applied is recorded in ``run.json`` under
+``devices.worker_xla_cpu_threads`` (a worker whose JAX had already started
+reports the size as not applied).
 """
 from __future__ import annotations
 
+import asyncio
 import glob
 import json
 import os
 import time
+from collections import Counter
 
 import numpy as np
 
 from cropheight_jax.config import RunConfig
+from cropheight_jax.engine import devices as _devices
 from cropheight_jax.engine import run as _run
 from cropheight_jax.engine.runners import RUNNERS
 from cropheight_jax.io import results
 from cropheight_jax.io.errors import ConfigError
 from cropheight_jax.io.season import SeasonFile
+
+try:
+    from distributed import WorkerPlugin
+except ImportError:  # Dask is optional: process_season_dask says what to install
+    WorkerPlugin = object
+
+#: name of :class:`XlaCpuThreadsPlugin` on the cluster
+CPU_THREADS_PLUGIN = "cropheight-xla-cpu-threads"
+
+
+def _address_host(address: str) -> str:
+    from distributed.comm import get_address_host
+    return get_address_host(address)
+
+
+class XlaCpuThreadsPlugin(WorkerPlugin):
+    """Sizes XLA's CPU pool in each worker process when it joins (before its tasks).
+
+    Args:
+      spec: ``EngineConfig.xla_cpu_threads``.
+      auto: whether None means the automatic size (else XLA's default, untouched).
+      hosts: worker processes per host when the plugin is registered (a host not
+        in it, one that joined later: 1).
+
+    ``info`` (in the worker): what :func:`~cropheight_jax.engine.devices.limit_cpu_threads`
+    reported, with ``workers_on_host``.
+    """
+
+    def __init__(self, spec: int | None, auto: bool, hosts: dict[str, int]):
+        self.spec, self.auto, self.hosts = spec, auto, dict(hosts)
+        self.info: dict | None = None
+
+    async def setup(self, worker):
+        # JAX's import and start take a while: off the worker's event loop (the
+        # affinity narrowed is the calling thread's, which starts the backends)
+        self.info = await asyncio.get_running_loop().run_in_executor(
+            None, self.apply, _address_host(worker.address))
+
+    def apply(self, host: str) -> dict:
+        w = self.hosts.get(host, 1)
+        n = _devices.worker_cpu_threads_wanted(self.spec, w) \
+            if self.spec is not None or self.auto else None
+        return dict(_devices.limit_cpu_threads(n), workers_on_host=w)
+
+
+def _worker_threads_info(dask_worker) -> dict | None:
+    plugin = dask_worker.plugins.get(CPU_THREADS_PLUGIN)
+    return getattr(plugin, "info", None)
+
+
+def size_worker_cpu_threads(client, spec: int | None, *, auto: bool) -> None:
+    """Registers :class:`XlaCpuThreadsPlugin` on the cluster of ``client`` (it runs in
+    every current worker now and in every worker that joins later)."""
+    hosts = Counter(_address_host(a) for a in client.nthreads())
+    client.register_plugin(XlaCpuThreadsPlugin(spec, auto, hosts), name=CPU_THREADS_PLUGIN)
+
+
+def worker_cpu_threads(client) -> list[dict]:
+    """The distinct records of the workers' XLA CPU pools (``{"threads", "note",
+    "workers_on_host", "workers"}``, ``workers`` = how many reported it)."""
+    seen: dict[str, dict] = {}
+    for info in client.run(_worker_threads_info).values():
+        rec = seen.setdefault(json.dumps(info, sort_keys=True), dict(info or {}, workers=0))
+        rec["workers"] += 1
+    return [seen[k] for k in sorted(seen)]
 
 
 def plan_units(n_frames: int, *, unit_frames: int, batch_size: int) -> list[tuple[int, int]]:
@@ -80,6 +159,8 @@ class DaskExecutor:
     """Runs each session as Dask tasks (same signature as :func:`run.run_session`)."""
 
     def __init__(self, client, path: str, *, config: RunConfig, allow_external: bool):
+        #: added to run.json["devices"] by process_season
+        self.devices_info: dict = {}
         self.client = client
         self.path = os.path.abspath(path)
         self.config = config
@@ -164,12 +245,23 @@ def process_season_dask(path, out_dir=None, *, config: RunConfig | None = None, 
         cluster = LocalCluster(n_workers=workers or 2, threads_per_worker=1, processes=True,
                                dashboard_address=None)
         client = Client(cluster)
+        client.wait_for_workers(workers or 2)
     try:
+        # the run's own workers, or the CLI's run: None is the automatic size
+        size_worker_cpu_threads(client, config.engine.xla_cpu_threads,
+                                auto=cluster is not None or _devices.cpu_threads_requested())
         ex = DaskExecutor(client, path, config=config, allow_external=allow_external)
+        # the plugin has run in every worker when register_plugin returns
+        ex.devices_info = {"worker_xla_cpu_threads": worker_cpu_threads(client)}
         return _run.process_season(path, out_dir, config=config, sessions=sessions,
                                    resume=resume, progress=progress,
                                    allow_external=allow_external, log=log, executor=ex)
     finally:
+        if cluster is None:   # an existing cluster: later workers are not sized by this run
+            try:
+                client.unregister_worker_plugin(CPU_THREADS_PLUGIN)
+            except Exception:  # noqa: BLE001 - never registered, or the scheduler is gone
+                pass
         client.close()
         if cluster is not None:
             cluster.close()

@@ -367,7 +367,8 @@ def process_season(path: str, out_dir: str | None = None, *, config: RunConfig |
       on_checkpoint: called with (session, frames done) after every checkpoint.
       executor: runs one session (same signature as :func:`run_session`); the
         default runs it here, :mod:`cropheight_jax.engine.distributed` fans it
-        out over Dask workers.
+        out over Dask workers. Its ``devices_info`` (a dict), if it has one, is
+        added to ``run.json["devices"]`` (e.g. the workers' XLA pools).
     Returns:
       RunResult with the table rows and the run.json content.
     """
@@ -422,7 +423,8 @@ def process_season(path: str, out_dir: str | None = None, *, config: RunConfig |
         # CLI asks for one for its own process); either way run.json says what is set
         threads = _devices.limit_cpu_threads(
             _devices.run_cpu_threads(config.engine.xla_cpu_threads))
-        devinfo = {**run_devices(config), "xla_cpu_threads": threads}
+        devinfo = {**run_devices(config), "xla_cpu_threads": threads,
+                   **getattr(executor, "devices_info", {})}
         if devinfo["sharded"]:
             log(f"batches sharded over {devinfo['count']} {devinfo['platform']} devices")
         runners = _make_runners(path, season, names, config)
