@@ -27,6 +27,7 @@ import ctypes
 import os
 import threading
 import zlib
+from collections.abc import Sequence
 from concurrent.futures import Future, ThreadPoolExecutor
 
 import numpy as np
@@ -157,31 +158,39 @@ class ChunkDecoder:
             return dest
         return arr
 
-    def _plan(self, start: int, stop: int, out: np.ndarray):
-        """The stored bytes of frames ``[start, stop)`` (read under h5py's lock) as decode
-        jobs, and the function that decodes one job into ``out``."""
-        n = stop - start
-        if out.shape != (n,) + self.frame_shape or not out.flags.c_contiguous:
+    def _plan(self, frames: Sequence[int], out: np.ndarray):
+        """The stored bytes of the chunks holding ``frames`` (read under h5py's lock, each
+        chunk once) as decode jobs, and the function that decodes one job into ``out``
+        (``out[k]`` = frame ``frames[k]``)."""
+        if out.shape != (len(frames),) + self.frame_shape or not out.flags.c_contiguous:
             raise ValueError("output buffer of the wrong shape or layout")
+        if any(not 0 <= i < self.ds.shape[0] for i in frames):
+            raise ValueError("frame index out of range")
         c = self.frames_per_chunk
+        wanted: dict[int, list[tuple[int, int]]] = {}   # chunk start -> [(k, offset in chunk)]
+        for k, i in enumerate(frames):
+            wanted.setdefault(i - i % c, []).append((k, i % c))
         zeros = (0,) * len(self.frame_shape)
+        direct = self.native and out.dtype == self.stored
         jobs = []
-        for c0 in range(start - start % c, stop, c):
+        for c0, pairs in wanted.items():
             mask, raw = self.ds.id.read_direct_chunk((c0,) + zeros)   # under h5py's lock
-            a, b = max(start, c0), min(stop, c0 + c)
-            whole = self.native and a == c0 and b == c0 + c and out.dtype == self.stored
-            jobs.append((c0, a, b, mask, raw, whole))
-        flat = out.reshape(-1).view(np.uint8) if out.dtype == self.stored else None
+            k0 = pairs[0][0]
+            # the whole chunk, in order, to consecutive frames of out: decoded in place
+            whole = direct and pairs == [(k0 + j, j) for j in range(c)]
+            jobs.append((k0 if whole else None, pairs, mask, raw))
+        flat = out.reshape(-1).view(np.uint8) if direct else None
 
         def work(job):
-            c0, a, b, mask, raw, whole = job
-            if whole:
-                o = (a - start) * self.frame_bytes
+            k0, pairs, mask, raw = job
+            if k0 is not None:
+                o = k0 * self.frame_bytes
                 self._decode(raw, mask, flat[o:o + self.chunk_bytes])
                 return
             arr = self._decode(raw, mask, None).view(self.stored)
             arr = arr.reshape((c,) + self.frame_shape)
-            out[a - start:b - start] = arr[a - c0:b - c0]
+            for k, j in pairs:
+                out[k] = arr[j]
 
         return work, jobs
 
@@ -189,7 +198,7 @@ class ChunkDecoder:
         """Decodes frames ``[start, stop)`` into ``out`` ((stop - start, *frame_shape), native dtype)."""
         if stop - start <= 0:
             return
-        self._run(*self._plan(start, stop, out))
+        self._run(*self._plan(range(start, stop), out))
 
     def submit(self, start: int, stop: int, out: np.ndarray) -> list[Future]:
         """Like :meth:`read`, but returns at once: the chunks' stored bytes are read and
@@ -198,7 +207,7 @@ class ChunkDecoder:
         while it hands out the last ones."""
         if stop - start <= 0:
             return []
-        work, jobs = self._plan(start, stop, out)
+        work, jobs = self._plan(range(start, stop), out)
         pool = _get_pool()
         return [pool.submit(work, j) for j in jobs]
 
@@ -216,34 +225,9 @@ class ChunkDecoder:
             raise err
 
     def read_frames(self, frames, out: np.ndarray) -> None:
-        """Decodes the frames of index ``frames`` (any order) into ``out`` ((len, *frame_shape)).
-
-        Each frame's chunk is decoded once per requested frame; meant for a few
-        dozen frames sampled over a session (one frame per chunk: the project's files).
-        """
-        frames = [int(i) for i in frames]
-        if out.shape != (len(frames),) + self.frame_shape or not out.flags.c_contiguous:
-            raise ValueError("output buffer of the wrong shape or layout")
-        if any(not 0 <= i < self.ds.shape[0] for i in frames):
-            raise ValueError("frame index out of range")
-        c = self.frames_per_chunk
-        zeros = (0,) * len(self.frame_shape)
-        jobs = []
-        for k, i in enumerate(frames):
-            mask, raw = self.ds.id.read_direct_chunk((i - i % c,) + zeros)   # under h5py's lock
-            jobs.append((k, i % c, mask, raw))
-        flat = out.reshape(len(frames), -1).view(np.uint8) if out.dtype == self.stored else None
-        direct = self.native and c == 1 and flat is not None
-
-        def work(job):
-            k, j, mask, raw = job
-            if direct:
-                self._decode(raw, mask, flat[k])
-                return
-            arr = self._decode(raw, mask, None).view(self.stored).reshape((c,) + self.frame_shape)
-            out[k] = arr[j]
-
-        self._run(work, jobs)
+        """Decodes the frames of index ``frames`` (any order, repeats allowed) into ``out``
+        ((len, *frame_shape)); each chunk holding one of them is decoded once."""
+        self._run(*self._plan([int(i) for i in frames], out))
 
     @staticmethod
     def _run(work, jobs) -> None:

@@ -195,9 +195,18 @@ def test_decoder_read_frames_several_per_chunk(tmp_path):
         f.create_dataset("x", data=data, chunks=(3,) + HW, compression="lzf")
     with h5py.File(p, "r") as f:
         dec = chunks.ChunkDecoder.for_dataset(f["x"])
-        out = np.zeros((4,) + HW, np.uint16)
-        dec.read_frames([5, 1, 6, 2], out)
-    np.testing.assert_array_equal(out, data[[5, 1, 6, 2]])
+        decoded = []
+        decode = dec._decode
+        dec._decode = lambda raw, mask, dest: decoded.append(dest is None) or decode(raw, mask, dest)
+        out = np.zeros((5,) + HW, np.uint16)
+        dec.read_frames([5, 1, 6, 2, 5], out)
+        np.testing.assert_array_equal(out, data[[5, 1, 6, 2, 5]])
+        assert sorted(decoded) == [True] * 3        # chunks 0, 3, 6: each decoded once
+        decoded.clear()
+        whole = np.zeros((4,) + HW, np.uint16)
+        dec.read_frames([3, 4, 5, 0], whole)        # chunk 3 whole and in order: in place
+        np.testing.assert_array_equal(whole, data[[3, 4, 5, 0]])
+        assert sorted(decoded) == [False, True]
 
 
 def _damage_frame(p, i):
