@@ -230,13 +230,16 @@ class DepthRunner:
             if run_plot < 0 or not run["contour_m"]:
                 return
             cx = np.concatenate(run["contour_x_m"])
+            # the plot's means are fitted once from its pooled runs (plot_mean below)
             res = self.pipe.register_plot(np.concatenate(run["contour_m"]), cx,
-                                          np.concatenate(run["shift_m"]), cfg=self.cfg)
+                                          np.concatenate(run["shift_m"]), cfg=self.cfg,
+                                          fit_mean=False)
             self.estimator = res.estimator
             fp = self.pipe.frames_plot(np.concatenate(run["peak_height_m"]),
                                        np.concatenate(run["peak_x_m"]),
                                        np.concatenate(run["contour_m"]), cx,
-                                       np.concatenate(run["shift_m"]), cfg=self.cfg)
+                                       np.concatenate(run["shift_m"]), cfg=self.cfg,
+                                       fit_mean=False)
             bounds["frames"].setdefault(run_plot, []).append(fp.hidden_bound_m)
             bounds["registered"].setdefault(run_plot, []).append(res.hidden_bound_m)
             plants.setdefault(run_plot, []).append(np.asarray(res.plant_height_m, np.float64))

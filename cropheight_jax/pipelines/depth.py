@@ -52,6 +52,8 @@ import numpy as np
 from cropheight_jax.config.depth import DepthConfig
 from cropheight_jax.io.errors import CropHeightError
 from cropheight_jax.kernels import censored, contours, geometry, peaks, registration, signal1d
+from cropheight_jax.pipelines.frame_map import check_frame_map
+
 
 class DepthCalib(NamedTuple):
     """Calibration of a depth session: float32 scalars, traced (no recompile per session).
@@ -152,7 +154,7 @@ class RegisteredPlot(NamedTuple):
       hidden_bound_m: (Q,) float32 upper bound of each hidden plant's height:
         the global contour's maximum within half a plant spacing (NaN if none).
       mean_height_m: the run's method-2 mean (:func:`registered_plot_mean`),
-        NaN when no plant was seen.
+        NaN when no plant was seen or when not fitted (``fit_mean=False``).
     """
     plant_height_m: np.ndarray
     plant_x_m: np.ndarray
@@ -366,13 +368,6 @@ def _plot_travel(state: DepthState, valid, same, shift_any):
     return t, d, t_last, d_last
 
 
-#: How the per-frame stages 1-4 run over a batch: a sequential ``lax.map`` (one
-#: frame's planes in cache at a time; fastest on a CPU) or ``vmap`` (one batched
-#: computation that XLA's partitioner can split over devices when the batch is
-#: sharded along its frame axis, see :mod:`cropheight_jax.engine.devices`).
-FRAME_MAPS = ("map", "vmap")
-
-
 def _process(state: DepthState, depth, valid, plot_index, calib: DepthCalib, *, cfg: DepthConfig,
              frame_map: str):
     B = depth.shape[0]
@@ -463,8 +458,9 @@ def process_batch(state: DepthState, depth, valid, plot_index, calib: DepthCalib
       plot_index: (B,) int32 plot of each frame (-1 = none).
       calib: the session's :class:`DepthCalib` (traced).
       cfg: the method's config (static).
-      frame_map: one of :data:`FRAME_MAPS` (static): ``"map"`` (default) or
-        ``"vmap"`` for a batch sharded over several devices. Same results.
+      frame_map: one of :data:`~cropheight_jax.pipelines.frame_map.FRAME_MAPS`
+        (static): ``"map"`` (default) or ``"vmap"`` for a batch sharded over
+        several devices. Same results.
 
     Returns:
       (new state, :class:`DepthFrames`). Results do not depend on how a session
@@ -473,8 +469,7 @@ def process_batch(state: DepthState, depth, valid, plot_index, calib: DepthCalib
     Jitted as a whole (NumPy batches go to the compiled call as they are: an
     eager ``jnp.asarray`` outside it cost a dispatch, and on CPU a copy, per batch).
     """
-    if frame_map not in FRAME_MAPS:
-        raise ValueError(f"frame_map must be one of {FRAME_MAPS}, got {frame_map!r}")
+    check_frame_map(frame_map)
     return _process(state, jnp.asarray(depth), jnp.asarray(valid, bool),
                     jnp.asarray(plot_index, jnp.int32), calib, cfg=cfg, frame_map=frame_map)
 
@@ -672,7 +667,8 @@ def _run_contours(contour_m, contour_x_m) -> tuple[np.ndarray, np.ndarray]:
     return contour, cx
 
 
-def register_plot(contour_m, contour_x_m, shift_m, *, cfg: DepthConfig) -> RegisteredPlot:
+def register_plot(contour_m, contour_x_m, shift_m, *, cfg: DepthConfig,
+                  fit_mean: bool = True) -> RegisteredPlot:
     """Method 2 for one contiguous run of frames of one plot.
 
     Args:
@@ -682,6 +678,9 @@ def register_plot(contour_m, contour_x_m, shift_m, *, cfg: DepthConfig) -> Regis
         is ignored and missing shifts (NaN: registration failed) are replaced by
         the run's median shift (constant travel speed; 0 when none is known).
       cfg: the method's config.
+      fit_mean: compute the run's ``mean_height_m`` (:func:`registered_plot_mean`);
+        False leaves it NaN, for a caller that pools the runs of a plot and fits
+        the plot's mean once (the engine).
 
     Returns:
       :class:`RegisteredPlot`. Plants are restricted to the stretch of row the
@@ -742,7 +741,7 @@ def register_plot(contour_m, contour_x_m, shift_m, *, cfg: DepthConfig) -> Regis
             bound = _row_max(np.where(inside, gmed[np.clip(win, 0, G - 1)], np.nan))
     if cfg.registered_mean == "censored" and cfg.hidden_plants:
         estimator += " + censored mean"
-    mean = registered_plot_mean(h, bound, cfg=cfg)
+    mean = registered_plot_mean(h, bound, cfg=cfg) if fit_mean else math.nan
     return RegisteredPlot(plant_height_m=h.astype(np.float32), plant_x_m=x.astype(np.float32),
                           plant_count=int(h.size + hx.size), global_x_m=gpos,
                           global_contour_m=gmed.astype(np.float32), estimator=estimator,
@@ -767,7 +766,7 @@ class FramesPlot(NamedTuple):
         of its position, in the frame whose camera is nearest (the frame whose
         strip covers it); NaN where that frame has no measurement there.
       mean_height_m: the run's method-1 mean (:func:`frames_plot_mean`), NaN
-        without peaks.
+        without peaks or when not fitted (``fit_mean=False``).
       estimator: :func:`frames_estimator` of the config (recorded in run.json).
     """
     peak_height_m: np.ndarray
@@ -811,7 +810,7 @@ def _median_contours(contour, *, cfg: DepthConfig):
 
 
 def frames_plot(peak_height_m, peak_x_m, contour_m, contour_x_m, shift_m, *,
-                cfg: DepthConfig) -> FramesPlot:
+                cfg: DepthConfig, fit_mean: bool = True) -> FramesPlot:
     """Method 1's plot mean for one contiguous run of frames of one plot.
 
     A frame's peaks are the plants that stand out of its height profile, the
@@ -836,6 +835,8 @@ def frames_plot(peak_height_m, peak_x_m, contour_m, contour_x_m, shift_m, *,
       shift_m: (F,) shifts (``shift_m[0]`` ignored, missing ones replaced by
         the run's median, as in :func:`register_plot`).
       cfg: the method's config.
+      fit_mean: compute the run's ``mean_height_m`` (:func:`frames_plot_mean`);
+        False leaves it NaN (see :func:`register_plot`).
 
     Returns:
       :class:`FramesPlot`.
@@ -867,7 +868,7 @@ def frames_plot(peak_height_m, peak_x_m, contour_m, contour_x_m, shift_m, *,
         d = cx[near].astype(np.float64) + offset[near, None] - hx[:, None]  # (Q, K)
         bound = _row_max(np.where(np.abs(d) <= 0.5 * cfg.plant_spacing_m + 1e-9, med[near],
                                   np.nan))
-    mean = frames_plot_mean(h, bound, cfg=cfg)
+    mean = frames_plot_mean(h, bound, cfg=cfg) if fit_mean else math.nan
     return FramesPlot(peak_height_m=h.astype(np.float32), peak_x_m=x.astype(np.float32),
                       hidden_x_m=hx.astype(np.float32), hidden_bound_m=bound.astype(np.float32),
                       mean_height_m=mean, estimator=frames_estimator(cfg))

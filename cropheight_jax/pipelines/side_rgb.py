@@ -122,6 +122,7 @@ from jax import lax
 
 from cropheight_jax.config.side import SideConfig
 from cropheight_jax.kernels import color, contours, filters, kmeans, morphology, pyramid
+from cropheight_jax.pipelines.frame_map import check_frame_map
 
 #: Lowest value bound of a band: a kept pixel then has gray >= 1 (eq. 6 of
 #: a pixel with V >= 8 and a crop hue is positive).
@@ -428,12 +429,6 @@ def _frame_step(carry, xs, *, band: HueBand, cfg: SideConfig, segmented: bool = 
     return carry, line
 
 
-#: How stages 1-4 (pyramid, HSV, segmentation, gray; independent per frame) run
-#: over a batch: inside the frame scan (``"map"``: intermediates stay
-#: frame-sized, fastest on a CPU) or as one vmapped computation before it
-#: (``"vmap"``: XLA's partitioner splits it over the devices when the batch is
-#: sharded along its frame axis, see :mod:`cropheight_jax.engine.devices`).
-FRAME_MAPS = ("map", "vmap")
 
 
 @functools.partial(jax.jit, static_argnames=("cfg", "frame_map"))
@@ -453,14 +448,14 @@ def process_batch(state: SideState, frames, valid, band: HueBand, *, cfg: SideCo
       valid: ``(B,)`` bool, False for padding frames (they leave the state unchanged).
       band: :class:`HueBand` of the session (traced).
       cfg: :class:`~cropheight_jax.config.side.SideConfig` (static).
-      frame_map: one of :data:`FRAME_MAPS` (static), ``"map"`` by default.
+      frame_map: one of :data:`~cropheight_jax.pipelines.frame_map.FRAME_MAPS`
+        (static), ``"map"`` by default.
 
     Returns:
       ``(state, top_row_px)``: the new state and ``(B,)`` float32 boundary
       rows at full resolution, NaN where no line was found and for padding.
     """
-    if frame_map not in FRAME_MAPS:
-        raise ValueError(f"frame_map must be one of {FRAME_MAPS}, got {frame_map!r}")
+    check_frame_map(frame_map)
     valid = jnp.asarray(valid, bool)
     segmented = frame_map == "vmap"
     xs = _segment(frames, band, cfg=cfg) if segmented else frames             # stages 1-4
@@ -498,6 +493,11 @@ def _rgb_to_hsv_np(rgb: np.ndarray) -> np.ndarray:
 def _single_frame_columns(hsv, band: HueBand, *, cfg: SideConfig):
     """Per-column boundary rows (working level, int32, -1 = none) of each frame on its own
     (hue segmentation, no ROI, no inter-frame sum).
+
+    The band scan's own rule for locating the boundary roughly: the occupancy is the
+    band mask and the threshold ``band.level``, whatever ``cfg.binarize_on`` and
+    ``cfg.binarize_level`` say (with ``"mask"`` and no fixed level it equals the
+    pipeline's first-frame columns: tests/pipelines/test_side_band_columns.py).
 
     Args:
       hsv: ``(S, 3+, h, w)`` uint8 H, S, V planes at the working level (from
