@@ -196,6 +196,82 @@ def cmd_synth(argv: Sequence[str], prog: str = "cropheight synth") -> int:
     return _guard(args, run)
 
 
+# ----------------------------------------------------------------------------- accuracy
+def _setting(text: str) -> tuple[str, str, object]:
+    """``SECTION.KEY=VALUE`` (VALUE in TOML: 0.05, true, "mode") -> (section, key, value)."""
+    import tomllib
+    name, sep, value = text.partition("=")
+    section, dot, key = name.strip().partition(".")
+    if not sep or not dot or not section or not key:
+        raise argparse.ArgumentTypeError(f"expected SECTION.KEY=VALUE, got {text!r}")
+    try:
+        parsed = tomllib.loads(f"v = {value.strip()}")["v"]
+    except tomllib.TOMLDecodeError:
+        parsed = value.strip()           # a bare word: a string (the config says if it is one)
+    return section, key.strip(), parsed
+
+
+def cmd_accuracy(argv: Sequence[str], prog: str = "cropheight accuracy") -> int:
+    p = argparse.ArgumentParser(
+        prog=prog, description="Depth method accuracy on synthetic sessions of known truth: "
+        "method 1 and method 2 mean-height errors and the plant-count error per session "
+        "(set-up A with each seed, B with seed + 1), their mean and worst, and the CPU time "
+        "of the jitted per-frame step.")
+    p.add_argument("--config", help="TOML file overriding any config field")
+    p.add_argument("--set", dest="settings", type=_setting, action="append", default=[],
+                   metavar="SECTION.KEY=VALUE", help="override one field, e.g. "
+                   "depth.row_line_half_m=0.05 (repeatable; applied after --config)")
+    p.add_argument("--seeds", type=int, nargs="+", metavar="SEED",
+                   help="seeds of the session pairs (default 1 1000 2000 3000)")
+    p.add_argument("--setups", nargs="+", choices=("A", "B"), default=["A", "B"])
+    p.add_argument("--frames-per-plot", type=_positive_int, default=30)
+    p.add_argument("--plots", type=_positive_int, default=7)
+    p.add_argument("--json", metavar="OUT.json", help="write every number here")
+    p.add_argument("--quiet", action="store_true", help="print the summary line only")
+    _add_common(p)
+    args = p.parse_args(argv)
+
+    def run():
+        import json
+
+        from cropheight_jax.bench import accuracy
+        from cropheight_jax.config import RunConfig
+        cfg = RunConfig.from_toml(args.config) if args.config else RunConfig()
+        for section, key, value in args.settings:
+            cfg = cfg.override({section: {key: value}}, source="--set")
+        if args.json and not os.path.isdir(os.path.dirname(os.path.abspath(args.json))):
+            raise CropHeightError("output directory does not exist", file=args.json)
+        from cropheight_jax.engine import devices
+        devices.request_cpu_threads()     # the XLA pool as process_season.py sizes it
+        devices.limit_cpu_threads(devices.run_cpu_threads(cfg.engine.xla_cpu_threads))
+
+        def show(r):
+            if not args.quiet:
+                print(f"seed {r['seed']:5d} {r['setup']}: method 1 {r['method1_pct']:5.2f} %  "
+                      f"method 2 {r['method2_pct']:5.2f} %  count {r['count_pct']:5.2f} %  "
+                      f"step {r['step_cpu_ms_per_frame']:.2f} CPU-ms/frame", flush=True)
+        res = accuracy.depth_accuracy(cfg.depth, seeds=args.seeds or accuracy.SEEDS,
+                                      setups=args.setups, frames_per_plot=args.frames_per_plot,
+                                      n_plots=args.plots, progress=show)
+        s = res["summary"]
+        if not args.quiet and len(s["by_setup"]) > 1:
+            for su, m in s["by_setup"].items():
+                print(f"set-up {su} (mean): method 1 {m['method1_pct']:.2f} %, method 2 "
+                      f"{m['method2_pct']:.2f} %, count {m['count_pct']:.2f} %")
+        print(f"SUMMARY {len(res['sessions'])} sessions, mean (worst): method 1 "
+              f"{s['method1_pct_mean']:.2f} % ({s['method1_pct_worst']:.2f} %), method 2 "
+              f"{s['method2_pct_mean']:.2f} % ({s['method2_pct_worst']:.2f} %), count "
+              f"{s['count_pct_mean']:.2f} % ({s['count_pct_worst']:.2f} %); step "
+              f"{s['step_cpu_ms_per_frame']:.2f} CPU-ms/frame")
+        if args.json:
+            from cropheight_jax.config.base import to_toml
+            res["config"] = to_toml({"depth": cfg.depth})
+            with open(args.json, "w") as fh:
+                json.dump(res, fh, indent=1)
+        return EXIT_OK
+    return _guard(args, run)
+
+
 # ----------------------------------------------------------------------------- plumbing
 def _guard(args, fn) -> int:
     """Runs ``fn``; user errors become one line on stderr and exit code 2."""
@@ -356,7 +432,8 @@ def cmd_ingest(argv: Sequence[str]) -> int:
 
 
 COMMANDS = {"process": cmd_process, "validate": cmd_validate, "synth": cmd_synth,
-            "ingest": cmd_ingest, "calibrate": cmd_calibrate, "report": cmd_report}
+            "ingest": cmd_ingest, "calibrate": cmd_calibrate, "report": cmd_report,
+            "accuracy": cmd_accuracy}
 
 
 def enable_compile_cache() -> None:

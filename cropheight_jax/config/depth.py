@@ -59,13 +59,14 @@ class DepthConfig:
       row_line_half_m: if > 0, a second, narrow band (m, each side) around the
         front row's plant line replaces the band above: the line is the median
         Z of the highest half of the band's column tops (panicles stand over
-        the stalks; within ~1 cm of the synthetic row line, s.d. 1 cm, where
-        the histogram mode lies ~5 cm in front of it). Leaves of the row that
-        reach behind or in front of the line then no longer hide shorter
-        plants. Default 0.0 (off). Measured with 0.05 on the 8 synthetic
-        sessions (see tests/pipelines/test_depth.py): method 1 error 2.8 ->
-        2.2 %, count 4.7 -> 4.2 %, but the censored method-2 mean 0.79 ->
-        0.88 %, and the per-frame step ~1.7x slower (a second column maximum).
+        the stalks; the histogram mode lies a few cm in front of the line, on
+        the near sides of the plants). Leaves of the row that reach behind or
+        in front of the line then no longer hide shorter plants. Default 0.0
+        (off). With 0.05 on the 8 synthetic sessions
+        (``python scripts/depth_accuracy.py --set depth.row_line_half_m=0.05``,
+        against the defaults, 2026-12-13): method 1 1.12 -> 1.44 %, method 2
+        0.79 -> 0.88 %, count 4.71 -> 4.24 % (worst session 6.46 -> 7.37 %),
+        and the per-frame step 1.28 -> 1.74 CPU-ms (a second column maximum).
       depth_smooth_radius: half-length (pixels) of the separable edge-aware mean
         applied to depth before the contour. Default 2 (5 + 5 taps): the column
         maximum of noisy heights is biased upwards by 1-2 σ of the depth noise
@@ -134,15 +135,18 @@ class DepthConfig:
         median-filtered contour within half a spacing of it in the frame whose
         camera is nearest, and the plot mean is the censored-normal
         maximum-likelihood mean of the peaks and the hidden plants (as
-        ``registered_mean``). Measured on the 8 synthetic sessions: mean
-        |error| 2.8 -> 1.1 % (worst session 3.6 -> 1.9 %). The peak heights
+        ``registered_mean``). Measured on the 8 synthetic sessions
+        (``python scripts/depth_accuracy.py``, and with ``--set
+        depth.frames_mean=samples``): mean |error| 2.84 -> 1.12 % (worst
+        session 3.56 -> 1.85 %). The peak heights
         stay the method's samples (histogram, median, percentiles). Computed
         per plot from the per-frame outputs (no per-frame cost). Meant for the
         metric grid: with ``grid="columns"`` the paper's 11-column median
         flattens the apexes (the contour over a hidden plant is then no upper
         bound) and L = 20 columns keeps peaks ~10 cm apart, so few peaks face
-        many hidden plants (-20 % on a short plot, measured); use
-        ``"samples"`` there. ``"samples"``: the mean of the peak heights (the
+        many hidden plants (8 synthetic sessions with ``--set depth.grid=columns``:
+        15.2 % against 10.0 % for ``"samples"``, worst session 37.7 % against
+        19.0 %); use ``"samples"`` there. ``"samples"``: the mean of the peak heights (the
         paper).
       reg_max_shift_m: largest shift searched between consecutive frames (m).
         Default 0.25 (robot speed 1.5 m/s at 6 Hz).
@@ -171,7 +175,8 @@ class DepthConfig:
         The spacing is not estimated from the data: with a quarter of the
         plants hidden and apexes scattered by ~2 cm (sowing jitter, lean), the
         spacing of the registered plants measured 4 % s.d. per plot and gave a
-        worse count (7.3 % vs 4.7 % mean error, 8 synthetic sessions).
+        worse count (7.3 % vs 4.7 % mean error, 8 synthetic sessions, with a
+        version that estimated it; that estimate is no longer an option).
       registered_mean: the plot mean of method 2 (``RegisteredPlot.mean_height_m``).
         ``"censored"`` (default): maximum-likelihood normal mean of the
         registered plants' heights together with the hidden plants

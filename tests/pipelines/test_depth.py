@@ -58,9 +58,13 @@ spacing), not tuned: a quarter spacing gave 1.9 % (signed -1.7 %), three
 quarters 1.2 % (+0.45 %). The samples (histograms, median, percentiles)
 remain the peak heights. The optional narrow band around
 the plants' line (``DepthConfig(row_line_half_m=0.05)``, off by default: the
-per-frame step is ~1.7x slower) measured 2.2 % / 3.1 % for the peaks' mean of
+per-frame step costs 1.74 against 1.28 CPU-ms) measured 1.44 % / 1.81 % for
 method 1, 0.88 % / 1.14 % for method 2 and 4.2 % / 7.4 % for the count on the
-same 8 sessions.
+same 8 sessions (mean / worst).
+
+Every figure of the 8 sessions comes from ``python scripts/depth_accuracy.py``
+(:func:`cropheight_jax.bench.accuracy.depth_accuracy`; ``--set SECTION.KEY=VALUE``
+for an option); this module drives its sessions with the same helpers.
 Naive 2-D local maxima of Y in the image (apex candidates within 5 cm of the
 line) were tried for method 1 and rejected: leaf arches give ~2 candidates
 per plant and a -30 % bias.
@@ -69,79 +73,33 @@ from __future__ import annotations
 
 import dataclasses
 
-import jax
 import numpy as np
 import pytest
 import scipy.ndimage
 
+from cropheight_jax.bench.accuracy import (FRAMES_PER_PLOT, N_PLOTS, plot_errors,
+                                           run_depth_session, synthetic_session)
 from cropheight_jax.config import RunConfig
 from cropheight_jax.config.depth import DepthConfig
 from cropheight_jax.io.errors import ConfigError, CropHeightError
 from cropheight_jax.pipelines import depth as P
 from cropheight_jax.synth import depth as sd
 
-N_PLOTS = 7
-FRAMES_PER_PLOT = 30
 
 
 def run_session(depth, plot_index, calib, cfg, batch=8, valid=None):
-    """Drives process_batch over a session in fixed-size batches (last one padded)."""
-    n, h, w = depth.shape
-    state = P.init_state((h, w), cfg=cfg)
-    cal = P.DepthCalib.from_attrs(calib)
-    valid = np.ones(n, bool) if valid is None else valid
-    outs = []
-    for a in range(0, n, batch):
-        m = min(batch, n - a)
-        d = np.zeros((batch, h, w), np.uint16)
-        v = np.zeros(batch, bool)
-        pi = np.full(batch, -1, np.int32)
-        d[:m], v[:m], pi[:m] = depth[a:a + m], valid[a:a + m], plot_index[a:a + m]
-        state, o = P.process_batch(state, d, v, pi, cal, cfg=cfg)
-        outs.append(jax.tree_util.tree_map(np.asarray, o))
-    res = {}
-    for f in P.DepthFrames._fields:
-        parts = [getattr(o, f) for o in outs]
-        if f == "contour_x_m" and parts[0].ndim == 1:
-            res[f] = parts[0]
-        else:
-            res[f] = np.concatenate(parts)[:n]
-    return state, res
-
-
-def plot_errors(res, plot_index, truth, cfg, signed=False):
-    """Per-plot relative errors (method 1, method 2, count) as arrays over plots.
-
-    Method 1's plot mean is :func:`P.frames_plot`'s (``cfg.frames_mean``: the
-    censored mean by default, the peaks' mean with ``"samples"``); ``signed``
-    keeps the sign of the errors.
-    """
-    e1, e2, ec = [], [], []
-    f = (lambda v: v) if signed else abs
-    for p in np.unique(plot_index[plot_index >= 0]):
-        fr = np.flatnonzero(plot_index == p)
-        th = truth["plant_height_m"][truth["plant_plot_index"] == p]
-        cx = res["contour_x_m"] if res["contour_x_m"].ndim == 1 else res["contour_x_m"][fr]
-        rp = P.register_plot(res["contour_m"][fr], cx, res["shift_m"][fr], cfg=cfg)
-        fp = P.frames_plot(res["peak_height_m"][fr], res["peak_x_m"][fr], res["contour_m"][fr],
-                           cx, res["shift_m"][fr], cfg=cfg)
-        e1.append(f(fp.mean_height_m / th.mean() - 1) if fp.peak_height_m.size else np.inf)
-        e2.append(f(rp.mean_height_m / th.mean() - 1) if rp.plant_height_m.size else np.inf)
-        ec.append(f(rp.plant_count / th.size - 1))
-    return np.array(e1), np.array(e2), np.array(ec)
+    """Drives process_batch over a session in fixed-size batches: ``(state, res)``."""
+    return run_depth_session(depth, plot_index, calib, cfg, batch=batch, valid=valid)[:2]
 
 
 @pytest.fixture(scope="module")
 def field():
-    """Two set-ups of the 7-plot synthetic field (genotype means 0.6-2.4 m, short next to tall)."""
-    from cropheight_jax.synth.field import depth_plot_heights
-    heights = depth_plot_heights(N_PLOTS)
+    """Two set-ups of the 7-plot synthetic field (genotype means 0.6-2.4 m, short next to
+    tall): the pair of seed 1000 of :func:`cropheight_jax.bench.accuracy.depth_accuracy`."""
     out = {}
     for j, setup in enumerate(("A", "B")):
-        sc = sd.build_scene(plot_order=list(range(N_PLOTS)), plot_height_m=heights,
-                            setup=setup, seed=1000 + j, frames_per_plot=FRAMES_PER_PLOT)
-        out[setup] = (sd.render_depth_frames(sc), sc.plot_index, sc.calibration, sc.truth,
-                      sc.x_cam_m)
+        sc, depth = synthetic_session(1000 + j, setup)
+        out[setup] = (depth, sc.plot_index, sc.calibration, sc.truth, sc.x_cam_m)
     return out
 
 
@@ -514,6 +472,27 @@ def test_frames_plot_infers_the_plants_hidden_between_peaks():
     assert s.hidden_x_m.size == 0 and s.estimator.startswith("samples")
     assert s.mean_height_m == pytest.approx(float(np.mean(hts[seen])), abs=1e-6)
     np.testing.assert_array_equal(s.peak_height_m, fp.peak_height_m)
+
+
+def test_fit_mean_false_skips_only_the_runs_mean(monkeypatch):
+    """``fit_mean=False`` (the engine, which fits each plot's mean once from its pooled
+    runs) leaves ``mean_height_m`` NaN, runs no censored fit, and changes nothing else."""
+    cfg = DepthConfig()
+    frames, grid, shifts, ph, px, *_ = _hidden_profile_frames(cfg)
+    fp = P.frames_plot(ph, px, frames, grid, shifts, cfg=cfg)
+    rp = P.register_plot(frames, grid, shifts, cfg=cfg)
+    assert fp.hidden_bound_m.size and rp.plant_count and np.isfinite(fp.mean_height_m)
+
+    def no_fit(*a, **k):
+        raise AssertionError("a censored fit ran")
+    monkeypatch.setattr(P, "censored_mean", no_fit)
+    fq = P.frames_plot(ph, px, frames, grid, shifts, cfg=cfg, fit_mean=False)
+    rq = P.register_plot(frames, grid, shifts, cfg=cfg, fit_mean=False)
+    assert np.isnan(fq.mean_height_m) and np.isnan(rq.mean_height_m)
+    for full, lean in ((fp, fq), (rp, rq)):
+        for name, a in full._asdict().items():
+            if name != "mean_height_m":
+                np.testing.assert_array_equal(getattr(lean, name), a, err_msg=name)
 
 
 def test_frames_plot_every_plant_seen_gives_the_peaks_mean():

@@ -1,0 +1,165 @@
+"""Depth method accuracy on synthetic sessions whose plant heights are known by construction.
+
+The accuracy figures quoted in the README, in :class:`~cropheight_jax.config.depth.DepthConfig`'s
+docs and in ``tests/pipelines/test_depth.py`` come from :func:`depth_accuracy`
+(``python scripts/depth_accuracy.py``, any parameter file or ``--set`` override):
+
+* sessions: set-ups A and B of the 7-plot synthetic field
+  (:func:`cropheight_jax.synth.field.depth_plot_heights`, genotype means 0.6-2.4 m, short
+  plots next to tall ones), set-up A with seed ``s`` and B with ``s + 1`` for each seed
+  ``s`` of :data:`SEEDS`: 8 sessions of 7 plots x 30 frames (480x640);
+* per plot: method 1 = the frames' plot mean (:func:`~cropheight_jax.pipelines.depth.frames_plot`),
+  method 2 = the registered plot mean (:func:`~cropheight_jax.pipelines.depth.register_plot`),
+  count = its ``plant_count`` (hidden plants included), against the mean and the number
+  of the plot's ``truth/plant_height_m``; a session's error is the mean |relative error|
+  over its plots, and the summary gives the mean and the worst session.
+
+Also reports the CPU time of the jitted per-frame step (``process_batch``, after its
+first, compiling batch): run two configurations to compare what an option costs.
+"""
+from __future__ import annotations
+
+import time
+from typing import Callable, Sequence
+
+import jax
+import numpy as np
+
+from cropheight_jax.config.depth import DepthConfig
+from cropheight_jax.pipelines import depth as P
+
+#: seed of set-up A of each pair (set-up B uses seed + 1)
+SEEDS = (1, 1000, 2000, 3000)
+SETUPS = ("A", "B")
+N_PLOTS = 7
+FRAMES_PER_PLOT = 30
+#: frames per jitted call (the engine's default depth batch)
+BATCH = 8
+
+
+def run_depth_session(depth, plot_index, calib, cfg: DepthConfig, *, batch: int = BATCH,
+                      valid=None) -> tuple[P.DepthState, dict, list[float]]:
+    """Drives :func:`~cropheight_jax.pipelines.depth.process_batch` over a session in
+    fixed-size batches (last one padded).
+
+    Args:
+      depth: (N, H, W) uint16 frames.
+      plot_index: (N,) int plot of each frame (-1 = none).
+      calib: the session's calibration attributes (a mapping).
+      cfg: the method's config.
+      batch: frames per call.
+      valid: (N,) bool (default all True).
+
+    Returns:
+      ``(state, res, cpu_s)``: the last state, each :class:`DepthFrames` field
+      concatenated over the session (``contour_x_m`` once when shared), and the CPU
+      seconds of each call (the first one compiles).
+    """
+    n, h, w = depth.shape
+    state = P.init_state((h, w), cfg=cfg)
+    cal = P.DepthCalib.from_attrs(calib)
+    valid = np.ones(n, bool) if valid is None else np.asarray(valid, bool)
+    outs, cpu_s = [], []
+    for a in range(0, n, batch):
+        m = min(batch, n - a)
+        d = np.zeros((batch, h, w), np.uint16)
+        v = np.zeros(batch, bool)
+        pi = np.full(batch, -1, np.int32)
+        d[:m], v[:m], pi[:m] = depth[a:a + m], valid[a:a + m], plot_index[a:a + m]
+        c = time.process_time()
+        state, o = P.process_batch(state, d, v, pi, cal, cfg=cfg)
+        outs.append(jax.tree_util.tree_map(np.asarray, o))     # waits for the step
+        cpu_s.append(time.process_time() - c)
+    res = {}
+    for f in P.DepthFrames._fields:
+        parts = [getattr(o, f) for o in outs]
+        res[f] = parts[0] if (f == "contour_x_m" and parts[0].ndim == 1) \
+            else np.concatenate(parts)[:n]
+    return state, res, cpu_s
+
+
+def plot_errors(res: dict, plot_index, truth: dict, cfg: DepthConfig, *,
+                signed: bool = False) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Per-plot relative errors of method 1, method 2 and the plant count.
+
+    Args:
+      res: :func:`run_depth_session`'s per-frame outputs.
+      plot_index: (N,) plot of each frame; each plot's frames are one contiguous run.
+      truth: the session's ``truth`` (``plant_height_m``, ``plant_plot_index``).
+      cfg: the method's config (``frames_mean`` picks method 1's estimator).
+      signed: keep the errors' signs (default: absolute values).
+
+    Returns:
+      Three (plots,) float arrays; inf where a method has no height for a plot.
+    """
+    plot_index = np.asarray(plot_index)
+    e1, e2, ec = [], [], []
+    f = (lambda v: v) if signed else abs
+    for p in np.unique(plot_index[plot_index >= 0]):
+        fr = np.flatnonzero(plot_index == p)
+        th = truth["plant_height_m"][truth["plant_plot_index"] == p]
+        cx = res["contour_x_m"] if res["contour_x_m"].ndim == 1 else res["contour_x_m"][fr]
+        rp = P.register_plot(res["contour_m"][fr], cx, res["shift_m"][fr], cfg=cfg)
+        fp = P.frames_plot(res["peak_height_m"][fr], res["peak_x_m"][fr], res["contour_m"][fr],
+                           cx, res["shift_m"][fr], cfg=cfg)
+        e1.append(f(fp.mean_height_m / th.mean() - 1) if fp.peak_height_m.size else np.inf)
+        e2.append(f(rp.mean_height_m / th.mean() - 1) if rp.plant_height_m.size else np.inf)
+        ec.append(f(rp.plant_count / th.size - 1))
+    return np.array(e1), np.array(e2), np.array(ec)
+
+
+def synthetic_session(seed: int, setup: str, *, frames_per_plot: int = FRAMES_PER_PLOT,
+                      n_plots: int = N_PLOTS):
+    """One synthetic depth session: ``(scene, depth frames)`` (see synth.depth)."""
+    from cropheight_jax.synth import depth as sd
+    from cropheight_jax.synth.field import depth_plot_heights
+    sc = sd.build_scene(plot_order=list(range(n_plots)), plot_height_m=depth_plot_heights(n_plots),
+                        setup=setup, seed=seed, frames_per_plot=frames_per_plot)
+    return sc, sd.render_depth_frames(sc)
+
+
+def depth_accuracy(cfg: DepthConfig, *, seeds: Sequence[int] = SEEDS,
+                   setups: Sequence[str] = SETUPS, frames_per_plot: int = FRAMES_PER_PLOT,
+                   n_plots: int = N_PLOTS, progress: Callable[[dict], None] | None = None) -> dict:
+    """Method 1, method 2 and plant-count errors of ``cfg`` on the synthetic sessions.
+
+    Args:
+      cfg: the depth method's config.
+      seeds: seed of set-up ``setups[0]`` of each pair (``setups[j]`` uses seed + j).
+      setups: synthetic set-ups (``"A"``, ``"B"``).
+      frames_per_plot, n_plots: size of each session.
+      progress: called with each session's row as it completes.
+
+    Returns:
+      ``{"sessions": [row, ...], "summary": {...}}``; a row has ``seed``, ``setup``,
+      ``method1_pct``, ``method2_pct``, ``count_pct`` (mean |error| over the plots)
+      and ``step_cpu_ms_per_frame`` (median over the session's batches after the first);
+      the summary has ``<name>_mean`` and ``<name>_worst`` for each of the three errors,
+      their means per set-up (``by_setup``) and the median step time.
+    """
+    rows = []
+    for s in seeds:
+        for j, setup in enumerate(setups):
+            sc, depth = synthetic_session(s + j, setup, frames_per_plot=frames_per_plot,
+                                          n_plots=n_plots)
+            _, res, cpu_s = run_depth_session(depth, sc.plot_index, sc.calibration, cfg)
+            e1, e2, ec = plot_errors(res, sc.plot_index, sc.truth, cfg)
+            steady = cpu_s[1:] or cpu_s
+            row = {"seed": s + j, "setup": setup, "frames": int(depth.shape[0]),
+                   "method1_pct": 100 * float(e1.mean()), "method2_pct": 100 * float(e2.mean()),
+                   "count_pct": 100 * float(ec.mean()),
+                   "step_cpu_ms_per_frame": 1e3 * float(np.median(steady)) / BATCH}
+            rows.append(row)
+            if progress is not None:
+                progress(row)
+    summary = {}
+    for k in ("method1_pct", "method2_pct", "count_pct"):
+        v = np.array([r[k] for r in rows])
+        summary[k + "_mean"] = float(v.mean())
+        summary[k + "_worst"] = float(v.max())
+    summary["step_cpu_ms_per_frame"] = float(np.median([r["step_cpu_ms_per_frame"]
+                                                        for r in rows]))
+    summary["by_setup"] = {
+        su: {k: float(np.mean([r[k] for r in rows if r["setup"] == su]))
+             for k in ("method1_pct", "method2_pct", "count_pct")} for su in setups}
+    return {"sessions": rows, "summary": summary}

@@ -1,0 +1,52 @@
+"""``cropheight accuracy`` / ``scripts/depth_accuracy.py``: the depth accuracy figures the
+docs quote are reproducible with any configuration (tiny sessions here; the accuracy
+itself is asserted in tests/pipelines/test_depth.py)."""
+import json
+
+import numpy as np
+import pytest
+
+from cropheight_jax.bench import accuracy
+from cropheight_jax.cli import main
+from cropheight_jax.config.depth import DepthConfig
+
+TINY = ["--seeds", "1", "--setups", "A", "--frames-per-plot", "4", "--plots", "2"]
+
+
+def test_accuracy_command_writes_what_it_measured(tmp_path, capsys):
+    out = tmp_path / "acc.json"
+    assert main(["accuracy", *TINY, "--set", "depth.row_line_half_m=0.05",
+                 "--set", "depth.frames_mean=samples", "--json", str(out)]) == 0
+    printed = capsys.readouterr().out
+    res = json.loads(out.read_text())
+    assert "row_line_half_m = 0.05" in res["config"]
+    assert 'frames_mean = "samples"' in res["config"]
+    (row,) = res["sessions"]
+    assert (row["seed"], row["setup"]) == (1, "A") and row["frames"] >= 2 * 4   # + alleys
+    assert row["step_cpu_ms_per_frame"] > 0
+    for k in ("method1_pct", "method2_pct", "count_pct"):
+        assert np.isfinite(row[k]) and row[k] >= 0     # tiny sessions: far from accurate
+        assert res["summary"][k + "_mean"] == res["summary"][k + "_worst"] == row[k]
+    assert f"method 1 {row['method1_pct']:.2f} %" in printed.splitlines()[-1]
+    # the same numbers as the library function with that config
+    lib = accuracy.depth_accuracy(DepthConfig(row_line_half_m=0.05, frames_mean="samples"),
+                                  seeds=[1], setups=["A"], frames_per_plot=4, n_plots=2)
+    for k in ("method1_pct", "method2_pct", "count_pct"):
+        np.testing.assert_allclose(lib["sessions"][0][k], row[k], rtol=1e-6)
+
+
+@pytest.mark.parametrize("bad, msg", [
+    (["--set", "depth.nope=1"], "unknown key 'depth.nope'"),
+    (["--set", "depth.front_row=sideways"], "must be one of"),
+    (["--json", "/nonexistent-dir/a.json"], "output directory does not exist"),
+])
+def test_accuracy_command_rejects_bad_input_in_one_line(capsys, bad, msg):
+    assert main(["accuracy", *TINY, *bad]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and msg in err[0], err
+
+
+def test_setting_syntax():
+    with pytest.raises(SystemExit) as e:
+        main(["accuracy", "--set", "row_line_half_m=0.05"])   # no section
+    assert e.value.code == 2
