@@ -652,27 +652,46 @@ def run_bench(path: str, *, profile_dir: str | None = None, repeats: int = 2,
 
 
 def run_scale(modality: str, frames: int, factor: int = 10, *, side_shape=(540, 960),
-              workdir: str | None = None, log=print) -> dict:
-    """Engine frames/s on N and factor x N frames of one modality (flat expected)."""
+              repeats: int = 3, workdir: str | None = None, log=print) -> dict:
+    """Engine frames/s on N and factor x N frames of one modality (flat expected).
+
+    Both fields are written first; then the two sizes run alternately ``repeats``
+    times (after one compiling run), and each size keeps its fastest run, so a
+    burst of load or the writeback of a just-written file does not land on one
+    size only."""
     from cropheight_jax.config import RunConfig
     _disable_persistent_cache()
     config = RunConfig()
-    out = {"modality": modality, "runs": []}
+    out = {"modality": modality, "runs": [], "all_seconds": {}}
     with tempfile.TemporaryDirectory(dir=workdir) as d:
+        paths = []
         for n in (frames, frames * factor):
             p = os.path.join(d, f"scale_{n}.h5")
             log(f"scale: making {n} {modality} frames ...")
             make_bench_field(p, n, modality=modality, side_shape=side_shape, seed=3)
-            name = _first_sessions(p)[modality]
-            engine_run(p, config=config)            # compile (same shapes for both runs)
-            r = engine_run(p, config=config)["sessions"][name]
-            out["runs"].append({"frames": r["frames"], "seconds": r["seconds"],
-                                "loop_fps": r["loop_fps"]})
-            os.remove(p)
+            paths.append((p, _first_sessions(p)[modality]))
+        engine_run(paths[0][0], config=config)      # compile (same shapes for both sizes)
+        best: dict[str, dict] = {}
+        for i in range(max(1, repeats)):
+            log(f"scale: repeat {i + 1}/{max(1, repeats)} ...")
+            for p, name in paths:
+                r = engine_run(p, config=config)["sessions"][name]
+                out["all_seconds"].setdefault(str(r["frames"]), []).append(r["seconds"])
+                floor = read_floor(p, name, batch_size=config.engine.batch_for(modality),
+                                   prefetch=config.engine.prefetch)["iter_batches_fps"]
+                b = best.setdefault(p, {"frames": r["frames"], "seconds": math.inf,
+                                        "loop_fps": 0.0, "floor_fps": 0.0})
+                if r["seconds"] < b["seconds"]:
+                    b.update(seconds=r["seconds"], loop_fps=r["loop_fps"])
+                b["floor_fps"] = max(b["floor_fps"], floor)
+        out["runs"] = [best[p] for p, _ in paths]
     a, b = out["runs"]
     out["time_ratio"] = b["seconds"] / a["seconds"]
     out["frame_ratio"] = b["frames"] / a["frames"]
     out["fps_ratio"] = b["loop_fps"] / a["loop_fps"]
+    # the frames' content (how well they compress) sets the decode cost: the read
+    # floor of each size shows what the engine's fps can follow
+    out["floor_fps_ratio"] = b["floor_fps"] / a["floor_fps"]
     return out
 
 
@@ -691,8 +710,8 @@ def main(argv=None) -> int:
     ap.add_argument("--profile", metavar="DIR", help="wrap the cold engine run in jax.profiler.trace(DIR)")
     ap.add_argument("--no-stages", action="store_true", help="skip the per-stage timings")
     ap.add_argument("--repeats", type=int, default=2,
-                    help="measure the warm engine, read floor and reference this many times, keep "
-                    "the fastest (default 2)")
+                    help="measure the warm engine, read floor and reference (with --scale: each "
+                    "size) this many times, keep the fastest (default 2)")
     ap.add_argument("--scale", action="store_true",
                     help="instead: engine on N and 10N frames of one modality (--scale-modality)")
     ap.add_argument("--scale-modality", choices=("depth", "side_rgb"), default="depth")
@@ -718,11 +737,15 @@ def main(argv=None) -> int:
         return bench_memory.main(["--frames", str(args.frames)])
     if args.scale:
         n = args.frames
-        res = {"machine": machine_info(), "scale": run_scale(args.scale_modality, n, log=log)}
+        res = {"machine": machine_info(),
+               "scale": run_scale(args.scale_modality, n, repeats=args.repeats, log=log)}
         sc = res["scale"]
         for r in sc["runs"]:
             print(f"{sc['modality']}: {r['frames']} frames in {r['seconds']:.2f} s "
-                  f"({r['loop_fps']:.1f} fps)")
+                  f"({r['loop_fps']:.1f} fps; best of {args.repeats}, all: "
+                  f"{', '.join(f'{x:.2f}' for x in sc['all_seconds'][str(r['frames'])])} s)")
+        print(f"read floor: {sc['runs'][0]['floor_fps']:.1f} and {sc['runs'][1]['floor_fps']:.1f} "
+              f"fps (ratio {sc['floor_fps_ratio']:.3f})")
         print(f"SCALE {sc['modality']}: {sc['frame_ratio']:.1f}x frames took "
               f"{sc['time_ratio']:.2f}x the time; fps ratio {sc['fps_ratio']:.3f} "
               f"(flat = 1.00 +- 0.10: {'ok' if abs(sc['fps_ratio'] - 1) <= 0.1 else 'NOT flat'})")
