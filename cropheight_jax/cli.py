@@ -58,7 +58,9 @@ def build_process_parser(prog: str = "cropheight process") -> argparse.ArgumentP
     p.add_argument("--workers", type=_positive_int,
                    help="fan sessions out over a local Dask cluster of N workers")
     p.add_argument("--dask-scheduler", metavar="ADDRESS",
-                   help="fan sessions out over an existing Dask scheduler")
+                   help="fan sessions out over an existing Dask scheduler (its workers' "
+                   "XLA and decode pools are sized as for --workers unless "
+                   "engine.xla_cpu_threads = 0)")
     p.add_argument("--report", action="store_true",
                    help="also write the HTML season report (needs the [report] extra)")
     _add_common(p)
@@ -220,12 +222,15 @@ def cmd_accuracy(argv: Sequence[str], prog: str = "cropheight accuracy") -> int:
     p.add_argument("--config", help="TOML file overriding any config field")
     p.add_argument("--set", dest="settings", type=_setting, action="append", default=[],
                    metavar="SECTION.KEY=VALUE", help="override one field, e.g. "
-                   "depth.row_line_half_m=0.05 (repeatable; applied after --config)")
+                   "depth.row_line_half_m=0.05 (repeatable; applied after --config). Only "
+                   "the [depth] table and engine.xla_cpu_threads change what is measured")
     p.add_argument("--seeds", type=int, nargs="+", metavar="SEED",
                    help="seeds of the session pairs (default 1 1000 2000 3000)")
-    p.add_argument("--setups", nargs="+", choices=("A", "B"), default=["A", "B"])
-    p.add_argument("--frames-per-plot", type=_positive_int, default=30)
-    p.add_argument("--plots", type=_positive_int, default=7)
+    p.add_argument("--setups", nargs="+", choices=("A", "B"), default=["A", "B"],
+                   help="synthetic set-ups (default both; B always uses seed + 1)")
+    p.add_argument("--frames-per-plot", type=_positive_int,
+                   help="frames of each plot (default 30, as the documented figures)")
+    p.add_argument("--plots", type=_positive_int, help="plots per session (default 7)")
     p.add_argument("--json", metavar="OUT.json", help="write every number here")
     p.add_argument("--quiet", action="store_true", help="print the summary line only")
     _add_common(p)
@@ -235,6 +240,7 @@ def cmd_accuracy(argv: Sequence[str], prog: str = "cropheight accuracy") -> int:
         import json
 
         from cropheight_jax.bench import accuracy
+        from cropheight_jax.bench.harness import jsonable
         from cropheight_jax.config import RunConfig
         cfg = RunConfig.from_toml(args.config) if args.config else RunConfig()
         for section, key, value in args.settings:
@@ -243,16 +249,17 @@ def cmd_accuracy(argv: Sequence[str], prog: str = "cropheight accuracy") -> int:
             raise CropHeightError("output directory does not exist", file=args.json)
         from cropheight_jax.engine import devices
         devices.request_cpu_threads()     # the XLA pool as process_season.py sizes it
-        devices.limit_cpu_threads(devices.run_cpu_threads(cfg.engine.xla_cpu_threads))
+        threads = devices.limit_cpu_threads(devices.run_cpu_threads(cfg.engine.xla_cpu_threads))
 
         def show(r):
             if not args.quiet:
                 print(f"seed {r['seed']:5d} {r['setup']}: method 1 {r['method1_pct']:5.2f} %  "
                       f"method 2 {r['method2_pct']:5.2f} %  count {r['count_pct']:5.2f} %  "
                       f"step {r['step_cpu_ms_per_frame']:.2f} CPU-ms/frame", flush=True)
-        res = accuracy.depth_accuracy(cfg.depth, seeds=args.seeds or accuracy.SEEDS,
-                                      setups=args.setups, frames_per_plot=args.frames_per_plot,
-                                      n_plots=args.plots, progress=show)
+        res = accuracy.depth_accuracy(
+            cfg.depth, seeds=args.seeds or accuracy.SEEDS, setups=args.setups,
+            frames_per_plot=args.frames_per_plot or accuracy.FRAMES_PER_PLOT,
+            n_plots=args.plots or accuracy.N_PLOTS, progress=show)
         s = res["summary"]
         if not args.quiet and len(s["by_setup"]) > 1:
             for su, m in s["by_setup"].items():
@@ -266,8 +273,10 @@ def cmd_accuracy(argv: Sequence[str], prog: str = "cropheight accuracy") -> int:
         if args.json:
             from cropheight_jax.config.base import to_toml
             res["config"] = to_toml({"depth": cfg.depth})
+            res["xla_cpu_threads"] = threads             # what the step's CPU time ran on
+            res = jsonable(res)                          # no height for a plot: null
             with open(args.json, "w") as fh:
-                json.dump(res, fh, indent=1)
+                json.dump(res, fh, indent=1, allow_nan=False)
         return EXIT_OK
     return _guard(args, run)
 

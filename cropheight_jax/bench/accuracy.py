@@ -120,35 +120,45 @@ def synthetic_session(seed: int, setup: str, *, frames_per_plot: int = FRAMES_PE
 
 def depth_accuracy(cfg: DepthConfig, *, seeds: Sequence[int] = SEEDS,
                    setups: Sequence[str] = SETUPS, frames_per_plot: int = FRAMES_PER_PLOT,
-                   n_plots: int = N_PLOTS, progress: Callable[[dict], None] | None = None) -> dict:
+                   n_plots: int = N_PLOTS, batch: int = BATCH,
+                   progress: Callable[[dict], None] | None = None) -> dict:
     """Method 1, method 2 and plant-count errors of ``cfg`` on the synthetic sessions.
 
     Args:
       cfg: the depth method's config.
-      seeds: seed of set-up ``setups[0]`` of each pair (``setups[j]`` uses seed + j).
-      setups: synthetic set-ups (``"A"``, ``"B"``).
+      seeds: seed of set-up A of each pair (set-up B uses seed + 1, whichever
+        set-ups are asked for).
+      setups: synthetic set-ups among :data:`SETUPS` (each run once, A first).
       frames_per_plot, n_plots: size of each session.
+      batch: frames per jitted call.
       progress: called with each session's row as it completes.
 
     Returns:
       ``{"sessions": [row, ...], "summary": {...}}``; a row has ``seed``, ``setup``,
-      ``method1_pct``, ``method2_pct``, ``count_pct`` (mean |error| over the plots)
+      ``method1_pct``, ``method2_pct``, ``count_pct`` (mean |error| over the plots;
+      inf when a plot got no height)
       and ``step_cpu_ms_per_frame`` (median over the session's batches after the first);
       the summary has ``<name>_mean`` and ``<name>_worst`` for each of the three errors,
       their means per set-up (``by_setup``) and the median step time.
     """
+    unknown = [su for su in setups if su not in SETUPS]
+    if unknown:
+        raise ValueError(f"unknown set-up {unknown[0]!r}; known: {SETUPS}")
+    setups = [su for su in SETUPS if su in setups]          # each once, in their order
     rows = []
     for s in seeds:
-        for j, setup in enumerate(setups):
-            sc, depth = synthetic_session(s + j, setup, frames_per_plot=frames_per_plot,
+        for setup in setups:
+            seed = s + SETUPS.index(setup)                  # B of a pair: seed + 1, always
+            sc, depth = synthetic_session(seed, setup, frames_per_plot=frames_per_plot,
                                           n_plots=n_plots)
-            _, res, cpu_s = run_depth_session(depth, sc.plot_index, sc.calibration, cfg)
+            _, res, cpu_s = run_depth_session(depth, sc.plot_index, sc.calibration, cfg,
+                                              batch=batch)
             e1, e2, ec = plot_errors(res, sc.plot_index, sc.truth, cfg)
             steady = cpu_s[1:] or cpu_s
-            row = {"seed": s + j, "setup": setup, "frames": int(depth.shape[0]),
+            row = {"seed": seed, "setup": setup, "frames": int(depth.shape[0]),
                    "method1_pct": 100 * float(e1.mean()), "method2_pct": 100 * float(e2.mean()),
                    "count_pct": 100 * float(ec.mean()),
-                   "step_cpu_ms_per_frame": 1e3 * float(np.median(steady)) / BATCH}
+                   "step_cpu_ms_per_frame": 1e3 * float(np.median(steady)) / batch}
             rows.append(row)
             if progress is not None:
                 progress(row)

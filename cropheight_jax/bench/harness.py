@@ -549,11 +549,13 @@ def summary_line(res: dict) -> str:
     return "SUMMARY " + "; ".join(parts)
 
 
-def _jsonable(x):
+def jsonable(x):
+    """``x`` for ``json.dump``: NumPy scalars as Python numbers, non-finite floats as
+    None (strict JSON), arrays dropped."""
     if isinstance(x, dict):
-        return {str(k): _jsonable(v) for k, v in x.items()}
+        return {str(k): jsonable(v) for k, v in x.items()}
     if isinstance(x, (list, tuple)):
-        return [_jsonable(v) for v in x]
+        return [jsonable(v) for v in x]
     if isinstance(x, np.ndarray):
         return None   # per-frame arrays are not kept in the JSON
     if isinstance(x, (np.floating, float)):
@@ -652,7 +654,7 @@ def run_bench(path: str, *, profile_dir: str | None = None, repeats: int = 2,
 
 
 def run_scale(modality: str, frames: int, factor: int = 10, *, side_shape=(540, 960),
-              repeats: int = 3, workdir: str | None = None, log=print) -> dict:
+              repeats: int = 2, workdir: str | None = None, log=print) -> dict:
     """Engine frames/s on N and factor x N frames of one modality (flat expected).
 
     Both fields are written first; then the two sizes run alternately ``repeats``
@@ -741,9 +743,10 @@ def main(argv=None) -> int:
                "scale": run_scale(args.scale_modality, n, repeats=args.repeats, log=log)}
         sc = res["scale"]
         for r in sc["runs"]:
+            times = sc["all_seconds"][str(r["frames"])]
             print(f"{sc['modality']}: {r['frames']} frames in {r['seconds']:.2f} s "
-                  f"({r['loop_fps']:.1f} fps; best of {args.repeats}, all: "
-                  f"{', '.join(f'{x:.2f}' for x in sc['all_seconds'][str(r['frames'])])} s)")
+                  f"({r['loop_fps']:.1f} fps; best of {len(times)}, all: "
+                  f"{', '.join(f'{x:.2f}' for x in times)} s)")
         print(f"read floor: {sc['runs'][0]['floor_fps']:.1f} and {sc['runs'][1]['floor_fps']:.1f} "
               f"fps (ratio {sc['floor_fps_ratio']:.3f})")
         print(f"SCALE {sc['modality']}: {sc['frame_ratio']:.1f}x frames took "
@@ -751,7 +754,7 @@ def main(argv=None) -> int:
               f"(flat = 1.00 +- 0.10: {'ok' if abs(sc['fps_ratio'] - 1) <= 0.1 else 'NOT flat'})")
         if args.json:
             with open(args.json, "w") as fh:
-                json.dump(_jsonable(res), fh, indent=1)
+                json.dump(jsonable(res), fh, indent=1)
         return 0
 
     tmp = None
@@ -782,6 +785,6 @@ def main(argv=None) -> int:
     print_report(res)
     if args.json:
         with open(args.json, "w") as fh:
-            json.dump(_jsonable(res), fh, indent=1)
+            json.dump(jsonable(res), fh, indent=1)
         log(f"wrote {args.json}")
     return 0

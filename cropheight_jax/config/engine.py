@@ -47,8 +47,9 @@ class EngineConfig:
         cores to XLA, the decode pool beside it) within each worker's share of
         the machine, on a cluster the run starts or from ``process_season.py``
         (a library call on an existing cluster leaves its workers as they are);
-        0 and N as above, per worker. What the workers applied is recorded in
-        ``run.json`` under ``devices.worker_xla_cpu_threads``.
+        0 and N as above, per worker. Sized workers also decode frames with
+        their share of the host's cores. What the workers applied is recorded
+        in ``run.json`` under ``devices.worker_xla_cpu_threads``.
     """
     batch_size: int = 8
     side_rgb_batch_size: Optional[int] = 1

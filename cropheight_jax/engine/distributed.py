@@ -16,11 +16,15 @@ Each worker process sizes its XLA CPU intra-op pool by
 registered before any task is sent, so it runs before anything in the worker
 starts JAX): auto is ``max(1, usable cores // (2 * worker processes on the
 host))`` (:func:`cropheight_jax.engine.devices.worker_cpu_threads_wanted`), on a
-cluster this run starts or from ``process_season.py``; a library call on an
-existing cluster leaves its workers' pools as they are unless a size is set.
-What the workers applied is recorded in ``run.json`` under
-``devices.worker_xla_cpu_threads`` (a worker whose JAX had already started
-reports the size as not applied).
+cluster this run starts or from ``process_season.py`` (also on an existing
+cluster given by ``--dask-scheduler``: a size applied lasts for the worker
+process's life); a library call on an existing cluster leaves its workers' pools
+as they are unless a size is set. Sized workers also get a decode pool of their
+share of the host's cores (``usable cores // workers on the host``, at most 8).
+The worker count per host is taken when the run starts (a worker that joins
+later on a new host counts as alone there). What the workers applied is recorded
+in ``run.json`` under ``devices.worker_xla_cpu_threads`` (a worker whose JAX had
+already started reports the XLA size as not applied).
 """
 from __future__ import annotations
 
@@ -56,7 +60,9 @@ def _address_host(address: str) -> str:
 
 
 class XlaCpuThreadsPlugin(WorkerPlugin):
-    """Sizes XLA's CPU pool in each worker process when it joins (before its tasks).
+    """Sizes XLA's CPU pool and the frame decode pool in each worker process when it
+    joins (before its tasks); the decode pool gets the worker's share of the host's
+    cores (:func:`~cropheight_jax.io.chunks.set_decode_threads`).
 
     Args:
       spec: ``EngineConfig.xla_cpu_threads``.
@@ -65,7 +71,7 @@ class XlaCpuThreadsPlugin(WorkerPlugin):
         in it, one that joined later: 1).
 
     ``info`` (in the worker): what :func:`~cropheight_jax.engine.devices.limit_cpu_threads`
-    reported, with ``workers_on_host``.
+    reported, with ``workers_on_host`` and ``decode_threads``.
     """
 
     def __init__(self, spec: int | None, auto: bool, hosts: dict[str, int]):
@@ -80,9 +86,14 @@ class XlaCpuThreadsPlugin(WorkerPlugin):
 
     def apply(self, host: str) -> dict:
         w = self.hosts.get(host, 1)
-        n = _devices.worker_cpu_threads_wanted(self.spec, w) \
-            if self.spec is not None or self.auto else None
-        return dict(_devices.limit_cpu_threads(n), workers_on_host=w)
+        sized = self.spec is not None or self.auto
+        n = _devices.worker_cpu_threads_wanted(self.spec, w) if sized else None
+        rec = dict(_devices.limit_cpu_threads(n), workers_on_host=w)
+        if n is not None:   # and the decode pool: this worker's share of the host's cores
+            from cropheight_jax.io import chunks
+            chunks.set_decode_threads(max(1, chunks.decode_threads() // w))
+            rec["decode_threads"] = chunks.decode_threads()
+        return rec
 
 
 def _worker_threads_info(dask_worker) -> dict | None:
@@ -99,9 +110,12 @@ def size_worker_cpu_threads(client, spec: int | None, *, auto: bool) -> None:
 
 def worker_cpu_threads(client) -> list[dict]:
     """The distinct records of the workers' XLA CPU pools (``{"threads", "note",
-    "workers_on_host", "workers"}``, ``workers`` = how many reported it)."""
+    "workers_on_host", "decode_threads", "workers"}``, ``workers`` = how many reported
+    it; ``decode_threads`` where the run sized the workers)."""
     seen: dict[str, dict] = {}
-    for info in client.run(_worker_threads_info).values():
+    for info in client.run(_worker_threads_info, on_error="return").values():
+        if isinstance(info, BaseException):     # a worker lost meanwhile: no record
+            continue
         rec = seen.setdefault(json.dumps(info, sort_keys=True), dict(info or {}, workers=0))
         rec["workers"] += 1
     return [seen[k] for k in sorted(seen)]

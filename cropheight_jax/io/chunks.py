@@ -44,8 +44,24 @@ _pool_pid = -1
 _lzf = None
 
 
+#: threads asked for by :func:`set_decode_threads` (None: one per usable core)
+_threads_set: int | None = None
+
+
+def set_decode_threads(n: int | None) -> None:
+    """Sizes this process's decode pool: ``n`` threads (None: one per usable core, at
+    most :data:`MAX_THREADS`). Takes effect where the pool starts (the first frames
+    read): a Dask worker sets it before its tasks, its share of the host's cores."""
+    global _threads_set
+    with _lock:
+        _threads_set = None if n is None else max(1, int(n))
+
+
 def decode_threads() -> int:
-    """Threads of the decode pool: one per usable core, at most :data:`MAX_THREADS`."""
+    """Threads of the decode pool: as :func:`set_decode_threads` asked, else one per
+    usable core, at most :data:`MAX_THREADS`."""
+    if _threads_set is not None:
+        return _threads_set
     try:
         n = len(os.sched_getaffinity(0))
     except AttributeError:  # pragma: no cover - not Linux

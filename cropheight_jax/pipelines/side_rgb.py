@@ -122,7 +122,7 @@ from jax import lax
 
 from cropheight_jax.config.side import SideConfig
 from cropheight_jax.kernels import color, contours, filters, kmeans, morphology, pyramid
-from cropheight_jax.pipelines.frame_map import check_frame_map
+from cropheight_jax.pipelines.frame_map import FRAME_MAPS, check_frame_map  # noqa: F401
 
 #: Lowest value bound of a band: a kept pixel then has gray >= 1 (eq. 6 of
 #: a pixel with V >= 8 and a crop hue is positive).
@@ -427,8 +427,6 @@ def _frame_step(carry, xs, *, band: HueBand, cfg: SideConfig, segmented: bool = 
     carry = (jnp.where(valid, ring_new, ring), jnp.where(valid, count_new, count),
              jnp.where(valid, line, prev_line))
     return carry, line
-
-
 
 
 @functools.partial(jax.jit, static_argnames=("cfg", "frame_map"))

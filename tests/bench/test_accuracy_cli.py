@@ -9,8 +9,16 @@ import pytest
 from cropheight_jax.bench import accuracy
 from cropheight_jax.cli import main
 from cropheight_jax.config.depth import DepthConfig
+from cropheight_jax.engine import devices
 
 TINY = ["--seeds", "1", "--setups", "A", "--frames-per-plot", "4", "--plots", "2"]
+
+
+@pytest.fixture(autouse=True)
+def _own_cpu_threads_request(monkeypatch):
+    """The command asks for the automatic XLA pool as process_season.py does; keep that
+    request from outliving the test (later in-process runs are library calls)."""
+    monkeypatch.setattr(devices, "_cpu_threads_requested", False)
 
 
 def test_accuracy_command_writes_what_it_measured(tmp_path, capsys):
@@ -20,6 +28,7 @@ def test_accuracy_command_writes_what_it_measured(tmp_path, capsys):
     printed = capsys.readouterr().out
     res = json.loads(out.read_text())
     assert "row_line_half_m = 0.05" in res["config"]
+    assert "note" in res["xla_cpu_threads"]         # what the step's CPU time ran on
     assert 'frames_mean = "samples"' in res["config"]
     (row,) = res["sessions"]
     assert (row["seed"], row["setup"]) == (1, "A") and row["frames"] >= 2 * 4   # + alleys
@@ -50,3 +59,15 @@ def test_setting_syntax():
     with pytest.raises(SystemExit) as e:
         main(["accuracy", "--set", "row_line_half_m=0.05"])   # no section
     assert e.value.code == 2
+
+
+def test_set_up_b_keeps_its_seed_whatever_is_asked():
+    """B of the pair of seed s is seed s + 1 also when B is asked alone or first."""
+    kw = dict(seeds=[1], frames_per_plot=4, n_plots=2)
+    alone = accuracy.depth_accuracy(DepthConfig(), setups=["B"], **kw)["sessions"]
+    both = accuracy.depth_accuracy(DepthConfig(), setups=["B", "A", "B"], **kw)["sessions"]
+    assert [(r["seed"], r["setup"]) for r in alone] == [(2, "B")]
+    assert [(r["seed"], r["setup"]) for r in both] == [(1, "A"), (2, "B")]
+    assert both[1]["method2_pct"] == alone[0]["method2_pct"]
+    with pytest.raises(ValueError, match="unknown set-up"):
+        accuracy.depth_accuracy(DepthConfig(), setups=["C"], **kw)

@@ -187,9 +187,10 @@ def test_read_frames_matches_h5py(tmp_path, monkeypatch, env):
             sess.read_frames([1, 7])
 
 
-def test_decoder_read_frames_several_per_chunk(tmp_path):
+@pytest.mark.parametrize("dtype", ["<u2", ">u2"])
+def test_decoder_read_frames_several_per_chunk(tmp_path, dtype):
     rng = np.random.default_rng()
-    data = _smooth(rng, (N,) + HW, np.uint16)
+    data = _smooth(rng, (N,) + HW, np.uint16).astype(dtype)
     p = tmp_path / "d.h5"
     with h5py.File(p, "w") as f:
         f.create_dataset("x", data=data, chunks=(3,) + HW, compression="lzf")
@@ -203,10 +204,11 @@ def test_decoder_read_frames_several_per_chunk(tmp_path):
         np.testing.assert_array_equal(out, data[[5, 1, 6, 2, 5]])
         assert sorted(decoded) == [True] * 3        # chunks 0, 3, 6: each decoded once
         decoded.clear()
-        whole = np.zeros((4,) + HW, np.uint16)
-        dec.read_frames([3, 4, 5, 0], whole)        # chunk 3 whole and in order: in place
-        np.testing.assert_array_equal(whole, data[[3, 4, 5, 0]])
-        assert sorted(decoded) == [False, True]
+        whole = np.zeros((5,) + HW, np.uint16)
+        dec.read_frames([0, 3, 4, 5, 1], whole)     # chunk 3 whole and in order: in place
+        np.testing.assert_array_equal(whole, data[[0, 3, 4, 5, 1]])
+        # in place only where the stored order is native (else decoded, then swapped)
+        assert sorted(decoded) == ([False, True] if dtype == "<u2" else [True, True])
 
 
 def _damage_frame(p, i):
@@ -274,3 +276,15 @@ def test_reader_submits_the_next_group_before_handing_out_a_batch(tmp_path, monk
         rest = list(it)
     assert calls[0][0] == 0 and calls[1][0] == calls[0][1]
     assert sum(b - a for a, b in calls) == N and len(rest) == -(-N // 2) - 1
+
+
+def test_set_decode_threads(monkeypatch):
+    monkeypatch.setattr(chunks, "_threads_set", None)
+    default = chunks.decode_threads()
+    assert 1 <= default <= chunks.MAX_THREADS
+    chunks.set_decode_threads(3)
+    assert chunks.decode_threads() == 3
+    chunks.set_decode_threads(0)                    # at least one thread
+    assert chunks.decode_threads() == 1
+    chunks.set_decode_threads(None)
+    assert chunks.decode_threads() == default

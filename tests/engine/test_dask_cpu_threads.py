@@ -32,7 +32,9 @@ def _inside():
             masks.add(tuple(sorted(os.sched_getaffinity(int(t)))))
         except OSError:  # the thread ended meanwhile
             pass
-    return {"pool": names.count("tf_XLAEigen"), "masks": [list(m) for m in sorted(masks)]}
+    from cropheight_jax.io import chunks
+    return {"pool": names.count("tf_XLAEigen"), "masks": [list(m) for m in sorted(masks)],
+            "decode": chunks.decode_threads()}
 
 
 def _start_jax():
@@ -50,6 +52,7 @@ def test_workers_size_their_pool_and_run_json_records_it(tiny_field, tmp_path, m
     monkeypatch.setattr(devices, "_cpu_threads_requested", False)
     devices.request_cpu_threads()          # as process_season.py: None = the automatic size
     want = max(1, N_CPU // (2 * WORKERS))
+    decode = max(1, min(8, N_CPU) // WORKERS)       # each worker's share of the cores
     cfg = RunConfig().override({"engine": {"batch_size": 4, "dask_unit_frames": 8}})
     out = tmp_path / "out"
     with distributed.LocalCluster(n_workers=WORKERS, threads_per_worker=1, processes=True,
@@ -66,11 +69,13 @@ def test_workers_size_their_pool_and_run_json_records_it(tiny_field, tmp_path, m
     assert record == res.run_json["devices"]["worker_xla_cpu_threads"]
     assert sorted(record, key=lambda r: r["threads"] is None) == [
         {"threads": want, "note": f"{want} of {N_CPU} usable cores (the rest decode frames)",
-         "workers_on_host": WORKERS, "workers": 1},
+         "workers_on_host": WORKERS, "decode_threads": decode, "workers": 1},
         {"threads": None, "note": f"{want} asked, not applied: JAX's backends had already "
                                   f"started in this process", "workers_on_host": WORKERS,
+         "decode_threads": decode,
          "workers": 1}], record
     assert inside[fresh]["pool"] == want and inside[started]["pool"] > want, inside
+    assert {w["decode"] for w in inside.values()} == {decode}, inside
     for w in inside.values():              # nothing left pinned in either worker
         assert w["masks"] == [sorted(os.sched_getaffinity(0))], inside
     # the run's plugin is gone from the cluster it did not start

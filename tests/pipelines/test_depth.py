@@ -62,9 +62,12 @@ per-frame step costs 1.74 against 1.28 CPU-ms) measured 1.44 % / 1.81 % for
 method 1, 0.88 % / 1.14 % for method 2 and 4.2 % / 7.4 % for the count on the
 same 8 sessions (mean / worst).
 
-Every figure of the 8 sessions comes from ``python scripts/depth_accuracy.py``
+The mean and worst |errors| of the 8 sessions, for the defaults and for each option
+named above, come from ``python scripts/depth_accuracy.py``
 (:func:`cropheight_jax.bench.accuracy.depth_accuracy`; ``--set SECTION.KEY=VALUE``
-for an option); this module drives its sessions with the same helpers.
+for an option); this module drives its sessions with the same helpers. The signed
+errors, the bound half-widths other than half a spacing and the visibility
+fractions were measured once with ad-hoc variants of those helpers.
 Naive 2-D local maxima of Y in the image (apex candidates within 5 cm of the
 line) were tried for method 1 and rejected: leaf arches give ~2 candidates
 per plant and a -30 % bias.
@@ -84,7 +87,6 @@ from cropheight_jax.config.depth import DepthConfig
 from cropheight_jax.io.errors import ConfigError, CropHeightError
 from cropheight_jax.pipelines import depth as P
 from cropheight_jax.synth import depth as sd
-
 
 
 def run_session(depth, plot_index, calib, cfg, batch=8, valid=None):
