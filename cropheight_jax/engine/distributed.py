@@ -91,7 +91,8 @@ class XlaCpuThreadsPlugin(WorkerPlugin):
         rec = dict(_devices.limit_cpu_threads(n), workers_on_host=w)
         if n is not None:   # and the decode pool: this worker's share of the host's cores
             from cropheight_jax.io import chunks
-            chunks.set_decode_threads(max(1, chunks.decode_threads() // w))
+            # from the default, not from a size an earlier run set in this worker
+            chunks.set_decode_threads(max(1, chunks.default_decode_threads() // w))
             rec["decode_threads"] = chunks.decode_threads()
         return rec
 

@@ -58,10 +58,13 @@ def set_decode_threads(n: int | None) -> None:
 
 
 def decode_threads() -> int:
-    """Threads of the decode pool: as :func:`set_decode_threads` asked, else one per
-    usable core, at most :data:`MAX_THREADS`."""
-    if _threads_set is not None:
-        return _threads_set
+    """Threads of the decode pool: as :func:`set_decode_threads` asked, else
+    :func:`default_decode_threads`."""
+    return _threads_set if _threads_set is not None else default_decode_threads()
+
+
+def default_decode_threads() -> int:
+    """One decode thread per usable core, at most :data:`MAX_THREADS`."""
     try:
         n = len(os.sched_getaffinity(0))
     except AttributeError:  # pragma: no cover - not Linux

@@ -614,8 +614,12 @@ def registered_plot_mean(observed, bounds, *, cfg: DepthConfig) -> float:
     Returns:
       The mean (m), NaN without a finite height.
     """
-    return _plot_mean(observed, bounds,
-                      censored=cfg.registered_mean == "censored" and cfg.hidden_plants)
+    return _plot_mean(observed, bounds, censored=_registered_censored(cfg))
+
+
+def _registered_censored(cfg: DepthConfig) -> bool:
+    """Whether method 2's plot mean is the censored one (it needs the hidden plants)."""
+    return cfg.registered_mean == "censored" and cfg.hidden_plants
 
 
 def _plot_mean(observed, bounds, *, censored: bool) -> float:
@@ -739,7 +743,7 @@ def register_plot(contour_m, contour_x_m, shift_m, *, cfg: DepthConfig,
             win = gi[:, None] + np.arange(-r, r + 1)[None, :]
             inside = (win >= 0) & (win < G)
             bound = _row_max(np.where(inside, gmed[np.clip(win, 0, G - 1)], np.nan))
-    if cfg.registered_mean == "censored" and cfg.hidden_plants:
+    if _registered_censored(cfg):
         estimator += " + censored mean"
     mean = registered_plot_mean(h, bound, cfg=cfg) if fit_mean else math.nan
     return RegisteredPlot(plant_height_m=h.astype(np.float32), plant_x_m=x.astype(np.float32),

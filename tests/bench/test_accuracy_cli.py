@@ -28,7 +28,9 @@ def test_accuracy_command_writes_what_it_measured(tmp_path, capsys):
     printed = capsys.readouterr().out
     res = json.loads(out.read_text())
     assert "row_line_half_m = 0.05" in res["config"]
-    assert "note" in res["xla_cpu_threads"]         # what the step's CPU time ran on
+    # what the step's CPU time ran on (JAX has started in the test process: not applied)
+    assert res["xla_cpu_threads"]["threads"] is None
+    assert "not applied" in res["xla_cpu_threads"]["note"]
     assert 'frames_mean = "samples"' in res["config"]
     (row,) = res["sessions"]
     assert (row["seed"], row["setup"]) == (1, "A") and row["frames"] >= 2 * 4   # + alleys
@@ -55,10 +57,11 @@ def test_accuracy_command_rejects_bad_input_in_one_line(capsys, bad, msg):
     assert len(err) == 1 and msg in err[0], err
 
 
-def test_setting_syntax():
+def test_setting_syntax(capsys):
     with pytest.raises(SystemExit) as e:
-        main(["accuracy", "--set", "row_line_half_m=0.05"])   # no section
+        main(["accuracy", *TINY, "--set", "row_line_half_m=0.05"])   # no section
     assert e.value.code == 2
+    assert "expected SECTION.KEY=VALUE" in capsys.readouterr().err
 
 
 def test_set_up_b_keeps_its_seed_whatever_is_asked():

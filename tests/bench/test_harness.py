@@ -31,7 +31,7 @@ def test_run_bench_measures_both_modalities(bench_field, tmp_path):
 
 
 @pytest.mark.filterwarnings("ignore::cropheight_jax.engine.run.MissingDataWarning")  # tiny plots
-def test_run_scale_alternates_sizes_and_keeps_the_best(tmp_path):
+def test_run_scale_repeats_both_sizes_and_keeps_the_best(tmp_path):
     """``--scale``: both sizes run ``repeats`` times each (all times kept, the fastest
     reported) beside their read floors; the ratios are those of the reported runs."""
     logs = []

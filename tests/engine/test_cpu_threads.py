@@ -104,6 +104,14 @@ def test_negative_threads_is_a_config_error():
 
 
 @pytest.mark.skipif(N_CPU < 2, reason="needs 2 usable cores")
+@pytest.mark.skipif(N_CPU < 2, reason="needs 2 usable cores to size the pool below them")
+def test_library_call_applies_a_configured_size(tiny_field, tmp_path):
+    """``engine.xla_cpu_threads = 1`` in a library call (a fresh process, as a notebook's
+    first run) sizes the pool and run.json says so."""
+    got = _child(1, LIBRARY_CHILD, (tiny_field, str(tmp_path / "out")))
+    assert got["info"]["threads"] == 1 and got["pool"] == 1, got
+
+
 def test_fresh_run_records_the_size(tiny_field, tmp_path):
     out = tmp_path / "out"
     env = dict(os.environ, JAX_PLATFORMS="cpu")

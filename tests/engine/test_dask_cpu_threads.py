@@ -34,7 +34,7 @@ def _inside():
             pass
     from cropheight_jax.io import chunks
     return {"pool": names.count("tf_XLAEigen"), "masks": [list(m) for m in sorted(masks)],
-            "decode": chunks.decode_threads()}
+            "decode": chunks._pool._max_workers if chunks._pool is not None else None}
 
 
 def _start_jax():
@@ -75,7 +75,7 @@ def test_workers_size_their_pool_and_run_json_records_it(tiny_field, tmp_path, m
          "decode_threads": decode,
          "workers": 1}], record
     assert inside[fresh]["pool"] == want and inside[started]["pool"] > want, inside
-    assert {w["decode"] for w in inside.values()} == {decode}, inside
+    assert {w["decode"] for w in inside.values()} == {decode}, inside   # the pool the run used
     for w in inside.values():              # nothing left pinned in either worker
         assert w["masks"] == [sorted(os.sched_getaffinity(0))], inside
     # the run's plugin is gone from the cluster it did not start
@@ -91,3 +91,16 @@ def test_worker_threads_wanted(monkeypatch, spec, n_cpu, workers, plugins, want)
     monkeypatch.setattr(devices, "_usable_cpus", lambda: list(range(n_cpu)))
     monkeypatch.setattr(devices, "_accelerator_plugins", lambda: plugins)
     assert devices.worker_cpu_threads_wanted(spec, workers) == want
+
+
+def test_a_second_run_on_a_worker_does_not_shrink_its_decode_pool(monkeypatch):
+    """The plugin sizes the decode pool from the default, not from what an earlier run
+    on the same (long-lived) worker set."""
+    from cropheight_jax.engine.distributed import XlaCpuThreadsPlugin
+    from cropheight_jax.io import chunks
+    monkeypatch.setattr(chunks, "_threads_set", None)
+    monkeypatch.setattr(chunks, "default_decode_threads", lambda: 8)
+    plugin = XlaCpuThreadsPlugin(None, True, {"h": 2})
+    for _ in range(2):
+        rec = plugin.apply("h")
+        assert rec["decode_threads"] == chunks.decode_threads() == 4, rec

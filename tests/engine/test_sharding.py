@@ -186,8 +186,9 @@ def test_per_frame_stages_are_split_not_gathered(two_devices):
 def test_odd_batch_is_rounded_up_and_recorded(two_devices):
     rep, _ = two_devices
     run = rep["runs"]["sharded"]
-    threads = run["devices"].pop("xla_cpu_threads")
-    assert run["devices"] == {"platform": "cpu", "count": 2, "ids": [0, 1], "sharded": True}
+    devs = dict(run["devices"])                   # the module's report stays as it is
+    threads = devs.pop("xla_cpu_threads")
+    assert devs == {"platform": "cpu", "count": 2, "ids": [0, 1], "sharded": True}
     # a library call with the default setting leaves the child's XLA pool as it is
     assert threads == {"threads": None, "note": "XLA's default (every usable core)"}
     assert any("sharded over 2 cpu devices" in s for s in run["log"])
@@ -200,8 +201,9 @@ def test_odd_batch_is_rounded_up_and_recorded(two_devices):
             assert b == {"batch_size": DEPTH_BATCH, "batch_size_requested": DEPTH_BATCH,
                          "batch_note": None}
     single = rep["runs"]["single"]
-    single["devices"].pop("xla_cpu_threads")
-    assert single["devices"] == {"platform": "cpu", "count": 1, "ids": [0], "sharded": False}
+    devs = dict(single["devices"])
+    assert devs.pop("xla_cpu_threads") == threads
+    assert devs == {"platform": "cpu", "count": 1, "ids": [0], "sharded": False}
     assert all(b["batch_note"] is None for b in single["batches"].values())
     assert not any("sharded" in s for s in single["log"])
 

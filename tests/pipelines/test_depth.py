@@ -519,7 +519,7 @@ def test_frames_plot_every_plant_seen_gives_the_peaks_mean():
 ])
 def test_plot_mean_options(mean_fn, plain):
     """Both methods' plot means: censored by default, the plain mean in the paper's variants."""
-    rng = np.random.default_rng(31)          # fixed: the ordering asserted below is statistical
+    rng = np.random.default_rng()
     h = rng.normal(1.5, 0.1, 20)
     c = rng.normal(1.45, 0.1, 7)
     cens = DepthConfig()

@@ -164,8 +164,9 @@ def crop_like_frames(rng, n, shape=SHAPE):
 def test_fast_path_equals_general_path_on_crop_like_frames(name):
     rng = np.random.default_rng()
     frames, band = crop_like_frames(rng, N)
-    # columns with a boundary: well under the least of 60 random draws (0.85, 0.97, 0.42)
-    min_found = {"default": 0.75, "level0_first_edge": 0.85, "level2_small_windows": 0.3}[name]
+    # enough columns with a boundary that the exact comparison is not of empty results;
+    # the lowest fractions over 400-550 random draws were 0.64, 0.83 and 0.33
+    min_found = {"default": 0.4, "level0_first_edge": 0.6, "level2_small_windows": 0.2}[name]
     assert_paths_agree(frames, band, CFGS[name], min_found=min_found)
 
 
