@@ -5,6 +5,7 @@ A parameter file has one table per config::
     [side_rgb]   # SideConfig
     [depth]      # DepthConfig
     [engine]     # EngineConfig
+    [qa]         # QAConfig (when a plot row is flagged)
 """
 from __future__ import annotations
 
@@ -13,10 +14,12 @@ from dataclasses import dataclass, field
 from cropheight_jax.config.base import load_toml, replace_from_mapping, to_toml
 from cropheight_jax.config.depth import DepthConfig
 from cropheight_jax.config.engine import EngineConfig
+from cropheight_jax.config.qa import QAConfig
 from cropheight_jax.config.side import SideConfig
 from cropheight_jax.io.errors import ConfigError
 
-SECTIONS = {"side_rgb": SideConfig, "depth": DepthConfig, "engine": EngineConfig}
+SECTIONS = {"side_rgb": SideConfig, "depth": DepthConfig, "engine": EngineConfig,
+            "qa": QAConfig}
 
 
 @dataclass(frozen=True)
@@ -25,6 +28,7 @@ class RunConfig:
     side_rgb: SideConfig = field(default_factory=SideConfig)
     depth: DepthConfig = field(default_factory=DepthConfig)
     engine: EngineConfig = field(default_factory=EngineConfig)
+    qa: QAConfig = field(default_factory=QAConfig)
 
     def to_toml(self) -> str:
         return to_toml({k: getattr(self, k) for k in SECTIONS})
@@ -52,4 +56,4 @@ class RunConfig:
         return cls().override(load_toml(path), source=str(path))
 
 
-__all__ = ["DepthConfig", "EngineConfig", "RunConfig", "SideConfig", "load_toml", "to_toml"]
+__all__ = ["DepthConfig", "EngineConfig", "QAConfig", "RunConfig", "SideConfig", "load_toml", "to_toml"]

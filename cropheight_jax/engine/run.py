@@ -52,6 +52,7 @@ import cropheight_jax
 from cropheight_jax.config import RunConfig
 from cropheight_jax.engine import devices as _devices
 from cropheight_jax.engine.aggregate import histogram, summarize
+from cropheight_jax.engine import qa
 from cropheight_jax.engine.runners import (RUNNERS, check_frame_shape, state_from_arrays,
                                            state_to_arrays)
 from cropheight_jax.io import results
@@ -285,6 +286,7 @@ def session_tables(season: SeasonFile, session: Session, runner, parts, *,
         if s.mean_m is not None and row["n"] > 0:   # the method's own plot mean (run.json says how)
             row["mean_m"] = float(s.mean_m)
         row["plant_count"] = s.plant_count
+        row["qa_flags"] = qa.join_flags(s.qa_flags)
         row["n_frames"] = int((pidx == s.plot).sum())
         row["truth_mean_m"] = truth.get(s.plot, math.nan)
         row["truth_plant_count"] = truth_counts.get(s.plot) if s.plant_count is not None else None
@@ -299,6 +301,7 @@ def session_tables(season: SeasonFile, session: Session, runner, parts, *,
                           "bin_lo_m": lo, "bin_hi_m": hi, "count": c})
     info = runner.describe()
     info["plots_without_result"] = empty
+    info["qa"] = qa.count_flags(rows)
     return rows, hists, info
 
 

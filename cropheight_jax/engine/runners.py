@@ -14,6 +14,7 @@ from typing import Iterator, NamedTuple
 import numpy as np
 
 from cropheight_jax.config import RunConfig
+from cropheight_jax.engine import qa
 from cropheight_jax.engine.devices import frame_sharding
 from cropheight_jax.io.errors import SeasonFormatError
 from cropheight_jax.io.season import Session
@@ -25,13 +26,16 @@ class PlotSamples(NamedTuple):
     ``mean_m`` is the method's own estimate of the plot mean where it is not
     the samples' mean (the depth methods' censored means, which also account
     for the plants hidden in the profile: ``DepthConfig.frames_mean`` and
-    ``registered_mean``); None = the mean of ``samples``.
+    ``registered_mean``); None = the mean of ``samples``. ``qa_flags``: the
+    names (:data:`cropheight_jax.engine.qa.FLAGS`) of the reasons why the row's
+    number may be wrong, empty when nothing is suspect.
     """
     plot: int
     method: str
     samples: np.ndarray
     plant_count: int | None
     mean_m: float | None = None
+    qa_flags: tuple[str, ...] = ()
 
 
 def sample_indices(n: int, k: int) -> np.ndarray:
@@ -76,6 +80,7 @@ class SideRunner:
         self.session = session
         self.cfg = config.side_rgb
         self.engine_cfg = config.engine
+        self.qa = config.qa
         self.band = None
         self.band_note = None
         #: batch placement over several local devices (None: one device, nothing placed)
@@ -138,7 +143,10 @@ class SideRunner:
         h = np.concatenate([p["height_m"] for p in parts] or [np.zeros(0, np.float32)])
         out = []
         for plot in np.unique(plot_index[plot_index >= 0]):
-            out.append(PlotSamples(int(plot), "color", h[plot_index == plot], None))
+            hp = h[plot_index == plot]
+            flags = ("few_frames",) if qa.few_frames(int(np.isfinite(hp).sum()), hp.size,
+                                                     self.qa) else ()
+            out.append(PlotSamples(int(plot), "color", hp, None, qa_flags=flags))
         return out
 
     def truth_means(self, plot_index: np.ndarray) -> dict[int, float]:
@@ -161,6 +169,7 @@ class DepthRunner:
         self.pipe = depth
         self.session = session
         self.cfg = config.depth
+        self.qa = config.qa
         self.calib = depth.DepthCalib.from_attrs(session.calibration)
         self._layout = None
         self.estimator = None

@@ -20,7 +20,8 @@ import numpy as np
 from cropheight_jax.io.errors import OutputError
 
 PLOT_HEIGHT_COLUMNS = ("session", "date", "modality", "method", "plot_id", "genotype", "n",
-                       "mean_m", "std_m", "median_m", "p05_m", "p95_m", "plant_count")
+                       "mean_m", "std_m", "median_m", "p05_m", "p95_m", "plant_count",
+                       "qa_flags")
 HISTOGRAM_COLUMNS = ("session", "plot_id", "method", "bin_lo_m", "bin_hi_m", "count")
 
 

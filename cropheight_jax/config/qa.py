@@ -1,0 +1,42 @@
+"""Thresholds of the plot rows' quality flags (``qa_flags``, :mod:`cropheight_jax.engine.qa`)."""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+
+@dataclass(frozen=True)
+class QAConfig:
+    """When a plot row is flagged as possibly wrong (each flag's meaning: ``engine.qa.FLAGS``).
+
+    The defaults were chosen on the training seeds of the random rigs, never on the
+    seeds that are reported (``docs/accuracy.md``).
+    """
+    min_frames: int = 5
+    """few_frames: fewer frames of a plot with a result than this."""
+    min_valid_frac: float = 0.5
+    """few_frames: a smaller fraction of a plot's frames with a result than this."""
+    depth_row_moved_m: float = 0.15
+    """row_moved: the row distance used (Z, m) counts as moved when farther than this from
+    the session's row."""
+    depth_row_off_frac: float = 0.2
+    """row_moved: flagged when more than this fraction of a plot's frames moved, or their
+    median moved."""
+    depth_min_coverage: float = 0.3
+    """low_coverage: median over a plot's frames of the fraction of contour samples with a
+    measurement, below this."""
+    depth_camera_margin_m: float = 0.3
+    """near_camera: the plot's 95th-percentile height within this of the mast height (m)."""
+    depth_disagree_frac: float = 0.1
+    """methods_disagree: |frames - registered| over their mean above this."""
+    depth_min_plants: int = 5
+    """few_plants: fewer plants seen on a plot by the registered method than this."""
+
+    def __post_init__(self):
+        if self.min_frames < 0:
+            raise ValueError("min_frames must be >= 0")
+        for k in ("min_valid_frac", "depth_row_off_frac", "depth_min_coverage"):
+            if not 0.0 <= getattr(self, k) <= 1.0:
+                raise ValueError(f"{k} must be in [0, 1]")
+        for k in ("depth_row_moved_m", "depth_camera_margin_m", "depth_disagree_frac"):
+            if not getattr(self, k) >= 0:
+                raise ValueError(f"{k} must be >= 0")

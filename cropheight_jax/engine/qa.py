@@ -1,0 +1,104 @@
+"""Quality flags of plot rows: the ``qa_flags`` column of ``plot_heights``.
+
+A flag names a reason why a row's number may be wrong. The column is a string:
+empty when nothing is suspect, otherwise the flag names joined by ``;`` in the
+order of :data:`FLAGS`. Every flag a method can raise is defined here, once,
+with its meaning and threshold, named by its :class:`~cropheight_jax.config.QAConfig`
+field (``data_schema/README.md`` lists the same: a test holds them equal). Methods raise flags in their runner's
+``plot_samples`` (:class:`~cropheight_jax.engine.runners.PlotSamples.qa_flags`).
+"""
+from __future__ import annotations
+
+from typing import Iterable, Mapping, NamedTuple, Sequence
+
+
+class QAFlag(NamedTuple):
+    """One flag: its name, the modality that raises it, what it means, its threshold."""
+    name: str
+    modality: str
+    meaning: str
+    threshold: str
+
+
+#: Every flag, in the order the column lists them.
+FLAGS: dict[str, QAFlag] = {f.name: f for f in (
+    QAFlag("row_moved", "depth",
+           "the row distance used on the plot's frames moved away from the session's "
+           "measured row (the band may have taken another row)",
+           "median |Z_used - Z_session| over the plot's frames > qa.depth_row_moved_m, "
+           "or more than qa.depth_row_off_frac of its frames farther than that"),
+    QAFlag("few_frames", "any",
+           "few frames of the plot gave a result",
+           "fewer than qa.min_frames frames with a result, or less than "
+           "qa.min_valid_frac of the plot's frames"),
+    QAFlag("low_coverage", "depth",
+           "the measured row's band held few measured pixels on the plot's frames "
+           "(dropouts, a sparse or missing row)",
+           "median band coverage over the plot's frames < qa.depth_min_coverage "
+           "of the frame's columns"),
+    QAFlag("near_camera", "depth",
+           "plants reach close to the camera's height or the edge of the sensor's view: "
+           "their tops may be cut off",
+           "95th percentile of the plot's heights > mast height - qa.depth_camera_margin_m"),
+    QAFlag("methods_disagree", "depth",
+           "the frames (method 1) and registered (method 2) plot means disagree",
+           "|mean_frames - mean_registered| > qa.depth_disagree_frac of their mean"),
+    QAFlag("few_plants", "depth",
+           "few plants were resolved on the plot: its mean carries large sampling error",
+           "fewer than qa.depth_min_plants plants seen by the method"),
+)}
+
+
+def join_flags(flags: Iterable[str]) -> str:
+    """The ``qa_flags`` cell: the distinct flags in :data:`FLAGS` order, ``;``-joined.
+
+    Raises:
+      KeyError: a flag that :data:`FLAGS` does not define.
+    """
+    got = set(flags)
+    unknown = got - FLAGS.keys()
+    if unknown:
+        raise KeyError(f"undefined qa flag(s): {', '.join(sorted(unknown))}")
+    return ";".join(name for name in FLAGS if name in got)
+
+
+def split_flags(cell: str | None) -> list[str]:
+    """The flag names of a ``qa_flags`` cell (empty or None: none)."""
+    return [f for f in (cell or "").split(";") if f]
+
+
+def count_flags(rows: Sequence[Mapping]) -> dict:
+    """QA counts of a session's plot rows, for run.json.
+
+    Returns:
+      ``{"rows": R, "rows_flagged": F, "plots_flagged": [plot ids with a flagged row],
+      "by_flag": {name: rows}}`` (flags that no row carries are left out).
+    """
+    by: dict[str, int] = {}
+    flagged, plots = 0, []
+    for r in rows:
+        names = split_flags(r.get("qa_flags"))
+        if names:
+            flagged += 1
+            if r.get("plot_id") not in plots:
+                plots.append(r.get("plot_id"))
+        for n in names:
+            by[n] = by.get(n, 0) + 1
+    return {"rows": len(rows), "rows_flagged": flagged, "plots_flagged": plots,
+            "by_flag": {n: by[n] for n in FLAGS if n in by}}
+
+
+def markdown_table(modalities: Sequence[str] = ("any", "depth", "side_rgb")) -> str:
+    """The flags as a Markdown table (the data_schema README's and the README's)."""
+    lines = ["| flag | raised on | meaning | threshold |", "| --- | --- | --- | --- |"]
+    for m in modalities:
+        for f in FLAGS.values():
+            if f.modality == m:
+                lines.append(f"| `{f.name}` | {f.modality} | {f.meaning} | {f.threshold} |")
+    return "\n".join(lines)
+
+
+def few_frames(n_result: int, n_frames: int, cfg) -> bool:
+    """The ``few_frames`` test: fewer than ``cfg.min_frames`` frames of a plot with a
+    result, or less than ``cfg.min_valid_frac`` of its ``n_frames`` (``cfg``: QAConfig)."""
+    return n_result < cfg.min_frames or n_result < cfg.min_valid_frac * n_frames
