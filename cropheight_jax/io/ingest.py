@@ -10,7 +10,8 @@ Sources (one per session):
   ``intrinsics.json`` (``width, height, fx, fy, ppx, ppy, model, coeffs,
   depth_scale`` in metres per unit), or a RealSense ``.bag`` recording
   (through the optional ``pyrealsense2``); both with the camera pitch and
-  mast height.
+  mast height, and optionally the rig's nominal horizontal distance to the
+  measured row (``row_distance_m``, a prior, not a per-frame constraint).
 
 Files in a directory are taken in natural order (``img2`` before ``img10``);
 ``every`` keeps every N-th frame, and all frame numbers (plot ranges) count
@@ -57,8 +58,8 @@ import numpy as np
 
 from cropheight_jax.io.errors import (ConfigError, CropHeightError, SeasonFormatError,
                                       run_reporting_errors)
-from cropheight_jax.io.season import (CALIBRATION_ATTRS, FRAME_DATASET, SeasonFile,
-                                      read_str_array)
+from cropheight_jax.io.season import (CALIBRATION_ATTRS, FRAME_DATASET, OPTIONAL_ATTRS,
+                                      SeasonFile, read_str_array)
 from cropheight_jax.io.season_writer import STR, compression_kwargs, write_root
 
 #: Image file extensions taken from a side-view image directory.
@@ -216,12 +217,38 @@ def read_intrinsics_json(path: str) -> dict:
     return out
 
 
+def check_row_distance(value) -> float:
+    """Checks ``--row-distance-m``: the rig's nominal horizontal distance Z (m) from the
+    camera to the measured row, a finite number > 0 (a string from the command line is
+    converted)."""
+    expect = ("--row-distance-m must be a finite number > 0 (metres, horizontally from the "
+              "camera to the measured row)")
+    if isinstance(value, bool):
+        raise ConfigError(f"{expect}, got {value!r}")
+    try:
+        v = float(value.strip() if isinstance(value, str) else value)
+    except (TypeError, ValueError):
+        raise ConfigError(f"{expect}, got {value!r}") from None
+    if not (math.isfinite(v) and v > 0):
+        raise ConfigError(f"{expect}, got {value!r}")
+    return v
+
+
 def depth_calibration(intr: Mapping, *, pitch_deg: float, mast_height_m: float,
+                      row_distance_m: float | str | None = None,
                       file: str | None = None) -> tuple[dict[str, float], dict]:
     """Session attributes of a depth session from RealSense intrinsics.
 
+    Args:
+      intr: intrinsics as :func:`read_intrinsics_json` returns them.
+      pitch_deg, mast_height_m: the rig (``--pitch-deg``, ``--mast-height-m``).
+      row_distance_m: optional nominal horizontal distance to the measured row
+        (``--row-distance-m``), finite and > 0; None leaves the attribute out.
+      file: the intrinsics file, for error messages.
+
     Returns:
-      (calibration attrs of format v1, extra attrs: distortion model/coeffs).
+      (calibration attrs of format v1, plus ``row_distance_m`` when given;
+      extra attrs: distortion model/coeffs).
     """
     pitch = _finite(pitch_deg, "--pitch-deg", None)
     if not -90.0 <= pitch <= 90.0:
@@ -231,6 +258,8 @@ def depth_calibration(intr: Mapping, *, pitch_deg: float, mast_height_m: float,
     cal = {"depth_scale_m": float(intr["depth_scale"]), "fx": float(intr["fx"]),
            "fy": float(intr["fy"]), "cx": float(intr["ppx"]), "cy": float(intr["ppy"]),
            "camera_pitch_deg": pitch, "mast_height_m": mast}
+    if row_distance_m is not None:
+        cal["row_distance_m"] = check_row_distance(row_distance_m)
     extra = {}
     if "model" in intr:
         extra["distortion_model"] = str(intr["model"])
@@ -393,7 +422,8 @@ def read_plots_csv(path: str) -> PlotAssignment:
 class FrameSource:
     """A stream of frames of one sensor pass.
 
-    Subclasses set ``modality``, ``calibration`` (format-v1 attributes),
+    Subclasses set ``modality``, ``calibration`` (format-v1 attributes: the
+    required ``CALIBRATION_ATTRS`` and any given ``OPTIONAL_ATTRS``),
     ``extra_attrs``, ``path`` and implement :meth:`probe` (checks the first
     frame cheaply, returns the frame shape) and :meth:`frames` (yields
     ``(frame, timestamp_s or None, label)``; ``label`` names the input in
@@ -564,14 +594,16 @@ class DepthPngSource(_DirSource):
 
     def __init__(self, directory: str, *, pitch_deg: float, mast_height_m: float,
                  intrinsics: str | None = None, every: int = 1,
-                 timestamps: str | None = None):
+                 timestamps: str | None = None, row_distance_m: float | None = None):
+        if row_distance_m is not None:
+            check_row_distance(row_distance_m)
         self._list(directory, every, timestamps)
         self.intrinsics_path = os.fspath(intrinsics) if intrinsics is not None else \
             os.path.join(self.directory, "intrinsics.json")
         self.intrinsics = read_intrinsics_json(self.intrinsics_path)
         self.calibration, self.extra_attrs = depth_calibration(
             self.intrinsics, pitch_deg=pitch_deg, mast_height_m=mast_height_m,
-            file=self.intrinsics_path)
+            row_distance_m=row_distance_m, file=self.intrinsics_path)
 
     def _read(self, path: str) -> np.ndarray:
         import cv2
@@ -597,13 +629,16 @@ class RealSenseBagSource(FrameSource):
     recording (needs ``pyrealsense2``)."""
     modality = "depth"
 
-    def __init__(self, path: str, *, pitch_deg: float, mast_height_m: float, every: int = 1):
+    def __init__(self, path: str, *, pitch_deg: float, mast_height_m: float, every: int = 1,
+                 row_distance_m: float | None = None):
         self.path = _need_file(path, "RealSense recording")
         self.every = _check_every(every)
         self.rs = _import_realsense()
         self.pitch_deg, self.mast_height_m = pitch_deg, mast_height_m
+        self.row_distance_m = row_distance_m
         depth_calibration({"depth_scale": 1, "fx": 1, "fy": 1, "ppx": 0, "ppy": 0},
-                          pitch_deg=pitch_deg, mast_height_m=mast_height_m)  # checks the flags
+                          pitch_deg=pitch_deg, mast_height_m=mast_height_m,
+                          row_distance_m=row_distance_m)  # checks the flags
         self.calibration, self.extra_attrs = {}, {}
 
     @contextlib.contextmanager
@@ -634,7 +669,8 @@ class RealSenseBagSource(FrameSource):
                                       file=self.path)
             self.intrinsics = intr
             self.calibration, self.extra_attrs = depth_calibration(
-                intr, pitch_deg=self.pitch_deg, mast_height_m=self.mast_height_m)
+                intr, pitch_deg=self.pitch_deg, mast_height_m=self.mast_height_m,
+                row_distance_m=self.row_distance_m)
             yield pipe
         finally:
             pipe.stop()
@@ -887,6 +923,9 @@ def _write_session(f: h5py.File, source: FrameSource, *, session: str, date: str
     # calibration last: a depth recording's intrinsics are known once it is open
     for key in CALIBRATION_ATTRS[modality]:
         g.attrs[key] = float(source.calibration[key])
+    for key in OPTIONAL_ATTRS[modality]:  # e.g. row_distance_m, only where given
+        if source.calibration.get(key) is not None:
+            g.attrs[key] = float(source.calibration[key])
     for key, v in source.extra_attrs.items():
         g.attrs[key] = v
     ts = None
@@ -1084,6 +1123,11 @@ def build_ingest_parser(prog: str = "cropheight ingest") -> argparse.ArgumentPar
     dep.add_argument("--pitch-deg", type=float,
                      help="optical axis below horizontal, degrees (positive = down)")
     dep.add_argument("--mast-height-m", type=float, help="optical centre above ground, metres")
+    dep.add_argument("--row-distance-m", metavar="Z",
+                     help="optional: the rig's nominal horizontal distance from the camera to "
+                     "the measured (nearest) row, metres, finite and > 0; written as the "
+                     "session attribute row_distance_m (a prior for finding the row, not a "
+                     "per-frame constraint); left out when not given")
     pl = p.add_argument_group("plots (exactly one)")
     pl.add_argument("--plots-csv", metavar="FILE",
                     help="CSV: plot_id, genotype (optional) and frame_start, frame_end "
@@ -1114,7 +1158,8 @@ def source_from_args(args) -> FrameSource:
         raise ConfigError(f"--every must be a positive integer, got {args.every}")
     is_side = kind in ("side_video", "side_images")
     wrong = ([("--pitch-deg", args.pitch_deg), ("--mast-height-m", args.mast_height_m),
-              ("--intrinsics", args.intrinsics)] if is_side else
+              ("--intrinsics", args.intrinsics), ("--row-distance-m", args.row_distance_m)]
+             if is_side else
              [("--calibration", args.calibration), ("--mm-per-px", args.mm_per_px),
               ("--ground-row-px", args.ground_row_px)])
     for name, v in wrong:
@@ -1143,12 +1188,15 @@ def source_from_args(args) -> FrameSource:
     for name, v in (("--pitch-deg", args.pitch_deg), ("--mast-height-m", args.mast_height_m)):
         if v is None:
             raise ConfigError(f"depth sources need {name}")
+    row = None if args.row_distance_m is None else check_row_distance(args.row_distance_m)
     if kind == "depth_png":
         return DepthPngSource(args.depth_png, pitch_deg=args.pitch_deg,
                               mast_height_m=args.mast_height_m, intrinsics=args.intrinsics,
-                              every=args.every, timestamps=args.timestamps)
+                              every=args.every, timestamps=args.timestamps,
+                              row_distance_m=row)
     return RealSenseBagSource(args.realsense_bag, pitch_deg=args.pitch_deg,
-                              mast_height_m=args.mast_height_m, every=args.every)
+                              mast_height_m=args.mast_height_m, every=args.every,
+                              row_distance_m=row)
 
 
 def plots_from_args(args) -> PlotAssignment:

@@ -644,7 +644,8 @@ class _Walker:
             if got is None and not _satisfies(value, spec):
                 got = repr(value)
             if got is not None:
-                self.add(path, f"attribute {name!r}: expected {expect}, got {got}")
+                hint = "" if spec.get("required") else " (optional: leave it out if not known)"
+                self.add(path, f"attribute {name!r}: expected {expect}, got {got}{hint}")
                 continue
             good[name] = value
         return good

@@ -32,6 +32,15 @@ CALIBRATION_ATTRS = {
     "side_rgb": ("mm_per_px", "ground_row_px"),
     "depth": ("depth_scale_m", "fx", "fy", "cx", "cy", "camera_pitch_deg", "mast_height_m"),
 }
+#: Optional session attributes per modality (each a finite number > 0 where present),
+#: kept apart from the required CALIBRATION_ATTRS: ``row_distance_m`` is the rig's
+#: nominal horizontal distance Z (m) from the camera to the measured (nearest) row, a
+#: prior, not a per-frame constraint. Read them with :attr:`Session.optional_attrs` or
+#: :attr:`Session.row_distance_m`.
+OPTIONAL_ATTRS = {
+    "side_rgb": (),
+    "depth": ("row_distance_m",),
+}
 
 try:  # optional: lets h5py read blosc/zstd/lz4-compressed files written elsewhere
     import hdf5plugin  # noqa: F401
@@ -149,6 +158,23 @@ class Session:
                 self.calibration[key] = float(np.asarray(g.attrs[key]).reshape(()))
             except (TypeError, ValueError):
                 raise season.error(f"attribute {key!r} must be a number", self.path) from None
+        #: the optional attributes of OPTIONAL_ATTRS that the session has (absent: not a key)
+        self.optional_attrs: dict[str, float] = {}
+        for key in OPTIONAL_ATTRS[self.modality]:
+            if key not in g.attrs:
+                continue
+            try:
+                a = np.asarray(g.attrs[key])
+                if a.size != 1 or a.dtype.kind not in "iuf":
+                    raise TypeError(key)
+                value = float(a.reshape(()))
+            except (TypeError, ValueError):
+                raise season.error(f"attribute {key!r}: expected a finite number > 0, got "
+                                   f"{_short_attr(g.attrs[key])}", self.path) from None
+            if not (np.isfinite(value) and value > 0):
+                raise season.error(f"attribute {key!r}: expected a finite number > 0, got "
+                                   f"{value!r}", self.path)
+            self.optional_attrs[key] = value
         if "plot_index" not in g:
             raise season.error("missing dataset 'plot_index'", f"{self.path}/plot_index")
         self._plot_index: np.ndarray | None = None
@@ -160,6 +186,14 @@ class Session:
             return decode_str(g.attrs[key])
         except (TypeError, UnicodeDecodeError):
             raise self.season.error(f"attribute {key!r} must be a UTF-8 string", self.path) from None
+
+    @property
+    def row_distance_m(self) -> float | None:
+        """The optional ``row_distance_m`` attribute of a depth session: the rig's nominal
+        horizontal distance Z (m) from the camera to the measured (nearest) row, finite and
+        > 0; a prior for finding the row, not a per-frame constraint. None when the file
+        does not give it (and for side_rgb sessions)."""
+        return self.optional_attrs.get("row_distance_m")
 
     @property
     def plot_index(self) -> np.ndarray:
@@ -396,6 +430,17 @@ def prefetched(items: Iterator, *, depth: int = 2) -> Iterator:
     finally:
         stop.set()
         t.join(timeout=5)
+
+
+def _short_attr(value: Any) -> str:
+    """A short description of an attribute value for an error message."""
+    if isinstance(value, (str, np.str_)):
+        text = f"the string {str(value)!r}"
+    elif isinstance(value, np.ndarray):
+        text = f"{value.dtype} array of shape {value.shape}"
+    else:
+        text = repr(value)
+    return text if len(text) <= 80 else text[:77] + "..."
 
 
 def _h5_reason(e: Exception) -> str:

@@ -32,6 +32,7 @@ N_SIDE, N_DEPTH = len(SIDE_PLOT_INDEX), len(DEPTH_PLOT_INDEX)
 SIDE_CALIBRATION = {"mm_per_px": 0.8, "ground_row_px": 30.0}
 DEPTH_CALIBRATION = {"depth_scale_m": 0.001, "fx": 380.0, "fy": 380.0, "cx": 20.0, "cy": 16.0,
                      "camera_pitch_deg": 35.0, "mast_height_m": 1.6}
+ROW_DISTANCE_M = 1.1  # the optional depth attribute row_distance_m, where a base sets it
 PLANT_PLOT_INDEX = np.array([0, 1, 1, 2], np.int32)
 M = len(PLANT_PLOT_INDEX)
 
@@ -102,6 +103,13 @@ def make_valid_depth(path) -> None:
         _depth(f)
 
 
+def make_valid_depth_row_distance(path) -> None:
+    """:func:`make_valid_depth` with the optional ``row_distance_m`` = ROW_DISTANCE_M."""
+    make_valid_depth(path)
+    with h5py.File(path, "a") as f:
+        f[DEPTH].attrs["row_distance_m"] = ROW_DISTANCE_M
+
+
 def make_valid_both(path) -> None:
     """A valid file with ``/sessions/side`` (side_rgb) and ``/sessions/depth``."""
     with h5py.File(path, "w") as f:
@@ -110,7 +118,8 @@ def make_valid_both(path) -> None:
         _depth(f)
 
 
-VALID = {"side_rgb": make_valid_side, "depth": make_valid_depth, "both": make_valid_both}
+VALID = {"side_rgb": make_valid_side, "depth": make_valid_depth, "both": make_valid_both,
+         "depth_row_distance": make_valid_depth_row_distance}
 
 
 # ---------------------------------------------------------------- mutations
@@ -225,6 +234,12 @@ MUTATIONS: dict[str, tuple[Callable, Callable[[h5py.File], None]]] = {
     "pitch_above_90": (make_valid_depth, _set(DEPTH, "camera_pitch_deg", 90.5)),
     "mast_height_zero": (make_valid_depth, _set(DEPTH, "mast_height_m", 0.0)),
     "missing_fx": (make_valid_depth, _delattr(DEPTH, "fx")),
+    # the optional depth attribute row_distance_m (absent is valid; present: finite, > 0)
+    "row_distance_string": (make_valid_depth, _set(DEPTH, "row_distance_m", "1.2")),
+    "row_distance_negative": (make_valid_depth, _set(DEPTH, "row_distance_m", -1.2)),
+    "row_distance_zero": (make_valid_depth, _set(DEPTH, "row_distance_m", 0.0)),
+    "row_distance_nan": (make_valid_depth, _set(DEPTH, "row_distance_m", np.nan)),
+    "row_distance_inf": (make_valid_depth, _set(DEPTH, "row_distance_m", np.inf)),
     # frames
     "missing_rgb": (make_valid_side, _delete(f"{SIDE}/rgb")),
     "rgb_wrong_dtype": (make_valid_side, _dataset(f"{SIDE}/rgb",
@@ -347,6 +362,16 @@ _EXPECT = {
                               "(-90, 90], got 90.5"),
     "mast_height_zero": (DEPTH, "attribute 'mast_height_m': expected a finite number > 0"),
     "missing_fx": (DEPTH, "missing attribute 'fx'"),
+    "row_distance_string": (DEPTH, "attribute 'row_distance_m': expected a finite number > 0, "
+                                   "got the string '1.2'"),
+    "row_distance_negative": (DEPTH, "attribute 'row_distance_m': expected a finite number > 0, "
+                                     "got -1.2"),
+    "row_distance_zero": (DEPTH, "attribute 'row_distance_m': expected a finite number > 0, "
+                                 "got 0.0"),
+    "row_distance_nan": (DEPTH, "attribute 'row_distance_m': expected a finite number > 0, "
+                                "got nan"),
+    "row_distance_inf": (DEPTH, "attribute 'row_distance_m': expected a finite number > 0, "
+                                "got inf"),
     "missing_rgb": (f"{SIDE}/rgb", "missing dataset: expected uint8 (N, H, W, 3)"),
     "rgb_wrong_dtype": (f"{SIDE}/rgb", "expected dtype uint8, got uint16"),
     "rgb_wrong_rank": (f"{SIDE}/rgb", "expected shape (N, H, W, 3) (rank 4), got (5, 32, 40)"),

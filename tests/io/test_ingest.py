@@ -164,6 +164,28 @@ def test_depth_png_round_trip_is_exact(tmp_path):
         assert s.group.attrs["frame_stride"] == 1
 
 
+def test_row_distance_is_written_only_when_given(tmp_path):
+    d = write_depth_dir(tmp_path / "png", depth_frames(2))
+    out = tmp_path / "field.h5"
+    ing.ingest_session(out, depth_source(d, row_distance_m=1.35), session="with",
+                       date="2024-06-03", plots=ing.PlotAssignment.constant("P1"), progress=False)
+    ing.ingest_session(out, depth_source(d), session="without", date="2024-06-03",
+                       plots=ing.PlotAssignment.constant("P1"), progress=False)
+    with SeasonFile(out) as sf:
+        w, wo = sf.sessions["with"], sf.sessions["without"]
+        assert w.group.attrs["row_distance_m"] == 1.35 and w.row_distance_m == 1.35
+        assert "row_distance_m" not in wo.group.attrs and wo.row_distance_m is None
+        assert "row_distance_m" not in w.calibration  # the required set is unchanged
+        assert w.calibration == wo.calibration
+
+
+@pytest.mark.parametrize("bad", [0, -1.0, float("nan"), float("inf"), "x", True])
+def test_row_distance_source_argument_is_checked(tmp_path, bad):
+    d = write_depth_dir(tmp_path / "png", depth_frames(1))
+    with pytest.raises(ing.ConfigError, match="--row-distance-m must be a finite number > 0"):
+        depth_source(d, row_distance_m=bad)
+
+
 def test_depth_png_every_and_intrinsics_elsewhere(tmp_path):
     frames = depth_frames(7, seed=1)
     d = write_depth_dir(tmp_path / "png", frames, intr=None)
@@ -543,7 +565,46 @@ def test_cli_side_video_with_calibration_json_then_depth(tmp_path, capsys):
     with SeasonFile(out) as sf:
         assert sf.sessions["v1"].calibration == {"mm_per_px": 1.25, "ground_row_px": 31.5}
         assert sf.sessions["d1"].calibration["camera_pitch_deg"] == 40.0
+        assert sf.sessions["d1"].row_distance_m is None
         assert sf.plots.plot_id == ["P1"]
+
+
+def test_cli_row_distance_is_written(tmp_path, capsys):
+    d = write_depth_dir(tmp_path / "png", depth_frames(2))
+    out = tmp_path / "f.h5"
+    rc, err = run_cli([out, "--session", "d1", "--date", "2024-07-01", "--depth-png", d,
+                       "--pitch-deg", "40", "--mast-height-m", "2.1", "--row-distance-m", "1.2",
+                       "--plot", "P1", "--quiet"], capsys)
+    assert rc == 0 and err == ""
+    with SeasonFile(out) as sf:
+        s = sf.sessions["d1"]
+        assert s.row_distance_m == 1.2 and s.group.attrs["row_distance_m"] == 1.2
+    from cropheight_jax.io.schema import validate
+    assert validate(out) == []
+    assert "--row-distance-m" in ing.build_ingest_parser().format_help()
+
+
+@pytest.mark.parametrize("bad", ["0", "-1.2", "nan", "inf", "-inf", "1.2m", ""])
+def test_cli_bad_row_distance_is_refused_and_nothing_written(tmp_path, capsys, bad):
+    d = write_depth_dir(tmp_path / "png", depth_frames(2))
+    out = tmp_path / "f.h5"
+    rc, err = run_cli([out, "--session", "d1", "--date", "2024-07-01", "--depth-png", d,
+                       "--pitch-deg", "40", "--mast-height-m", "2.1", f"--row-distance-m={bad}",
+                       "--plot", "P1"], capsys)
+    assert rc == 2
+    assert err.strip().splitlines() == [
+        f"error: --row-distance-m must be a finite number > 0 (metres, horizontally from the "
+        f"camera to the measured row), got {bad!r}"]
+    assert sorted(os.listdir(tmp_path)) == ["png"]  # no file, no temporary, no lock
+    # an existing file is left byte for byte as it was
+    assert run_cli([out, "--session", "d0", "--date", "2024-07-01", "--depth-png", d,
+                    "--pitch-deg", "40", "--mast-height-m", "2.1", "--plot", "P1", "--quiet"],
+                   capsys)[0] == 0
+    h = sha(out)
+    rc, _ = run_cli([out, "--session", "d1", "--date", "2024-07-01", "--depth-png", d,
+                     "--pitch-deg", "40", "--mast-height-m", "2.1", f"--row-distance-m={bad}",
+                     "--plot", "P1"], capsys)
+    assert rc == 2 and sha(out) == h
 
 
 def test_scripts_wrapper_runs(tmp_path):
@@ -631,6 +692,10 @@ def _bad_cases(tmp):
                  "--mast-height-m", "2"], f"{tmp / 'none.csv'}: plots file not found"),
         (base + ["--side-video", junk, "--timestamps", tmp / "t.csv"] + side,
          "--timestamps applies to --side-images and --depth-png only"),
+        (base + ["--side-images", img, "--row-distance-m", "1.2"] + side,
+         "--row-distance-m does not apply to --side-images"),
+        (base + ["--depth-png", good, "--row-distance-m", "0"] + dep,
+         "--row-distance-m must be a finite number > 0"),
     ]
 
 
@@ -774,7 +839,7 @@ def test_realsense_reader_logic_with_a_fake_sdk(tmp_path, monkeypatch):
     out = tmp_path / "f.h5"
     rc, err = run_cli([out, "--session", "s", "--date", "2024-06-03", "--realsense-bag", bag,
                        "--every", "2", "--pitch-deg", "30", "--mast-height-m", "2",
-                       "--plot", "A", "--quiet"], None)
+                       "--row-distance-m", "0.9", "--plot", "A", "--quiet"], None)
     assert rc == 0, err
     keep = [0, 1, 3, 4, 5][::2]  # duplicates dropped, then every 2nd
     with SeasonFile(out) as sf:
@@ -784,6 +849,7 @@ def test_realsense_reader_logic_with_a_fake_sdk(tmp_path, monkeypatch):
         assert s.calibration == {"depth_scale_m": 0.00025, "fx": INTR["fx"], "fy": INTR["fy"],
                                  "cx": INTR["ppx"], "cy": INTR["ppy"], "camera_pitch_deg": 30.0,
                                  "mast_height_m": 2.0}
+        assert s.row_distance_m == 0.9
         assert s.group.attrs["distortion_model"] == "distortion.brown_conrady"
     assert fake.opened and set(fake.opened) == {str(bag)}
 

@@ -17,8 +17,9 @@ import pytest
 from cropheight_jax.io import schema as S
 from cropheight_jax.io.errors import CropHeightError
 from cropheight_jax.io.schema import Problem, validate
+from cropheight_jax.io.errors import SeasonFormatError
 from cropheight_jax.io.season import (CALIBRATION_ATTRS, FORMAT_NAME, FORMAT_VERSION,
-                                      FRAME_DATASET, MODALITIES, SeasonFile)
+                                      FRAME_DATASET, MODALITIES, OPTIONAL_ATTRS, SeasonFile)
 from tests.io import bad_files as B
 
 REPO = Path(__file__).resolve().parents[2]
@@ -51,7 +52,9 @@ def test_catalogue_is_large_enough():
                 "duplicate_plot_ids", "non_utf8_plot_id", "unknown_modality", "bad_date",
                 "mm_per_px_zero", "mm_per_px_nan", "mm_per_px_negative", "depth_scale_zero",
                 "rgb_wrong_dtype", "rgb_wrong_rank", "depth_wrong_dtype", "plot_index_out_of_range",
-                "plot_index_wrong_length", "frames_too_small", "external_link", "virtual_outside"}
+                "plot_index_wrong_length", "frames_too_small", "external_link", "virtual_outside",
+                "row_distance_string", "row_distance_negative", "row_distance_zero",
+                "row_distance_nan", "row_distance_inf"}
     assert required <= set(B.CASES)
 
 
@@ -138,6 +141,74 @@ def test_min_frame_shape_is_a_parameter(tmp_path, min_hw, expect_problem):
 def test_min_hw_must_be_two_positive_ints(tmp_path, bad):
     with pytest.raises(ValueError, match="min_hw"):
         validate(tmp_path / "x.h5", min_hw=bad)
+
+
+# ---------------------------------------------------------------- optional row_distance_m
+
+def test_row_distance_present_is_accepted_and_read(tmp_path):
+    path = tmp_path / "depth.h5"
+    B.make_valid_depth_row_distance(path)
+    with h5py.File(path, "a") as f:  # an integer, as some tools write, is a number too
+        f.copy(f[B.DEPTH], "/sessions/depth_int")
+        f["/sessions/depth_int"].attrs["row_distance_m"] = np.int32(2)
+    assert validate(path) == []
+    with SeasonFile(path) as season:
+        s = season.sessions["depth"]
+        assert s.row_distance_m == B.ROW_DISTANCE_M
+        assert s.optional_attrs == {"row_distance_m": B.ROW_DISTANCE_M}
+        assert s.calibration == B.DEPTH_CALIBRATION  # the required set is unchanged
+        assert season.sessions["depth_int"].row_distance_m == 2.0
+
+
+def test_row_distance_absent_is_accepted_and_reads_none(tmp_path):
+    path = tmp_path / "both.h5"
+    B.make_valid_both(path)
+    assert validate(path) == []
+    with SeasonFile(path) as season:
+        for name in ("depth", "side"):
+            s = season.sessions[name]
+            assert s.row_distance_m is None and s.optional_attrs == {}
+
+
+@pytest.mark.parametrize("value, got", [("1.2", "the string '1.2'"), (-1.2, "-1.2"),
+                                        (np.nan, "nan"), (0.0, "0.0"), (np.inf, "inf"),
+                                        (True, "bool True")])
+def test_bad_row_distance_is_a_problem_naming_path_and_attribute(tmp_path, value, got):
+    path = tmp_path / "depth.h5"
+    B.make_valid_depth(path)
+    with h5py.File(path, "a") as f:
+        f[B.DEPTH].attrs["row_distance_m"] = value
+    problems = validate(path)
+    assert [p.h5path for p in problems] == ["/sessions/depth"], problems
+    msg = problems[0].message
+    assert msg.startswith(f"attribute 'row_distance_m': expected a finite number > 0, got {got}")
+    assert "optional" in msg
+    # the reader refuses it too, also without the validator
+    with pytest.raises(SeasonFormatError, match="row_distance_m") as e:
+        SeasonFile(path, validate=False)
+    assert e.value.h5path == "/sessions/depth" and e.value.file == str(path)
+
+
+def test_row_distance_on_a_side_session_is_ignored(tmp_path):
+    path = tmp_path / "side.h5"
+    B.make_valid_side(path)
+    with h5py.File(path, "a") as f:
+        f[B.SIDE].attrs["row_distance_m"] = -1.0  # not an attribute of side_rgb: ignored
+    assert validate(path) == []
+    with SeasonFile(path) as season:
+        assert season.sessions["side"].row_distance_m is None
+
+
+def test_validate_command_reports_a_bad_row_distance(tmp_path, capsys):
+    from cropheight_jax.cli import main
+    path = tmp_path / "bad.h5"
+    B.mutated("row_distance_negative")(path)
+    assert main(["validate", str(path)]) == 2
+    out, err = capsys.readouterr()
+    assert out.strip().splitlines() == [
+        f"{path}: /sessions/depth: attribute 'row_distance_m': expected a finite number > 0, "
+        f"got -1.2 (optional: leave it out if not known)"]
+    assert "1 problem(s) found" in err
 
 
 # ---------------------------------------------------------------- huge / partial tables
@@ -238,7 +309,13 @@ def test_schema_agrees_with_the_reader_constants():
     assert tuple(session["attrs"]["modality"]["enum"]) == MODALITIES
     for m in MODALITIES:
         var = session["variants"][m]
-        assert tuple(var["attrs"]) == CALIBRATION_ATTRS[m]
+        required = tuple(k for k, a in var["attrs"].items() if a["required"])
+        optional = tuple(k for k, a in var["attrs"].items() if not a["required"])
+        assert required == CALIBRATION_ATTRS[m]
+        assert optional == OPTIONAL_ATTRS[m]
+        for k in optional:  # the reader's check of an optional attribute: finite, > 0
+            a = var["attrs"][k]
+            assert a["type"] == "number" and a["finite"] and a["exclusiveMinimum"] == 0, k
         assert FRAME_DATASET[m] in var["members"]
 
 

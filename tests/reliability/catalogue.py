@@ -428,6 +428,13 @@ def make_all_zero_depth(path) -> None:
     write_depth_file(path, np.zeros((B.N_DEPTH,) + HW, np.uint16), B.DEPTH_PLOT_INDEX)
 
 
+def make_all_zero_depth_row_distance(path) -> None:
+    """:func:`make_all_zero_depth` with the optional ``row_distance_m`` attribute set."""
+    make_all_zero_depth(path)
+    with h5py.File(path, "a") as f:
+        f["sessions/depth"].attrs["row_distance_m"] = B.ROW_DISTANCE_M
+
+
 def make_all_sky_side(path) -> None:
     """Side frames of sky only: no crop anywhere."""
     write_side_file(path, sky_frames(B.N_SIDE), B.SIDE_PLOT_INDEX)
@@ -669,6 +676,11 @@ CASES_LIST: list[Case] = _from_bad_files() + [
     # ---- not errors
     Case("all_zero_depth", _season(make_all_zero_depth),
          expect="every depth pixel 0: exit 0, warning with counts, rows with n = 0, NaN frames",
+         exit_code=0, stderr=("6 of 6 frames gave no height",), needs=("depth",),
+         nan_tables=True, min_rows=6, inprocess=True),
+    Case("depth_with_row_distance", _season(make_all_zero_depth_row_distance),
+         expect="optional row_distance_m on an all-zero depth session: accepted, exit 0, "
+                "rows with n = 0, NaN frames",
          exit_code=0, stderr=("6 of 6 frames gave no height",), needs=("depth",),
          nan_tables=True, min_rows=6, inprocess=True),
     Case("all_sky_side", _season(make_all_sky_side),
