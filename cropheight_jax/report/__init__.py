@@ -34,7 +34,7 @@ def write_report(results_dir, *, field_path=None, out_html=None, inline: bool = 
 
 def build_parser(prog: str = "cropheight report") -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
-        prog=prog, description="Write a static HTML season report (histograms, growth "
+        prog=prog, description="Write a static HTML season report (quality flags, histograms, growth "
         "curves, plot table, QA figures, run details) from a results directory.")
     p.add_argument("results_dir", help="output directory of process_season.py")
     p.add_argument("--field", metavar="FIELD.h5",

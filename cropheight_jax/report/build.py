@@ -36,10 +36,14 @@ MAX_SIDE_FRAMES = 4
 MAX_DEPTH_FRAMES = 2
 #: Plots shown in a depth session's registered-contour figure.
 MAX_REGISTERED_PLOTS = 12
+#: Flagged plots per session whose frame is drawn in the QA sections.
+MAX_FLAGGED_PLOTS = 6
+#: The mark of a flagged row (the plot table, the QA summary).
+QA_MARK = "\u26a0"
 
 _KNOWN_COLS = ("session", "date", "modality", "method", "plot_id", "genotype", "n", "mean_m",
                "std_m", "median_m", "p05_m", "p95_m", "plant_count", "n_frames",
-               "truth_mean_m", "truth_plant_count")
+               "truth_mean_m", "truth_plant_count", D.QA_COLUMN)
 
 
 def _slug(s: str) -> str:
@@ -74,6 +78,10 @@ def _summary_section(d: D.ReportData) -> str:
     items = [("sessions", str(len(d.sessions))), ("plots", str(len(d.plot_ids))),
              ("frames processed", f"{n_frames:,}"),
              ("frames without a height", f"{missing:,}")]
+    if d.has_qa:
+        flagged = sum(1 for r in d.rows if D.row_flags(r))
+        items.append(("plot rows flagged (QA)" + (f" {QA_MARK}" if flagged else ""),
+                      f"{flagged} of {len(d.rows)}"))
     errs = D.error_summary(d.rows)
     by_method: dict = {}
     for e in errs:
@@ -103,6 +111,81 @@ def _summary_section(d: D.ReportData) -> str:
     return "".join(out)
 
 
+def _qa_label(names) -> str:
+    """A figure title's QA text (plain ASCII: every font has it)."""
+    return "QA: " + ", ".join(names) if names else ""
+
+
+def _qa_summary_section(d: D.ReportData, qs: list[dict]) -> str:
+    """The page's first section: what is flagged, what each flag means."""
+    if not d.has_qa:
+        return H.note("No QA flags in these results: plot_heights.csv has no qa_flags column "
+                      "(it was written by a cropheight_jax without quality flags), so no row "
+                      "was checked. Rows are shown unflagged; that does not mean they passed.")
+    total = sum(q["rows"] for q in qs)
+    flagged = sum(q["rows_flagged"] for q in qs)
+    out = []
+    if flagged == 0:
+        out.append(H.note(f"No plot row is flagged: none of the {total} plot rows of "
+                          f"{len(qs)} session(s) tripped a quality check.", "ok"))
+    else:
+        n_plots = sum(len(q["plots"]) for q in qs)
+        n_sess = sum(1 for q in qs if q["rows_flagged"])
+        out.append(H.note(
+            f"{QA_MARK} {flagged} of {total} plot rows are flagged ({n_plots} plot(s) of "
+            f"{n_sess} session(s)). A flagged row's numbers may be wrong: do not use them "
+            "without checking. The flags and what they mean are listed below; the rows are "
+            f"marked {QA_MARK} in the plot table (Season) and a frame of each flagged plot is "
+            "drawn in the QA sections.", "warn"))
+    srows = []
+    for q in qs:
+        srows.append({
+            "session": q["session"], "date": q["date"], "modality": q["modality"],
+            "flagged": f"{q['rows_flagged']} of {q['rows']}",
+            "plots": ", ".join(str(p["plot_id"]) for p in q["plots"]),
+            "flags": ", ".join(f"{n} \u00d7{c}" for n, c in q["by_flag"].items()),
+            "_cls": "flagged" if q["rows_flagged"] else None})
+    out.append("<h3>Flagged plot rows per session</h3>" + H.table(
+        [("session", "session"), ("date", "date"), ("modality", "modality"),
+         ("flagged", "rows flagged"), ("plots", "flagged plots"), ("flags", "flags (rows)")],
+        srows, text_cols=("session", "date", "modality", "flagged", "plots", "flags"),
+        row_class=lambda r: r["_cls"], col_class={"flags": "qa wrap", "plots": "wrap"}))
+    by: dict = {}
+    for q in qs:
+        for n, c in q["by_flag"].items():
+            by.setdefault(n, []).append((q["session"], c))
+    if by:
+        frows = []
+        for n in D.flag_order(by):
+            f = D.flag_info(n)
+            vals = D.threshold_values(f.threshold, getattr(d.config, "qa", None))
+            frows.append({"flag": n, "modality": f.modality,
+                          "rows": sum(c for _, c in by[n]),
+                          "sessions": ", ".join(f"{s} ({c})" for s, c in by[n]),
+                          "meaning": f.meaning,
+                          "threshold": f.threshold + (f" (this run: {vals})" if vals else "")})
+        out.append("<h3>The flags raised</h3>" + H.table(
+            [("flag", "flag"), ("modality", "raised on"), ("rows", "rows"),
+             ("sessions", "sessions (rows)"), ("meaning", "meaning"),
+             ("threshold", "threshold")], frows,
+            text_cols=("flag", "modality", "sessions", "meaning", "threshold"),
+            row_class=lambda r: "flagged", col_class={"flag": "qa", "meaning": "wrap",
+                                                       "threshold": "wrap"}))
+    for q in qs:
+        rec = q["recorded"]
+        if rec is not None and rec.get("rows_flagged") != q["rows_flagged"]:
+            out.append(H.note(f"{q['session']}: run.json records {rec.get('rows_flagged')} "
+                              f"flagged rows, plot_heights.csv has {q['rows_flagged']}; the "
+                              "table's flags are shown."))
+    every = [{"flag": f.name, "modality": f.modality, "meaning": f.meaning,
+              "threshold": f.threshold} for f in D.QA.FLAGS.values()]
+    out.append("<details><summary>every check this cropheight_jax makes</summary>" + H.table(
+        [("flag", "flag"), ("modality", "raised on"), ("meaning", "meaning"),
+         ("threshold", "threshold")], every, text_cols=("flag", "modality", "meaning", "threshold"),
+        col_class={"meaning": "wrap", "threshold": "wrap"}) + "</details>")
+    return "".join(out)
+
+
 def _season_section(d: D.ReportData, page: _Page) -> str:
     out = [page.add(F.plot_growth(D.genotype_stats(d.rows)), "growth",
                     "Mean height per genotype at each session date (all plots of the genotype "
@@ -117,18 +200,30 @@ def _season_section(d: D.ReportData, page: _Page) -> str:
         rr = dict(r)
         m, t = r.get("mean_m"), r.get("truth_mean_m")
         rr["error_m"] = (m - t) if isinstance(m, float) and isinstance(t, float) else math.nan
+        names = D.row_flags(r)
+        rr["_qa"] = f"{QA_MARK} {'; '.join(names)}" if names else ""
+        rr["_qa_tip"] = " | ".join(f"{n}: {D.flag_info(n).meaning}" for n in names)
         rows.append(rr)
+    qa_col = [("_qa", "QA")] if d.has_qa else []
     cols = [("session", "session"), ("date", "date"), ("method", "method"),
-            ("plot_id", "plot"), ("genotype", "genotype"), ("n", "n"), ("mean_m", "mean (m)"),
+            ("plot_id", "plot"), ("genotype", "genotype")] + qa_col + [
+            ("n", "n"), ("mean_m", "mean (m)"),
             ("std_m", "sd (m)"), ("median_m", "median (m)"), ("p05_m", "p05 (m)"),
             ("p95_m", "p95 (m)"), ("plant_count", "plants"), ("truth_mean_m", "truth (m)"),
             ("error_m", "error (m)"), ("truth_plant_count", "true plants"),
             ("n_frames", "frames")] + [(k, k) for k in extra]
+    n_flagged = sum(1 for r in rows if r["_qa"])
+    qa_text = (f" Rows marked {QA_MARK} (red) are flagged ({n_flagged} of {len(rows)}): their "
+               "numbers may be wrong, check them first (hover the QA cell for the reason; sort "
+               "by the QA column, or type a flag name, to list them together)." if n_flagged else
+               " No row is flagged." if d.has_qa else " No QA flags in these results.")
     out.append("<h3>Plot by plot</h3><p class=\"muted\">Click a column header to sort; "
-               "type to filter.</p>" + H.filter_box("plots") +
+               "type to filter." + H.esc(qa_text) + "</p>" + H.filter_box("plots") +
                H.table(cols, rows, sortable=True, table_id="plots",
-                       text_cols=("session", "date", "method", "plot_id", "genotype"),
-                       digits={"n": 0, "plant_count": 0, "truth_plant_count": 0, "n_frames": 0}))
+                       text_cols=("session", "date", "method", "plot_id", "genotype", "_qa"),
+                       digits={"n": 0, "plant_count": 0, "truth_plant_count": 0, "n_frames": 0},
+                       row_class=lambda r: "flagged" if r["_qa"] else None,
+                       col_class={"_qa": "qa"}, titles={"_qa": "_qa_tip"}))
     return "".join(out)
 
 
@@ -201,6 +296,67 @@ def _labels(d: D.ReportData) -> dict[int, str]:
     return {i: p for i, p in enumerate(d.plot_ids)}
 
 
+def _flagged_picks(d: D.ReportData, s: D.SessionInfo) -> tuple[list[dict], str]:
+    """The session's flagged plots and the frame of each that its QA section draws first.
+
+    Returns:
+      ``[{"frame", "plot_id", "flags"}]`` (at most :data:`MAX_FLAGGED_PLOTS`, the
+      middle frame of each plot's longest run), and the HTML that lists every flagged
+      plot with what was drawn of it (empty when none is flagged).
+    """
+    plots = D.flagged_plots(d.rows, s.name)
+    if not plots:
+        return [], ""
+    picks, lrows = [], []
+    for k, fp in enumerate(plots):
+        pid = fp["plot_id"]
+        row = {"plot": d.plot_label(pid),
+               "flags": "; ".join(f"{m}: {', '.join(n)}" for m, n in fp["by_method"].items())}
+        if k >= MAX_FLAGGED_PLOTS:
+            row["frame"] = f"not drawn (at most {MAX_FLAGGED_PLOTS} per session)"
+        elif d.field_path is None or s.plot_index is None:
+            row["frame"] = "not drawn (no season file with this session's plot_index)"
+        else:
+            f = D.plot_frame(s.plot_index, d.plot_ids.index(pid)) if pid in d.plot_ids else None
+            if f is None:
+                row["frame"] = "not drawn (no frame of the plot in the season file)"
+            else:
+                row["frame"] = f"frame {f}"
+                picks.append({"frame": f, "plot_id": pid, "flags": fp["flags"]})
+        lrows.append(row)
+    left = len(plots) - MAX_FLAGGED_PLOTS
+    text = (f"{len(plots)} plot(s) of this session have a flagged row: their numbers may be "
+            "wrong. One frame of each (the middle of its longest run of frames) is drawn "
+            "first below, titled with the plot and its flags."
+            + (f" {left} more flagged plot(s) are left out of the figures (at most "
+               f"{MAX_FLAGGED_PLOTS} per session)." if left > 0 else ""))
+    html = (f"<h4>{QA_MARK} Flagged plots</h4>" + H.note(text, "warn") + H.table(
+        [("plot", "plot"), ("flags", "flags (per method)"), ("frame", "frame drawn")], lrows,
+        text_cols=("plot", "flags", "frame"), row_class=lambda r: "flagged",
+        col_class={"flags": "qa"}))
+    return picks, html
+
+
+def _flags_caption(d: D.ReportData, picks: list[dict]) -> str:
+    return "; ".join(f"{d.plot_label(p['plot_id'])}: {', '.join(p['flags'])} (frame {p['frame']})"
+                     for p in picks)
+
+
+def _frame_plot_id(d: D.ReportData, pi, f: int) -> str | None:
+    """The plot id of frame ``f`` (None: not in a plot, or no plot_index)."""
+    p = int(pi[f]) if pi is not None else -1
+    return d.plot_ids[p] if 0 <= p < len(d.plot_ids) else None
+
+
+def _plot_title(d: D.ReportData, pi, f: int, flags_of: dict, none: str) -> str:
+    """A frame panel's plot label: ``P001 (G01)`` and, on a second line, its flags."""
+    pid = _frame_plot_id(d, pi, f)
+    if pid is None:
+        return none
+    fl = flags_of.get(pid)
+    return d.plot_label(pid) + (f"\n{_qa_label(fl)}" if fl else "")
+
+
 def _side_qa(d: D.ReportData, s: D.SessionInfo, page: _Page) -> str:
     arr = D.read_frame_results(d.frames_path, s.name, ("top_row_px", "height_m"))
     if "height_m" not in arr:
@@ -209,20 +365,33 @@ def _side_qa(d: D.ReportData, s: D.SessionInfo, page: _Page) -> str:
     pi = s.plot_index
     h_truth = s.truth.get("height_m")
     top_truth = s.truth.get("top_row_px")
+    picks, listing = _flagged_picks(d, s)
+    out.append(listing)
+    flags_of = {p["plot_id"]: p["flags"] for p in D.flagged_plots(d.rows, s.name)}
+
+    def items_of(idx):
+        return [{"frame": int(i), "label": _plot_title(d, pi, int(i), flags_of, "headland"),
+                 "top": float(arr["top_row_px"][i]), "height": float(arr["height_m"][i]),
+                 "truth": float(top_truth[i]) if top_truth is not None else None,
+                 "truth_height": float(h_truth[i]) if h_truth is not None else None,
+                 "flagged": _frame_plot_id(d, pi, int(i)) in flags_of}
+                for i in idx]
+
     if d.field_path is not None and pi is not None:
-        idx = D.sample_frames(pi, s.frames, MAX_SIDE_FRAMES)
-        frames = D.read_frames(d.field_path, s.name, idx)
-        items = []
-        for i in idx:
-            p = int(pi[i])
-            items.append({"frame": int(i),
-                          "label": d.plot_label(d.plot_ids[p]) if p >= 0 else "headland",
-                          "top": float(arr["top_row_px"][i]), "height": float(arr["height_m"][i]),
-                          "truth": float(top_truth[i]) if top_truth is not None else None,
-                          "truth_height": float(h_truth[i]) if h_truth is not None else None})
-        if len(idx):
+        fidx = [p["frame"] for p in picks]
+        if fidx:
             out.append(page.add(F.plot_side_frames(
-                frames, items, ground_row_px=s.calibration.get("ground_row_px"),
+                D.read_frames(d.field_path, s.name, fidx), items_of(fidx),
+                ground_row_px=s.calibration.get("ground_row_px"),
+                title=f"{s.name}: frames of flagged plots"), f"qa-flagged-{s.name}",
+                f"{QA_MARK} Flagged plots, one frame each: {_flags_caption(d, picks)}. Check "
+                "the detected crop upper boundary (the height line) against the crop before "
+                "using these plots' numbers.", quantize=True))
+        idx = [int(i) for i in D.sample_frames(pi, s.frames, MAX_SIDE_FRAMES) if i not in fidx]
+        if idx:
+            out.append(page.add(F.plot_side_frames(
+                D.read_frames(d.field_path, s.name, idx), items_of(idx),
+                ground_row_px=s.calibration.get("ground_row_px"),
                 title=f"{s.name}: sampled frames"), f"side-frames-{s.name}",
                 "Frames sampled evenly over the session's plots, with the detected crop "
                 "upper boundary (the height line, frames.h5 top_row_px) and the true one.",
@@ -274,12 +443,18 @@ def _depth_qa(d: D.ReportData, s: D.SessionInfo, page: _Page) -> str:
     truth_h, truth_x = s.truth.get("plant_height_m"), s.truth.get("plant_x_m")
     cam_x = s.truth.get("camera_x_m")
     runs = D.runs_of(pi) if pi is not None else []
+    picks, listing = _flagged_picks(d, s)
+    out.append(listing)
+    flags_of = {p["plot_id"]: p["flags"] for p in D.flagged_plots(d.rows, s.name)}
+    pick_of = {p["frame"]: p for p in picks}
     if runs:
         pick = np.unique(np.linspace(0, len(runs) - 1, min(MAX_DEPTH_FRAMES, len(runs)))
                          .round().astype(int))
         idx = [(runs[j][1] + runs[j][2]) // 2 for j in pick]
     else:
         idx = list(D.sample_frames(None, s.frames, MAX_DEPTH_FRAMES))
+    # the flagged plots' frames first, then the sample (a frame once)
+    idx = list(pick_of) + [int(f) for f in idx if int(f) not in pick_of]
     if d.field_path is not None and idx and calib:
         depth = D.read_frames(d.field_path, s.name, idx)
         for k, f in enumerate(idx):
@@ -297,19 +472,25 @@ def _depth_qa(d: D.ReportData, s: D.SessionInfo, page: _Page) -> str:
             sh = small.get("shift_m")
             strip = (0.5 * abs(float(sh[f])) if cfg.frame_strip == "travel" and sh is not None
                      and np.isfinite(sh[f]) else None)
-            p = int(pi[f]) if pi is not None else -1
-            lab = d.plot_label(d.plot_ids[p]) if p >= 0 else "alley"
+            lab = _plot_title(d, pi, f, flags_of, "alley")
+            flagged = f in pick_of
+            cap = ("Top: height above ground of every measured pixel, and of the pixels kept "
+                   "as the front row (Z_fr as the pipeline finds it). Bottom: the point "
+                   "cloud seen along the row with the band, and the frame's height contour "
+                   "with its method-1 peaks (true plants in view: ×; shaded: the frame's "
+                   "strip, where its peaks count).")
+            if flagged:
+                cap = (f"{QA_MARK} Flagged plot {_flags_caption(d, [pick_of[f]])}: check this "
+                       "frame before using the plot's numbers. " + cap)
             out.append(page.add(F.plot_depth_frame(
                 Y=Y, Z=Z, valid=valid, band=band, z_front=zf,
                 band_m=(cfg.band_near_m, cfg.band_far_m), contour_x=cx,
                 contour=fr["contour_m"][0], peak_x=fr["peak_x_m"][0],
                 peak_h=fr["peak_height_m"][0], truth_x=tx, truth_h=th, strip_half_m=strip,
-                title=f"{s.name}: frame {f} · {lab}"), f"depth-frame-{s.name}-{f}",
-                "Top: height above ground of every measured pixel, and of the pixels kept "
-                "as the front row (Z_fr as the pipeline finds it). Bottom: the point "
-                "cloud seen along the row with the band, and the frame's height contour "
-                "with its method-1 peaks (true plants in view: ×; shaded: the frame's "
-                "strip, where its peaks count).", quantize=True))
+                title=f"{s.name}: frame {f} · {lab}",
+                flagged=_frame_plot_id(d, pi, f) in flags_of),
+                (f"qa-flagged-{s.name}-{pick_of[f]['plot_id']}" if flagged
+                 else f"depth-frame-{s.name}-{f}"), cap, quantize=True))
     if runs:
         out.append(_registered(d, s, runs, page))
     elif pi is None:
@@ -339,6 +520,7 @@ def registered_panels(d: D.ReportData, s: D.SessionInfo, runs) -> list[dict]:
         if p not in longest or b - a > longest[p][1] - longest[p][0]:
             longest[p] = (a, b)
     rows_by = {(r["plot_id"], r["method"]): r for r in d.rows if r["session"] == s.name}
+    flags_of = {p["plot_id"]: p["flags"] for p in D.flagged_plots(d.rows, s.name)}
     panels = []
     for p in sorted(longest)[:MAX_REGISTERED_PLOTS]:
         a, b = longest[p]
@@ -360,7 +542,8 @@ def registered_panels(d: D.ReportData, s: D.SessionInfo, runs) -> list[dict]:
                  + (f" (table: {int(pc)})" if _is_num(pc) and int(pc) != r.plant_count else "")
                  + (f" (truth {int(tc)})" if _is_num(tc) else "")
                  + (f", mean {mh:.2f} m" if np.isfinite(mh) else "")
-                 + (f" (truth {tm:.2f})" if _is_num(tm) else ""))
+                 + (f" (truth {tm:.2f})" if _is_num(tm) else "")
+                 + (f"\n{_qa_label(flags_of[pid])}" if pid in flags_of else ""))
         panels.append({"plot_id": pid, "plant_count": int(r.plant_count), "title": title,
                        "x": r.global_x_m, "contour": r.global_contour_m,
                        "plant_x": r.plant_x_m, "plant_h": r.plant_height_m,
@@ -514,7 +697,8 @@ def write_report(results_dir, *, field_path=None, out_html=None, inline: bool = 
     tmpdir = tempfile.mkdtemp(prefix=".report.", dir=html_dir) if inline else None
     page = _Page(out_html, tmpdir or html_dir, prefix, inline)
     try:
-        sections = [("summary", "Summary", _summary_section(d)),
+        sections = [("qa-flags", "Quality flags", _qa_summary_section(d, D.qa_summary(d))),
+                    ("summary", "Summary", _summary_section(d)),
                     ("season", "Season", _season_section(d, page)),
                     ("histograms", "Histograms", _hist_section(d, page))]
         log(f"report: tables and histograms ({time.perf_counter() - t0:.1f} s)")

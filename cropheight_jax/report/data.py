@@ -10,11 +10,13 @@ import csv
 import json
 import math
 import os
+import re
 from dataclasses import dataclass, field
 
 import numpy as np
 
 from cropheight_jax.config import RunConfig
+from cropheight_jax.engine import qa as QA
 from cropheight_jax.io.errors import CropHeightError
 
 #: Columns of ``plot_heights.csv`` that are always numbers.
@@ -24,6 +26,10 @@ NUMERIC_COLUMNS = ("n", "mean_m", "std_m", "median_m", "p05_m", "p95_m", "plant_
 METHOD_ORDER = ("color", "frames", "registered")
 #: Methods of each modality.
 MODALITY_METHODS = {"side_rgb": ("color",), "depth": ("frames", "registered")}
+#: The plot table's quality-flag column (:mod:`cropheight_jax.engine.qa`).
+QA_COLUMN = "qa_flags"
+#: Columns read as text, never as numbers.
+TEXT_COLUMNS = ("session", "date", "modality", "method", "plot_id", "genotype", QA_COLUMN)
 
 
 def _num(s: str):
@@ -67,7 +73,7 @@ def read_csv(path: str, *, numeric: tuple[str, ...] = (), required: tuple[str, .
                 r[k] = _num(r[k])
             elif r[k] == "":
                 r[k] = None
-            elif k not in ("session", "date", "modality", "method", "plot_id", "genotype"):
+            elif k not in TEXT_COLUMNS:
                 v = _num(r[k])
                 r[k] = v
     return rows
@@ -105,6 +111,8 @@ class ReportData:
     field_name: str | None = None
     #: human-readable notes about what the report could not show and why
     notes: list[str] = field(default_factory=list)
+    #: the plot table has a ``qa_flags`` column (results older than the flags do not)
+    has_qa: bool = False
 
     def plot_label(self, plot_id: str) -> str:
         """``P001 (G01)``: plot id and genotype."""
@@ -181,6 +189,7 @@ def load(results_dir: str, *, field_path: str | None = None) -> ReportData:
     config = _config_from_run(run, run_path)
     rows = read_csv(os.path.join(results_dir, "plot_heights.csv"), numeric=NUMERIC_COLUMNS,
                     required=("session", "method", "plot_id", "mean_m"))
+    has_qa = bool(rows) and QA_COLUMN in rows[0]
     hists = read_csv(os.path.join(results_dir, "plot_histograms.csv"),
                      numeric=("bin_lo_m", "bin_hi_m", "count"),
                      required=("session", "plot_id", "method", "bin_lo_m", "bin_hi_m", "count"))
@@ -243,7 +252,7 @@ def load(results_dir: str, *, field_path: str | None = None) -> ReportData:
     return ReportData(results_dir=results_dir, run=run, rows=rows, hists=hists,
                       frames_path=frames_path, config=config, sessions=sessions,
                       plot_ids=plot_ids, genotypes=genotypes, field_path=field_path,
-                      field_name=field_name, notes=notes)
+                      field_name=field_name, notes=notes, has_qa=has_qa)
 
 
 #: truth datasets the report reads (1-D, small)
@@ -458,3 +467,93 @@ def missing_reasons(modality: str, arrays: dict, plot_index: np.ndarray | None) 
                 "frame; normal where plants are sparser than the travel per frame)",
                 where(~empty & (npk == 0)))
     return out
+
+
+# ----------------------------------------------------------------------------- quality flags
+def row_flags(row: dict) -> list[str]:
+    """The flag names of a plot row (none when the row has no ``qa_flags`` cell)."""
+    v = row.get(QA_COLUMN)
+    return QA.split_flags(v) if isinstance(v, str) else []
+
+
+def flag_info(name: str) -> QA.QAFlag:
+    """The registry's entry of a flag; one that names only itself for a flag this
+    cropheight_jax does not define (results of another version)."""
+    f = QA.FLAGS.get(name)
+    if f is not None:
+        return f
+    return QA.QAFlag(name, "?", "not defined by the installed cropheight_jax (the results "
+                     "were written by another version)", "?")
+
+
+def flag_order(names) -> list[str]:
+    """Distinct flag names: the registry's order first, then unknown ones as they come."""
+    names = list(dict.fromkeys(names))
+    return [n for n in QA.FLAGS if n in names] + [n for n in names if n not in QA.FLAGS]
+
+
+def threshold_values(threshold: str, qa_cfg) -> str:
+    """``min_frames = 5, min_valid_frac = 0.5``: the values, in ``qa_cfg`` (the run's
+    QAConfig), of the ``qa.<field>`` settings a flag's threshold names."""
+    names = dict.fromkeys(re.findall(r"\bqa\.([A-Za-z_]\w*)", threshold or ""))
+    return ", ".join(f"{n} = {getattr(qa_cfg, n)!r}" for n in names
+                     if qa_cfg is not None and hasattr(qa_cfg, n))
+
+
+def flagged_plots(rows: list[dict], session: str) -> list[dict]:
+    """Plots of ``session`` with a flagged row, in table order:
+    ``[{"plot_id", "flags": [names], "by_method": {method: [names]}}]``."""
+    out: dict = {}
+    for r in rows:
+        if r.get("session") != session:
+            continue
+        names = row_flags(r)
+        if names:
+            p = out.setdefault(r["plot_id"], {"plot_id": r["plot_id"], "flags": [],
+                                                "by_method": {}})
+            p["by_method"][r.get("method")] = names
+            p["flags"] = flag_order(p["flags"] + names)
+    return list(out.values())
+
+
+def qa_summary(d: ReportData) -> list[dict]:
+    """Per session (report order, then any other session of the table): QA counts of
+    its plot rows as the table has them: ``{"session", "date", "modality", "rows",
+    "rows_flagged", "by_flag": {name: rows}, "plots": flagged_plots(...),
+    "recorded": run.json's qa counts or None}``."""
+    names = [s.name for s in d.sessions]
+    for r in d.rows:
+        if r["session"] not in names:
+            names.append(r["session"])
+    info = {s.name: s for s in d.sessions}
+    out = []
+    for name in names:
+        rows = [r for r in d.rows if r["session"] == name]
+        by: dict = {}
+        flagged = 0
+        for r in rows:
+            fl = row_flags(r)
+            flagged += bool(fl)
+            for n in fl:
+                by[n] = by.get(n, 0) + 1
+        s = info.get(name)
+        rec = s.run.get("qa") if s is not None else None
+        out.append({"session": name, "date": s.date if s else (rows[0].get("date") or ""),
+                    "modality": s.modality if s else (rows[0].get("modality") or "?"),
+                    "rows": len(rows), "rows_flagged": flagged,
+                    "by_flag": {n: by[n] for n in flag_order(by)},
+                    "plots": flagged_plots(d.rows, name),
+                    "recorded": rec if isinstance(rec, dict) else None})
+    return out
+
+
+def plot_frame(plot_index: np.ndarray | None, plot: int) -> int | None:
+    """A frame of ``plot`` to show: the middle one of its longest run of frames
+    (None when no frame is in the plot)."""
+    if plot_index is None:
+        return None
+    best = None
+    for p, a, b in runs_of(plot_index):
+        if p == plot and (best is None or b - a > best[1] - best[0]):
+            best = (a, b)
+    return None if best is None else (best[0] + best[1]) // 2

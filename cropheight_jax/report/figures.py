@@ -24,6 +24,8 @@ METHOD_STYLE = {
     "registered": ("#2ca02c", "registered (method 2)"),
 }
 TRUTH_COLOR = "#555555"
+#: Title colour of a flagged plot's frame (QA).
+FLAGGED_COLOR = "#b71c1c"
 #: Dots per inch of every figure.
 DPI = 80
 #: Most panels in one small-multiples figure.
@@ -203,7 +205,8 @@ def plot_side_frames(frames: np.ndarray, items: list[dict], *, ground_row_px: fl
     Args:
       frames: (k, H, W, 3) uint8 RGB.
       items: per frame ``{"frame": int, "label": str, "top": float, "truth": float|None,
-        "height": float, "truth_height": float|None}``.
+        "height": float, "truth_height": float|None}`` and optionally ``"flagged": bool``
+        (a frame of a plot with QA flags: its title in red).
       ground_row_px: the calibration's root row (dotted, if inside the frame).
     """
     k = len(frames)
@@ -230,10 +233,12 @@ def plot_side_frames(frames: np.ndarray, items: list[dict], *, ground_row_px: fl
         ht = f"{it['height']:.3f} m" if np.isfinite(it["height"]) else "no line"
         tt = (f" (truth {it['truth_height']:.3f})" if it.get("truth_height") is not None
               and np.isfinite(it["truth_height"]) else "")
-        ax.set_title(f"frame {it['frame']} · {it['label']} · {ht}{tt}", fontsize=8)
+        ax.set_title(f"frame {it['frame']} · {it['label']} · {ht}{tt}", fontsize=8,
+                     **({"color": FLAGGED_COLOR} if it.get("flagged") else {}))
         ax.set_xlim(-0.5, w - 0.5)
         ax.set_ylim(h - 0.5, -0.5)
-    fig.suptitle(title + "  (red: detected height line, cyan dashed: truth)", fontsize=10)
+    sep = "\n" if ncols == 1 else "  "          # one panel: too narrow for one line
+    fig.suptitle(title + sep + "(red: detected height line, cyan dashed: truth)", fontsize=10)
     return fig
 
 
@@ -287,7 +292,7 @@ def plot_depth_frame(*, Y: np.ndarray, Z: np.ndarray, valid: np.ndarray, band: n
                      z_front: float, band_m: tuple[float, float], contour_x: np.ndarray,
                      contour: np.ndarray, peak_x: np.ndarray, peak_h: np.ndarray,
                      truth_x: np.ndarray | None, truth_h: np.ndarray | None,
-                     strip_half_m: float | None, title: str):
+                     strip_half_m: float | None, title: str, flagged: bool = False):
     """One depth frame: height image, front-row band, Z-Y profile, contour with peaks.
 
     Args:
@@ -298,6 +303,7 @@ def plot_depth_frame(*, Y: np.ndarray, Z: np.ndarray, valid: np.ndarray, band: n
       peak_x, peak_h: method-1 peaks (NaN-padded).
       truth_x, truth_h: plants of the measured row in view (frame X) or None.
       strip_half_m: half width of the frame's peak strip (|X| <= it), or None.
+      flagged: a frame of a plot with QA flags (its title in red).
     """
     fig = new_figure(11.5, 7.4)
     (a0, a1), (a2, a3) = fig.subplots(2, 2)
@@ -354,7 +360,7 @@ def plot_depth_frame(*, Y: np.ndarray, Z: np.ndarray, valid: np.ndarray, band: n
     a3.set_title("frame contour and method-1 peaks", fontsize=9)
     a3.legend(loc="lower right", fontsize=7)
     a3.grid(alpha=0.3)
-    fig.suptitle(title, fontsize=10)
+    fig.suptitle(title, fontsize=10, **({"color": FLAGGED_COLOR} if flagged else {}))
     return fig
 
 

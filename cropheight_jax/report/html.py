@@ -32,6 +32,11 @@ table.sortable th{cursor:pointer} table.sortable th:after{content:" \\21C5";colo
 margin:6px 0} .muted{color:#777;font-size:12px}
 pre{background:#fff;border:1px solid #ddd;padding:8px;font-size:12px;overflow:auto;max-height:420px}
 input.filter{margin:4px 0;padding:3px 6px;width:260px}
+.warn{background:#fdecea;border-left:5px solid #c62828;padding:8px 12px;font-size:14px;
+margin:6px 0} .ok{background:#e8f5e9;border-left:5px solid #2e7d32;padding:8px 12px;
+font-size:14px;margin:6px 0}
+tr.flagged td{background:#fdecea} tr.flagged td.qa{color:#b71c1c;font-weight:700}
+td.wrap{white-space:normal;min-width:260px;max-width:520px}
 """
 
 # Click a header to sort (numbers numerically, empty cells last); type to filter rows.
@@ -73,9 +78,17 @@ def fmt(v, digits: int = 3) -> str:
 
 
 def table(columns: list[tuple[str, str]], rows: list[dict], *, sortable: bool = False,
-          table_id: str | None = None, digits: dict | None = None, text_cols=()) -> str:
-    """An HTML table; ``columns`` = [(key, header)], numeric cells right-aligned."""
+          table_id: str | None = None, digits: dict | None = None, text_cols=(),
+          row_class=None, col_class: dict | None = None, titles: dict | None = None) -> str:
+    """An HTML table; ``columns`` = [(key, header)], numeric cells right-aligned.
+
+    ``row_class(row)``: a class of the row's ``<tr>`` (or None); ``col_class``: column
+    key -> extra class of its cells; ``titles``: column key -> the row key whose value is
+    the cell's tooltip.
+    """
     digits = digits or {}
+    col_class = col_class or {}
+    titles = titles or {}
     cls = ' class="sortable"' if sortable else ""
     tid = f' id="{esc(table_id)}"' if table_id else ""
     head = "".join(f'<th class="t">{esc(h)}</th>' if k in text_cols else f"<th>{esc(h)}</th>"
@@ -86,12 +99,17 @@ def table(columns: list[tuple[str, str]], rows: list[dict], *, sortable: bool = 
         for k, _ in columns:
             v = r.get(k)
             txt = fmt(v, digits.get(k, 3))
+            tip = r.get(titles[k]) if k in titles else None
+            tip = f' title="{esc(tip)}"' if tip else ""
             if k in text_cols or isinstance(v, str):
-                cells.append(f'<td class="t">{esc(txt)}</td>')
+                c = " ".join(["t"] + ([col_class[k]] if k in col_class else []))
+                cells.append(f'<td class="{c}"{tip}>{esc(txt)}</td>')
             else:
+                c = f' class="{esc(col_class[k])}"' if k in col_class else ""
                 raw = "" if txt == "" else esc(repr(v) if isinstance(v, float) else v)
-                cells.append(f'<td data-v="{raw}">{esc(txt)}</td>')
-        body.append("<tr>" + "".join(cells) + "</tr>")
+                cells.append(f'<td{c} data-v="{raw}"{tip}>{esc(txt)}</td>')
+        rc = row_class(r) if row_class is not None else None
+        body.append((f'<tr class="{esc(rc)}">' if rc else "<tr>") + "".join(cells) + "</tr>")
     return (f"<table{cls}{tid}><thead><tr>{head}</tr></thead><tbody>"
             + "".join(body) + "</tbody></table>")
 
@@ -106,8 +124,9 @@ def figure(src: str, caption: str = "", alt: str = "") -> str:
     return f'<figure><img src="{esc(src)}" alt="{esc(alt or caption)}" loading="lazy">{cap}</figure>'
 
 
-def note(text: str) -> str:
-    return f'<div class="note">{esc(text)}</div>'
+def note(text: str, kind: str = "note") -> str:
+    """A boxed paragraph: ``kind`` "note" (yellow), "warn" (red) or "ok" (green)."""
+    return f'<div class="{esc(kind)}">{esc(text)}</div>'
 
 
 def cards(items: list[tuple[str, str]]) -> str:

@@ -295,3 +295,224 @@ def test_runs_and_sampling():
     assert len(idx) == 3 and np.all(pi[idx] >= 0) and np.all(np.diff(idx) > 0)
     assert list(data.sample_frames(None, 3, 5)) == [0, 1, 2]
     assert len(data.sample_frames(pi, len(pi), 0)) == 0
+
+
+# ----------------------------------------------------------------------------- quality flags
+RESULT_FILES = ("run.json", "plot_heights.csv", "plot_histograms.csv", "frames.h5")
+
+
+def _copy_results(results, dest):
+    dest.mkdir()
+    for f in RESULT_FILES:
+        shutil.copy(os.path.join(results["out"], f), dest / f)
+    return dest
+
+
+def _read_table(path):
+    with open(path, newline="", encoding="utf-8") as fh:
+        reader = csv.DictReader(fh)
+        return list(reader.fieldnames), list(reader)
+
+
+def _write_table(path, cols, rows):
+    with open(path, "w", newline="", encoding="utf-8") as fh:
+        w = csv.DictWriter(fh, cols)
+        w.writeheader()
+        w.writerows(rows)
+
+
+class _Cells(html.parser.HTMLParser):
+    """The rows of one table: ``[(tr class, [cell text, ...])]``, header row first."""
+
+    def __init__(self, table_id):
+        super().__init__()
+        self.id, self.rows, self._in, self._cell = table_id, [], False, None
+
+    def handle_starttag(self, tag, attrs):
+        a = dict(attrs)
+        if tag == "table":
+            self._in = a.get("id") == self.id
+        elif self._in and tag == "tr":
+            self.rows.append((a.get("class"), []))
+        elif self._in and tag in ("td", "th"):
+            self._cell = []
+
+    def handle_endtag(self, tag):
+        if tag == "table":
+            self._in = False
+        elif self._in and tag in ("td", "th") and self._cell is not None:
+            self.rows[-1][1].append("".join(self._cell).strip())
+            self._cell = None
+
+    def handle_data(self, data):
+        if self._cell is not None:
+            self._cell.append(data)
+
+
+def _table_cells(text, table_id):
+    p = _Cells(table_id)
+    p.feed(text)
+    return p.rows
+
+
+def _section(text, sid):
+    i = text.index(f'<section id="{sid}">')
+    return text[i:text.index("</section>", i)]
+
+
+def _captions(text):
+    """``{figure file: caption}`` of a page."""
+    import re
+    return {m.group(1): html.unescape(m.group(2)) for m in re.finditer(
+        r'<img src="([^"]+)"[^>]*><figcaption>(.*?)</figcaption>', text)}
+
+
+def test_unflagged_report_says_so(results, report):
+    _, rows = _read_table(os.path.join(results["out"], "plot_heights.csv"))
+    with open(report, encoding="utf-8") as fh:
+        qa_sec = _section(fh.read(), "qa-flags")
+    if any(r.get("qa_flags") for r in rows):     # the engine flagged something itself
+        assert "are flagged" in qa_sec
+    else:
+        assert "No plot row is flagged" in qa_sec and "are flagged" not in qa_sec
+
+
+def test_qa_flags_in_the_report(results, tmp_path, monkeypatch):
+    """Flags injected into a copy of the results: summary, marked rows, flagged frames."""
+    from cropheight_jax.engine import qa
+    names = list(qa.FLAGS)                     # whatever the registry holds today
+    a, b, c = names[0], names[1 % len(names)], names[2 % len(names)]
+    out = _copy_results(results, tmp_path / "flagged")
+    cols, rows = _read_table(out / "plot_heights.csv")
+    assert "qa_flags" in cols
+    run = json.loads((out / "run.json").read_text())
+    side = sorted(s for s, i in run["sessions"].items() if i["modality"] == "side_rgb")[0]
+    depth = next(s for s, i in run["sessions"].items() if i["modality"] == "depth")
+    side_pids = [r["plot_id"] for r in rows if r["session"] == side]
+    depth_pids = list(dict.fromkeys(r["plot_id"] for r in rows if r["session"] == depth))
+    want = {}                                  # (session, method, plot) -> flags
+    for r in rows:
+        key = (r["session"], r["method"], r["plot_id"])
+        if r["session"] == side and r["plot_id"] == side_pids[-1]:
+            want[key] = [b, "zz_unknown_flag"]
+        elif r["session"] == depth and r["method"] == "frames":
+            want[key] = [a]
+        elif r["session"] == depth and r["plot_id"] == depth_pids[0]:
+            want[key] = [c]
+        r["qa_flags"] = ";".join(want.get(key, []))
+    _write_table(out / "plot_heights.csv", cols, rows)
+    for s in run["sessions"]:
+        run["sessions"][s]["qa"] = qa.count_flags([r for r in rows if r["session"] == s])
+    (out / "run.json").write_text(json.dumps(run))
+    # the figures under test only: no sampled frames, one flagged plot per session drawn
+    monkeypatch.setattr(build, "MAX_SIDE_FRAMES", 0)
+    monkeypatch.setattr(build, "MAX_DEPTH_FRAMES", 0)
+    monkeypatch.setattr(build, "MAX_REGISTERED_PLOTS", 0)
+    monkeypatch.setattr(build, "MAX_FLAGGED_PLOTS", 1)
+    path = write_report(str(out))
+    with open(path, encoding="utf-8") as fh:
+        text = fh.read()
+
+    # 1. the summary, the page's first section
+    assert text.index('<section id="qa-flags">') < text.index('<section id="summary">')
+    sec = html.unescape(_section(text, "qa-flags"))
+    assert f"{len(want)} of {len(rows)} plot rows are flagged" in sec
+    assert "may be wrong" in sec and "without checking" in sec
+    count = {}
+    for (s, _, _), fl in want.items():
+        for n in fl:
+            count[(s, n)] = count.get((s, n), 0) + 1
+    for (s, n), k in count.items():
+        assert f"{n} \u00d7{k}" in sec, (s, n, k)
+    no_id = _table_cells(text, None)           # the tables without an id, the flags' among them
+    qa_cfg = data.load(str(out)).config.qa
+    for n in {n for _, n in count}:
+        f = data.flag_info(n)
+        assert f.meaning in sec and f.threshold in sec, n
+        assert data.threshold_values(f.threshold, qa_cfg) in sec, n
+        total = sum(k for (_, m), k in count.items() if m == n)
+        assert any(len(cells) == 6 and cells[0] == n and cells[2] == str(total)
+                   for _, cells in no_id), n
+    assert "not defined by the installed cropheight_jax" in sec   # zz_unknown_flag as itself
+
+    # 2. the plot table marks exactly the flagged rows
+    head, *body = _table_cells(text, "plots")
+    assert "QA" in head[1]
+    ci = {h: i for i, h in enumerate(head[1])}
+    assert len(body) == len(rows)
+    for cls, cells in body:
+        key = (cells[ci["session"]], cells[ci["method"]], cells[ci["plot"]])
+        if key in want:
+            assert cls == "flagged", key
+            assert cells[ci["QA"]] == "\u26a0 " + "; ".join(want[key]), key
+        else:
+            assert cls is None and cells[ci["QA"]] == "", key
+
+    # 3. a frame of each drawn flagged plot, labelled; the ones left out said
+    folder = os.path.dirname(path)
+    caps = _captions(text)
+    side_fig = [f for f in caps if f"-qa-flagged-{side}" in f]
+    depth_fig = [f for f in caps if f"-qa-flagged-{depth}-{depth_pids[0]}" in f]
+    assert len(side_fig) == 1 and len(depth_fig) == 1, sorted(caps)
+    assert side_pids[-1] in caps[side_fig[0]] and all(n in caps[side_fig[0]]
+                                                      for n in want[(side, "color", side_pids[-1])])
+    assert depth_pids[0] in caps[depth_fig[0]] and a in caps[depth_fig[0]] \
+        and c in caps[depth_fig[0]]
+    for f in side_fig + depth_fig:
+        _check_png(os.path.join(folder, f))
+    assert not any("-depth-frame-" in f or "-side-frames-" in f for f in caps)   # none sampled
+    dsec = html.unescape(_section(text, "qa-depth"))
+    assert f"{len(depth_pids) - 1} more flagged plot(s) are left out" in dsec
+    assert "at most 1 per session" in dsec
+    other = [s for s, i in run["sessions"].items() if i["modality"] == "side_rgb" and s != side]
+    assert not any(f"-qa-flagged-{s}" in f for s in other for f in caps)
+
+
+def test_results_without_qa_flags(results, tmp_path):
+    """Results written before the flags (no qa_flags column, no qa in run.json) still build."""
+    out = _copy_results(results, tmp_path / "old")
+    cols, rows = _read_table(out / "plot_heights.csv")
+    cols.remove("qa_flags")
+    for r in rows:
+        r.pop("qa_flags")
+    _write_table(out / "plot_heights.csv", cols, rows)
+    run = json.loads((out / "run.json").read_text())
+    for s in run["sessions"].values():
+        s.pop("qa", None)
+    run["input"]["path"] = str(tmp_path / "gone.h5")     # no frames: tables and trends only
+    (out / "run.json").write_text(json.dumps(run))
+    d = data.load(str(out))
+    assert not d.has_qa and all(data.row_flags(r) == [] for r in d.rows)
+    path = write_report(str(out))
+    with open(path, encoding="utf-8") as fh:
+        text = fh.read()
+    assert "No QA flags in these results" in _section(text, "qa-flags")
+    head, *body = _table_cells(text, "plots")
+    assert len(body) == len(rows) and "QA" not in head[1] and "qa_flags" not in head[1]
+    assert all(cls is None for cls, _ in body)
+    assert "qa-flagged" not in text
+
+
+def test_qa_helpers():
+    from cropheight_jax.config import QAConfig
+    from cropheight_jax.engine import qa
+    n0, n1 = list(qa.FLAGS)[:2]
+    rows = [{"session": "s", "method": "frames", "plot_id": "P2", "qa_flags": f"{n1};{n0}"},
+            {"session": "s", "method": "registered", "plot_id": "P2", "qa_flags": "new_one"},
+            {"session": "s", "method": "frames", "plot_id": "P1", "qa_flags": None},
+            {"session": "t", "method": "color", "plot_id": "P1", "qa_flags": n0},
+            {"session": "t", "method": "color", "plot_id": "P3"}]
+    (p,) = data.flagged_plots(rows, "s")
+    assert p["plot_id"] == "P2" and p["flags"] == [n0, n1, "new_one"]
+    assert p["by_method"] == {"frames": [n1, n0], "registered": ["new_one"]}
+    assert [q["plot_id"] for q in data.flagged_plots(rows, "t")] == ["P1"]
+    assert data.row_flags(rows[-1]) == [] and data.row_flags({"qa_flags": 3.0}) == []
+    unk = data.flag_info("new_one")
+    assert unk.name == "new_one" and "not defined" in unk.meaning
+    assert data.flag_info(n0) is qa.FLAGS[n0]
+    assert data.threshold_values("x > qa.min_frames or qa.min_valid_frac, qa.min_frames",
+                                 QAConfig(min_frames=7)) == "min_frames = 7, min_valid_frac = 0.5"
+    assert data.threshold_values("qa.no_such_field", QAConfig()) == ""
+    pi = np.array([-1, 0, 0, 0, -1, 1, 1, 0, 0, 0, 0], np.int32)
+    assert data.plot_frame(pi, 0) == 9 and data.plot_frame(pi, 1) == 6
+    assert data.plot_frame(pi, 2) is None and data.plot_frame(None, 0) is None
