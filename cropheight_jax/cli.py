@@ -173,7 +173,8 @@ def cmd_synth(argv: Sequence[str], prog: str = "cropheight synth") -> int:
                                 "known truth (side-view colour and/or depth sessions).")
     p.add_argument("out", help="output .h5")
     p.add_argument("--modality", choices=("side_rgb", "depth", "both"), default="both")
-    p.add_argument("--plots", type=_positive_int, default=7)
+    p.add_argument("--plots", type=_positive_int,
+                   help="plots in the field (default 7; per random rig 4)")
     p.add_argument("--frames-per-plot", type=_positive_int, default=30)
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--side-shape", type=_positive_int, nargs=2, default=(540, 960),
@@ -181,15 +182,25 @@ def cmd_synth(argv: Sequence[str], prog: str = "cropheight synth") -> int:
     p.add_argument("--depth-shape", type=_positive_int, nargs=2, default=(480, 640),
                    metavar=("H", "W"))
     p.add_argument("--compression", choices=("none", "lzf", "gzip", "blosc"), default="lzf")
+    p.add_argument("--random-rigs", type=_positive_int, metavar="N",
+                   help="instead: N depth sessions of random rigs (synth.depth.random_session, "
+                   "seeds SEED..SEED+N-1; --plots plots each, default 4)")
     _add_common(p)
     args = p.parse_args(argv)
 
     def run():
-        from cropheight_jax.synth.field import make_synthetic_field
+        from cropheight_jax.synth.field import make_random_depth_field, make_synthetic_field
         d = os.path.dirname(os.path.abspath(args.out))
         if not os.path.isdir(d):
             raise CropHeightError("output directory does not exist", file=d)
-        make_synthetic_field(args.out, modality=args.modality, n_plots=args.plots,
+        if args.random_rigs:
+            make_random_depth_field(args.out, seeds=range(args.seed, args.seed + args.random_rigs),
+                                    n_plots=args.plots or 4, frames_per_plot=args.frames_per_plot,
+                                    depth_shape=tuple(args.depth_shape),
+                                    compression=args.compression)
+            print(args.out)
+            return EXIT_OK
+        make_synthetic_field(args.out, modality=args.modality, n_plots=args.plots or 7,
                              frames_per_plot=args.frames_per_plot, seed=args.seed,
                              side_shape=tuple(args.side_shape),
                              depth_shape=tuple(args.depth_shape), compression=args.compression)
@@ -226,8 +237,17 @@ def cmd_accuracy(argv: Sequence[str], prog: str = "cropheight accuracy") -> int:
                    "the [depth] table and engine.xla_cpu_threads change what is measured")
     p.add_argument("--seeds", type=int, nargs="+", metavar="SEED",
                    help="seeds of the session pairs (default 1 1000 2000 3000)")
-    p.add_argument("--setups", nargs="+", choices=("A", "B"), default=["A", "B"],
-                   help="synthetic set-ups (default both; B always uses seed + 1)")
+    p.add_argument("--setups", nargs="*", choices=("A", "B"), default=["A", "B"],
+                   help="synthetic set-ups (default both; B always uses seed + 1; none: "
+                   "only the random rigs)")
+    p.add_argument("--rigs", type=int, default=None, metavar="N",
+                   help="random rigs run through the whole engine (default 16, the README's "
+                   "report seeds 1..16; 0 = none)")
+    p.add_argument("--rig-seeds", type=int, nargs="+", metavar="SEED",
+                   help="seeds of the random rigs (default 1..N; the parameters were chosen "
+                   "on seeds 900-915, so report others)")
+    p.add_argument("--workdir", help="keep the random rigs' field and results here (reused "
+                   "when the same rigs are asked again; default a temporary directory)")
     p.add_argument("--frames-per-plot", type=_positive_int,
                    help="frames of each plot (default 30, as the documented figures)")
     p.add_argument("--plots", type=_positive_int, help="plots per session (default 7)")
@@ -256,20 +276,53 @@ def cmd_accuracy(argv: Sequence[str], prog: str = "cropheight accuracy") -> int:
                 print(f"seed {r['seed']:5d} {r['setup']}: method 1 {r['method1_pct']:5.2f} %  "
                       f"method 2 {r['method2_pct']:5.2f} %  count {r['count_pct']:5.2f} %  "
                       f"step {r['step_cpu_ms_per_frame']:.2f} CPU-ms/frame", flush=True)
-        res = accuracy.depth_accuracy(
-            cfg.depth, seeds=args.seeds or accuracy.SEEDS, setups=args.setups,
-            frames_per_plot=args.frames_per_plot or accuracy.FRAMES_PER_PLOT,
-            n_plots=args.plots or accuracy.N_PLOTS, progress=show)
-        s = res["summary"]
-        if not args.quiet and len(s["by_setup"]) > 1:
-            for su, m in s["by_setup"].items():
-                print(f"set-up {su} (mean): method 1 {m['method1_pct']:.2f} %, method 2 "
-                      f"{m['method2_pct']:.2f} %, count {m['count_pct']:.2f} %")
-        print(f"SUMMARY {len(res['sessions'])} sessions, mean (worst): method 1 "
-              f"{s['method1_pct_mean']:.2f} % ({s['method1_pct_worst']:.2f} %), method 2 "
-              f"{s['method2_pct_mean']:.2f} % ({s['method2_pct_worst']:.2f} %), count "
-              f"{s['count_pct_mean']:.2f} % ({s['count_pct_worst']:.2f} %); step "
-              f"{s['step_cpu_ms_per_frame']:.2f} CPU-ms/frame")
+        res = {}
+        if args.setups:
+            res = accuracy.depth_accuracy(
+                cfg.depth, seeds=args.seeds or accuracy.SEEDS, setups=args.setups,
+                frames_per_plot=args.frames_per_plot or accuracy.FRAMES_PER_PLOT,
+                n_plots=args.plots or accuracy.N_PLOTS, progress=show)
+            s = res["summary"]
+            if not args.quiet and len(s["by_setup"]) > 1:
+                for su, m in s["by_setup"].items():
+                    print(f"set-up {su} (mean): method 1 {m['method1_pct']:.2f} %, method 2 "
+                          f"{m['method2_pct']:.2f} %, count {m['count_pct']:.2f} %")
+            print(f"SUMMARY {len(res['sessions'])} sessions, mean (worst): method 1 "
+                  f"{s['method1_pct_mean']:.2f} % ({s['method1_pct_worst']:.2f} %), method 2 "
+                  f"{s['method2_pct_mean']:.2f} % ({s['method2_pct_worst']:.2f} %), count "
+                  f"{s['count_pct_mean']:.2f} % ({s['count_pct_worst']:.2f} %); step "
+                  f"{s['step_cpu_ms_per_frame']:.2f} CPU-ms/frame")
+        if args.rig_seeds:
+            rig_seeds = tuple(args.rig_seeds)
+        elif args.rigs is None:
+            rig_seeds = accuracy.REPORT_SEEDS
+        else:
+            rig_seeds = tuple(range(1, args.rigs + 1))
+        if rig_seeds and args.rigs != 0:
+            def show_rig(r):
+                if not args.quiet:
+                    print(f"rig {r['seed']:4d}: mast {r['mast_height_m']:.2f} m pitch "
+                          f"{r['camera_pitch_deg']:4.1f} deg hfov {r['hfov_deg']:4.1f} deg row "
+                          f"{r['row_distance_m']:.2f} m spacing {r['row_spacing_m']:.2f} m "
+                          f"{r['stage']:5s}: method 1 {r['method1_pct']:5.2f} %  method 2 "
+                          f"{r['method2_pct']:5.2f} %  count {r['count_pct']:5.2f} %  worst plot "
+                          f"{r['worst_plot_pct']:5.1f} %  flagged {r['flagged']}", flush=True)
+            rr = accuracy.random_rig_accuracy(
+                cfg, seeds=rig_seeds,
+                frames_per_plot=args.frames_per_plot or accuracy.FRAMES_PER_PLOT,
+                n_plots=args.plots or accuracy.RIG_PLOTS, workdir=args.workdir,
+                progress=show_rig)
+            r = rr["summary"]
+            u = r["unflagged"]
+            print(f"RIGS {len(rr['rigs'])} random rigs, {r['plots']} plots, mean over plots: "
+                  f"method 1 {r['method1_pct_mean']:.2f} %, method 2 {r['method2_pct_mean']:.2f} "
+                  f"%, count {r['count_pct_mean']:.2f} %; worst plot {r['worst_plot_pct']:.1f} %; "
+                  f"QA: {r['wrong']} plots > {100 * accuracy.WRONG_FRAC:.0f} % off, "
+                  f"{r['wrong_flagged']} of them flagged; {r['flagged']} flagged, "
+                  f"{r['false_alarms']} false alarms; unflagged plots: method 1 "
+                  f"{u['method1_pct_mean']:.2f} %, method 2 {u['method2_pct_mean']:.2f} %, "
+                  f"count {u['count_pct_mean']:.2f} %")
+            res["random_rigs"] = rr
         if args.json:
             from cropheight_jax.config.base import to_toml
             res["config"] = to_toml({"depth": cfg.depth})

@@ -37,3 +37,23 @@ def tiny_field(tmp_path_factory):
 
 def script(name: str) -> list[str]:
     return [sys.executable, os.path.join(SCRIPTS, name)]
+
+
+@pytest.fixture
+def rng(request):
+    """A fresh NumPy Generator; its seed is printed when the test fails, and
+    ``CROPHEIGHT_TEST_SEED=N`` replays it."""
+    env = os.environ.get("CROPHEIGHT_TEST_SEED")
+    seed = int(env) if env else int.from_bytes(os.urandom(4), "little")
+    request.node._rng_seed = seed
+    import numpy as np
+    return np.random.default_rng(seed)
+
+
+@pytest.hookimpl(hookwrapper=True)
+def pytest_runtest_makereport(item, call):
+    outcome = yield
+    rep = outcome.get_result()
+    seed = getattr(item, "_rng_seed", None)
+    if seed is not None and rep.failed:
+        rep.sections.append(("rng seed", f"rng seed {seed}: rerun with CROPHEIGHT_TEST_SEED={seed}"))

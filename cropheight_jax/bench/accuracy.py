@@ -27,6 +27,7 @@ import numpy as np
 
 from cropheight_jax.config.depth import DepthConfig
 from cropheight_jax.pipelines import depth as P
+from cropheight_jax.pipelines import depth_row
 
 #: seed of set-up A of each pair (set-up B uses seed + 1)
 SEEDS = (1, 1000, 2000, 3000)
@@ -38,7 +39,8 @@ BATCH = 8
 
 
 def run_depth_session(depth, plot_index, calib, cfg: DepthConfig, *, batch: int = BATCH,
-                      valid=None) -> tuple[P.DepthState, dict, list[float]]:
+                      valid=None, row_distance_m: float | None = None
+                      ) -> tuple[P.DepthState, dict, list[float]]:
     """Drives :func:`~cropheight_jax.pipelines.depth.process_batch` over a session in
     fixed-size batches (last one padded).
 
@@ -49,6 +51,9 @@ def run_depth_session(depth, plot_index, calib, cfg: DepthConfig, *, batch: int 
       cfg: the method's config.
       batch: frames per call.
       valid: (N,) bool (default all True).
+      row_distance_m: the session's nominal row distance (its optional attribute).
+        With ``front_row="session"`` the session's row is estimated first, as the
+        engine does (:func:`~cropheight_jax.pipelines.depth_row.session_row`).
 
     Returns:
       ``(state, res, cpu_s)``: the last state, each :class:`DepthFrames` field
@@ -59,6 +64,10 @@ def run_depth_session(depth, plot_index, calib, cfg: DepthConfig, *, batch: int 
     state = P.init_state((h, w), cfg=cfg)
     cal = P.DepthCalib.from_attrs(calib)
     valid = np.ones(n, bool) if valid is None else np.asarray(valid, bool)
+    row = None
+    if cfg.front_row == "session":
+        row = depth_row.session_row(lambda i: depth[i], n, cal, cfg=cfg, prior_m=row_distance_m,
+                                    frames=np.flatnonzero(valid))
     outs, cpu_s = [], []
     for a in range(0, n, batch):
         m = min(batch, n - a)
@@ -67,7 +76,8 @@ def run_depth_session(depth, plot_index, calib, cfg: DepthConfig, *, batch: int 
         pi = np.full(batch, -1, np.int32)
         d[:m], v[:m], pi[:m] = depth[a:a + m], valid[a:a + m], plot_index[a:a + m]
         c = time.process_time()
-        state, o = P.process_batch(state, d, v, pi, cal, cfg=cfg)
+        prior = None if row is None else row.prior(a, batch)
+        state, o = P.process_batch(state, d, v, pi, cal, prior, cfg=cfg)
         outs.append(jax.tree_util.tree_map(np.asarray, o))     # waits for the step
         cpu_s.append(time.process_time() - c)
     res = {}
@@ -173,3 +183,118 @@ def depth_accuracy(cfg: DepthConfig, *, seeds: Sequence[int] = SEEDS,
         su: {k: float(np.mean([r[k] for r in rows if r["setup"] == su]))
              for k in ("method1_pct", "method2_pct", "count_pct")} for su in setups}
     return {"sessions": rows, "summary": summary}
+
+
+# ----------------------------------------------------------------------------- random rigs
+#: Seeds of the random rigs that parameters and QA thresholds were chosen on. Never reported.
+TUNE_SEEDS = tuple(range(900, 916))
+#: Seeds of the random rigs the README reports (never used to choose anything).
+REPORT_SEEDS = tuple(range(1, 17))
+#: Plots per random rig and frames per plot.
+RIG_PLOTS = 4
+#: A plot whose mean is more than this far off (either method) must carry a QA flag.
+WRONG_FRAC = 0.10
+
+
+def random_rig_accuracy(config, *, seeds: Sequence[int] = REPORT_SEEDS,
+                        frames_per_plot: int = FRAMES_PER_PLOT, n_plots: int = RIG_PLOTS,
+                        workdir: str | None = None,
+                        progress: Callable[[dict], None] | None = None) -> dict:
+    """The engine's accuracy and QA flags on random rigs (one session per seed).
+
+    The field (:func:`cropheight_jax.synth.field.make_random_depth_field`) goes through
+    the engine as a user's would (:func:`cropheight_jax.engine.run.process_season`, the
+    run's whole config), and each plot row's mean and plant count are compared with the
+    truth the generator wrote.
+
+    Args:
+      config: the run's :class:`~cropheight_jax.config.RunConfig`.
+      seeds: one random rig each (:data:`REPORT_SEEDS`; :data:`TUNE_SEEDS` to choose
+        parameters on).
+      frames_per_plot, n_plots: size of each session.
+      workdir: where the field and the results go (kept; default a temporary
+        directory, removed). A field already there for the same seeds and sizes is
+        reused.
+      progress: called with each rig's row.
+
+    Returns:
+      ``{"rigs": [row, ...], "plots": [...], "summary": {...}}``: a rig's row has its
+      conditions, ``method1_pct``, ``method2_pct``, ``count_pct`` (means of |error|
+      over its plots) and ``worst_plot_pct`` (either method); a plot has both means,
+      the truth, the count, its errors (signed, %) and its ``qa_flags``. The summary
+      has the means over all plots, the worst plot, and the QA check: plots more than
+      :data:`WRONG_FRAC` off in either method (``wrong``), how many of them carry a
+      flag, and the flagged plots that were not wrong (``false_alarms``).
+    """
+    import json
+    import os
+    import shutil
+    import tempfile
+
+    from cropheight_jax.engine.run import process_season
+    import h5py
+
+    from cropheight_jax.synth.field import make_random_depth_field
+
+    seeds = [int(s) for s in seeds]
+    tmp = workdir is None
+    wd = tempfile.mkdtemp(prefix="cropheight_rigs.") if tmp else workdir
+    try:
+        os.makedirs(wd, exist_ok=True)
+        tag = f"rigs_{'_'.join(map(str, seeds))}_p{n_plots}_f{frames_per_plot}"
+        if len(tag) > 80:
+            import hashlib
+            tag = "rigs_" + hashlib.sha256(tag.encode()).hexdigest()[:16]
+        field = os.path.join(wd, tag + ".h5")
+        if not os.path.exists(field):
+            make_random_depth_field(field, seeds=seeds, n_plots=n_plots,
+                                    frames_per_plot=frames_per_plot)
+        res = process_season(field, os.path.join(wd, tag + "_results"), config=config,
+                             progress=False)
+        with h5py.File(field, "r") as f:
+            rigs = {n: json.loads(g.attrs["synthetic_rig"]) for n, g in f["sessions"].items()}
+    finally:
+        if tmp:
+            shutil.rmtree(wd, ignore_errors=True)
+    by_plot: dict[tuple, dict] = {}
+    for r in res.rows:
+        d = by_plot.setdefault((r["session"], r["plot_id"]), {
+            "session": r["session"], "plot_id": r["plot_id"], "truth_m": r["truth_mean_m"],
+            "qa_flags": r["qa_flags"]})
+        d[r["method"] + "_m"] = r["mean_m"]
+        if r["method"] == "registered":
+            d["count"], d["truth_count"] = r["plant_count"], r["truth_plant_count"]
+    plots = []
+    for d in by_plot.values():
+        t = d["truth_m"]
+        e1 = 100 * (d["frames_m"] / t - 1) if np.isfinite(d["frames_m"]) else np.inf
+        e2 = 100 * (d["registered_m"] / t - 1) if np.isfinite(d["registered_m"]) else np.inf
+        ec = 100 * (d["count"] / d["truth_count"] - 1) if d.get("truth_count") else np.inf
+        d.update(method1_pct=e1, method2_pct=e2, count_pct=ec,
+                 wrong=bool(max(abs(e1), abs(e2)) > 100 * WRONG_FRAC))
+        plots.append(d)
+    rows = []
+    for name, rig in rigs.items():
+        ps = [p for p in plots if p["session"] == name]
+        row = {"session": name, **rig}
+        for k in ("method1_pct", "method2_pct", "count_pct"):
+            row[k] = float(np.mean([abs(p[k]) for p in ps]))
+        row["worst_plot_pct"] = float(max(max(abs(p["method1_pct"]), abs(p["method2_pct"]))
+                                          for p in ps))
+        row["flagged"] = sum(bool(p["qa_flags"]) for p in ps)
+        rows.append(row)
+        if progress is not None:
+            progress(row)
+    summary = {k + "_mean": float(np.mean([abs(p[k]) for p in plots]))
+               for k in ("method1_pct", "method2_pct", "count_pct")}
+    summary["worst_plot_pct"] = float(max(r["worst_plot_pct"] for r in rows))
+    wrong = [p for p in plots if p["wrong"]]
+    summary.update(plots=len(plots), wrong=len(wrong),
+                   wrong_flagged=sum(bool(p["qa_flags"]) for p in wrong),
+                   flagged=sum(bool(p["qa_flags"]) for p in plots),
+                   false_alarms=sum(bool(p["qa_flags"]) and not p["wrong"] for p in plots))
+    good = [p for p in plots if not p["qa_flags"]]
+    summary["unflagged"] = {k + "_mean": float(np.mean([abs(p[k]) for p in good])) if good
+                            else float("nan") for k in ("method1_pct", "method2_pct",
+                                                         "count_pct")}
+    return {"rigs": rows, "plots": plots, "summary": summary}

@@ -333,8 +333,16 @@ def reference_side(path: str, session: str, band: tuple, *, cfg, limit: int | No
 
 
 def reference_depth(path: str, session: str, *, cfg, limit: int | None = None) -> dict:
-    """The reference loop over a depth session: h5py read + NumPy/SciPy per frame, then per plot."""
+    """The reference loop over a depth session: h5py read + NumPy/SciPy per frame, then per plot.
+
+    With ``front_row="session"`` the session's row is estimated first as the engine
+    does (:func:`cropheight_jax.pipelines.depth_row.session_row`, a set-up step like
+    the side reference's hue band, timed with the loop); each frame's band is then
+    found by the reference's own NumPy code."""
     import h5py
+
+    from cropheight_jax.pipelines import depth_row
+    from cropheight_jax.pipelines.depth import DepthCalib
 
     from cropheight_jax.bench.reference import DepthReference, depth_plot_samples
     from cropheight_jax.io.season import CALIBRATION_ATTRS
@@ -348,11 +356,19 @@ def reference_depth(path: str, session: str, *, cfg, limit: int | None = None) -
         frames = []
         t_read = t_comp = 0.0
         c0 = time.process_time()
+        t0 = time.perf_counter()
+        prior = float(g.attrs["row_distance_m"]) if "row_distance_m" in g.attrs else None
+        row = depth_row.session_row(lambda idx: ds[np.asarray(idx)], n,
+                                    DepthCalib.from_attrs(calib), cfg=cfg, prior_m=prior) \
+            if cfg.front_row == "session" else None
+        zp = row.at(np.arange(n)) if row is not None else np.full(n, np.nan)
+        sp = row.spacing_m if row is not None else None
+        t_comp += time.perf_counter() - t0
         for i in range(n):
             t0 = time.perf_counter()
             d = ds[i]
             t1 = time.perf_counter()
-            frames.append(ref.process(d, int(pidx[i])))
+            frames.append(ref.process(d, int(pidx[i]), float(zp[i]), sp))
             t_read += t1 - t0
             t_comp += time.perf_counter() - t1
         t0 = time.perf_counter()

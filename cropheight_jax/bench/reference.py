@@ -379,8 +379,7 @@ class DepthReference:
             cnt += ok
         return np.where(valid, s / np.maximum(cnt, F32(1)), z)
 
-    def _front_row_mode(self, Y, Z, valid):
-        from scipy.signal import peak_prominences
+    def _counts(self, Y, Z, valid):
         cfg = self.cfg
         nb = max(int(round(cfg.max_range_m / cfg.mode_bin_m)), 3)
         st = cfg.mode_stride
@@ -388,7 +387,29 @@ class DepthReference:
             Y, Z, valid = Y[::st, ::st], Z[::st, ::st], valid[::st, ::st]
         keep = valid & (Y > F32(cfg.ground_clearance_m)) & (Z >= 0) & (Z < F32(nb * cfg.mode_bin_m))
         b = np.clip(np.floor(Z / F32(cfg.mode_bin_m)).astype(np.int32), 0, nb - 1)
-        counts = np.bincount(b[keep], minlength=nb).astype(F32)
+        return np.bincount(b[keep], minlength=nb).astype(F32)
+
+    def _mode_near(self, counts, z0):
+        """The highest smoothed bin within row_refine_m of z0: its counts' centroid."""
+        cfg = self.cfg
+        half = cfg.mode_smooth_bins
+        nb = counts.size
+        tri = (half + 1 - np.abs(np.arange(-half, half + 1))).astype(F32)
+        hs = np.convolve(counts, tri, mode="same").astype(F32) if half > 0 else counts
+        centre = (np.arange(nb, dtype=F32) + F32(0.5)) * F32(cfg.mode_bin_m)
+        inside = np.abs(centre - F32(z0)) <= F32(cfg.row_refine_m)
+        if not inside.any() or counts[inside].sum() < 1:
+            return F32(z0)
+        i = np.flatnonzero(inside)[np.argmax(hs[inside])]
+        w = np.where(np.abs(np.arange(nb) - i) <= half, counts, F32(0))
+        zc = np.sum(w * centre, dtype=F32) / max(np.sum(w, dtype=F32), F32(1))
+        return F32(np.clip(zc, F32(z0) - F32(cfg.row_refine_m), F32(z0) + F32(cfg.row_refine_m)))
+
+    def _front_row_mode(self, Y, Z, valid, counts=None):
+        from scipy.signal import peak_prominences
+        cfg = self.cfg
+        counts = self._counts(Y, Z, valid) if counts is None else counts
+        nb = counts.size
         half = cfg.mode_smooth_bins
         tri = (half + 1 - np.abs(np.arange(-half, half + 1))).astype(F32)
         hs = np.convolve(counts, tri, mode="same").astype(F32) if half > 0 else counts
@@ -418,8 +439,11 @@ class DepthReference:
         ok = np.isfinite(zc)
         return F32(zc[ok].mean()) if ok.any() else F32(np.nan)
 
-    def contour(self, depth: np.ndarray):
-        """(H, W) uint16 depth -> (contour (K,), z_front) on the metric grid."""
+    def contour(self, depth: np.ndarray, z_prior: float = math.nan, spacing_m: float | None = None):
+        """(H, W) uint16 depth -> (contour (K,), z_front) on the metric grid.
+
+        ``z_prior``: the session's followed row at this frame (``front_row="session"``;
+        NaN: the frame's nearest mode); ``spacing_m``: the band's row spacing."""
         cfg, c = self.cfg, self.c
         valid = depth > 0
         z = depth.astype(F32) * c["depth_scale_m"]
@@ -431,14 +455,17 @@ class DepthReference:
         y = z * self.kv[:, None]
         Y = c["mast_height_m"] + y * self.cos - z * self.sin
         Z = y * self.sin + z * self.cos
-        if cfg.front_row == "mode":
+        if cfg.front_row == "session" and math.isfinite(z_prior):
+            zf = self._mode_near(self._counts(Y, Z, valid), z_prior)
+        elif cfg.front_row in ("mode", "session"):
             zf = self._front_row_mode(Y, Z, valid)
         elif cfg.front_row == "radial":
             zf = self._front_row_radial(Y, Z, valid)
         else:
             zf = F32(np.nan)
+        sp = F32(cfg.row_spacing_m if spacing_m is None else spacing_m)
         mask = valid if cfg.front_row == "none" else \
-            valid & (Z >= zf - F32(cfg.band_near_m)) & (Z <= zf + F32(cfg.band_far_m))
+            valid & (Z >= zf - F32(cfg.band_near_frac) * sp) & (Z <= zf + F32(cfg.band_far_frac) * sp)
         # per-column maximum of Y and X, z at the (first) row of the maximum
         ym = np.where(mask, Y, -np.inf)
         r = np.argmax(ym, axis=0)
@@ -497,10 +524,12 @@ class DepthReference:
                 shift += float(np.clip((lm - lp) / den, -0.5, 0.5))
         return shift
 
-    def process(self, depth: np.ndarray, plot: int) -> DepthFrame:
-        """One (H, W) uint16 frame of plot ``plot`` (-1 = alley) through method 1."""
+    def process(self, depth: np.ndarray, plot: int, z_prior: float = math.nan,
+                spacing_m: float | None = None) -> DepthFrame:
+        """One (H, W) uint16 frame of plot ``plot`` (-1 = alley) through method 1
+        (``z_prior``, ``spacing_m``: see :meth:`contour`)."""
         cfg = self.cfg
-        contour, zf = self.contour(depth)
+        contour, zf = self.contour(depth, z_prior, spacing_m)
         med, sm = self.smooth(contour)
         pos = self.grid
         s = self.shift(self.prev_smooth, sm) if self.has_prev else math.nan

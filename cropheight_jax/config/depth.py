@@ -16,7 +16,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Literal
 
-FrontRow = Literal["mode", "radial", "none"]
+FrontRow = Literal["session", "mode", "radial", "none"]
 Grid = Literal["metric", "columns"]
 Estimator = Literal["clusters", "global"]
 Strip = Literal["travel", "full"]
@@ -42,12 +42,32 @@ class DepthConfig:
       plant_spacing_m: nominal distance between plants along a row (m). Default
         0.06 (biomass sorghum, ~6 cm; the paper's L = 20 columns merges such
         neighbours). Sets the metric peak window and the plant clusters.
-      front_row: how the front (measured) row is found. ``"mode"`` (default):
-        the nearest dense mode of a histogram of Z over above-ground pixels, which
-        still finds a short front row in front of a taller row. ``"radial"``: the
+      front_row: how the front (measured) row is found. ``"session"`` (default):
+        the row is estimated once from ``row_sample_frames`` frames spread over the
+        session (the nearest prominent mode of their pooled Z histogram, or the
+        mode nearest the session's ``row_distance_m`` attribute when it has one),
+        followed slowly along the session (within ``row_track_m``), and each
+        frame's band is centred within ``row_refine_m`` of it
+        (:mod:`cropheight_jax.pipelines.depth_row`): a frame's row never jumps to
+        the row behind because its own plot is short or missing. Without a
+        session estimate (``process_batch`` called without ``row``) it acts as
+        ``"mode"``. ``"mode"``: per frame, the nearest dense mode of a histogram
+        of Z over above-ground pixels (fails when the measured plot is short and
+        sparse in front of a tall, dense row: the frame's mode jumps to that row).
+        ``"radial"``: the
         paper's rule, the mean Z of the per-column argmin of the radial image
         ``Z^2 + (h - Y)^2`` (fails when the row behind is much taller: the closest
         pixels then lie on it). ``"none"``: no filter (every pixel counts).
+      row_sample_frames: frames sampled evenly over a session for its row
+        (``"session"``). Default 64.
+      row_track_m: how far (m) the followed row may move from the session's row.
+        Default 0.15 (a rig's distance to its row changes by centimetres; rows
+        stand at least 0.5 m apart).
+      row_refine_m: how far (m) a frame's band centre may move from the followed
+        row (its own nearest histogram mode within that distance). Default 0.05.
+      estimate_row_spacing: narrow the band to the spacing between the session's
+        first two rows when their histogram shows them closer than
+        ``row_spacing_m``. Default True.
       band_near_frac: band kept towards the camera from the front row's Z, as a
         fraction of ``row_spacing_m``. Default 0.5 (up to the middle of the
         inter-row, where front-row leaves end).
@@ -195,6 +215,14 @@ class DepthConfig:
         the frames that saw its position have a peak in it. Default 0.1
         (registered noise peaks scatter; a plant recurs at one position even when
         only a tenth of the views single it out).
+      hidden_min_frac: a plant inferred hidden in a gap between the plants seen
+        (``hidden_plants``, ``frames_mean="censored"``) is kept only where the
+        contour over it reaches this fraction of the median height of the plants
+        seen; lower, the gap is empty row (missing plants), not a plant under a
+        taller neighbour: a plant hides under a neighbour's panicle, not under
+        leaves. Default 0.95 (chosen on the random rigs' tuning seeds, where 0.6,
+        0.8, 0.9 and 0.95 gave counts 10 / 9.6 / 8.5 / 6.9 % off); 0 keeps every
+        gap's plants.
       outlier_z: plants of a plot whose modified z-score ``0.6745 |h - median| /
         MAD`` exceeds this are dropped as foreign (leaves of a taller
         neighbouring plot hanging over the plot's ends). Default 3.5 (Iglewicz &
@@ -207,10 +235,20 @@ class DepthConfig:
         method 2, the reference peaks in method 1). Default 3.
       outlier_mad_floor: lower bound of the MAD as a fraction of the median, in
         both methods. Default 0.02 (a genotype's plant heights vary by several %).
+      gap_low_z: a run of a plot's plants (method 2) or peaks (method 1, for its
+        mean) spanning two plant spacings or more, all lower than the median by more
+        than this many scales of the heights above the median, is an empty stretch
+        of row with leaves arching over it: its heights are dropped and no hidden
+        plant is inferred there (:func:`~cropheight_jax.pipelines.depth_plots.leaf_gaps`).
+        Default 1.0 (chosen on the random rigs' tuning seeds); 0 = off.
     """
     row_spacing_m: float = 0.75
     plant_spacing_m: float = 0.06
-    front_row: FrontRow = "mode"
+    front_row: FrontRow = "session"
+    row_sample_frames: int = 64
+    row_track_m: float = 0.15
+    row_refine_m: float = 0.05
+    estimate_row_spacing: bool = True
     band_near_frac: float = 0.5
     band_far_frac: float = 0.25
     row_line_half_m: float = 0.0
@@ -246,6 +284,7 @@ class DepthConfig:
     reg_min_overlap: float = 0.5
     registered_estimator: Estimator = "clusters"
     hidden_plants: bool = True
+    hidden_min_frac: float = 0.95
     registered_mean: PlotMean = "censored"
     cluster_radius_frac: float = 0.5
     cluster_min_support: float = 0.1
@@ -253,13 +292,19 @@ class DepthConfig:
     outlier_window_m: float = 0.5
     outlier_min_ref: int = 3
     outlier_mad_floor: float = 0.02
+    gap_low_z: float = 1.0
 
     def __post_init__(self):
         def need(cond, msg):
             if not cond:
                 raise ValueError(msg)
-        need(self.front_row in ("mode", "radial", "none"),
-             f"front_row must be 'mode', 'radial' or 'none', got {self.front_row!r}")
+        need(self.front_row in ("session", "mode", "radial", "none"),
+             f"front_row must be 'session', 'mode', 'radial' or 'none', got {self.front_row!r}")
+        need(self.row_sample_frames >= 1, "row_sample_frames must be >= 1")
+        need(self.row_track_m >= 0 and self.row_refine_m >= 0,
+             "row_track_m and row_refine_m must be >= 0")
+        need(isinstance(self.estimate_row_spacing, bool), "estimate_row_spacing must be a bool")
+        need(0 <= self.hidden_min_frac < 1, "hidden_min_frac must be in [0, 1)")
         need(self.grid in ("metric", "columns"),
              f"grid must be 'metric' or 'columns', got {self.grid!r}")
         need(self.registered_estimator in ("clusters", "global"),
@@ -286,6 +331,7 @@ class DepthConfig:
         need(self.outlier_window_m > 0, "outlier_window_m must be > 0")
         need(self.outlier_min_ref >= 1, "outlier_min_ref must be >= 1")
         need(self.outlier_mad_floor >= 0, "outlier_mad_floor must be >= 0")
+        need(self.gap_low_z >= 0, "gap_low_z must be >= 0")
         need(self.ground_clearance_m >= 0, "ground_clearance_m must be >= 0")
         need(0 < self.mode_min_frac <= 1, "mode_min_frac must be in (0, 1]")
         need(0 <= self.mode_min_prominence <= 1, "mode_min_prominence must be in [0, 1]")

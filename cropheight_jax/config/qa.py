@@ -24,17 +24,22 @@ class QAConfig:
     depth_min_coverage: float = 0.3
     """low_coverage: median over a plot's frames of the fraction of contour samples with a
     measurement, below this."""
-    depth_camera_margin_m: float = 0.3
-    """near_camera: the plot's 95th-percentile height within this of the mast height (m)."""
-    depth_disagree_frac: float = 0.1
+    depth_camera_margin_m: float = 0.05
+    """near_camera: the plot's 95th-percentile plant height within this (m) of the mast
+    height or of the top of the view at the measured row."""
+    depth_disagree_frac: float = 0.06
     """methods_disagree: |frames - registered| over their mean above this."""
     depth_min_plants: int = 5
     """few_plants: fewer plants seen on a plot by the registered method than this."""
+    depth_max_gap_frac: float = 0.1
+    """row_gaps: more than this fraction of a plot's registered contour, between its first
+    and last plant, lower than 0.3 of its median plant height (empty row)."""
 
     def __post_init__(self):
         if self.min_frames < 0:
             raise ValueError("min_frames must be >= 0")
-        for k in ("min_valid_frac", "depth_row_off_frac", "depth_min_coverage"):
+        for k in ("min_valid_frac", "depth_row_off_frac", "depth_min_coverage",
+                  "depth_max_gap_frac"):
             if not 0.0 <= getattr(self, k) <= 1.0:
                 raise ValueError(f"{k} must be in [0, 1]")
         for k in ("depth_row_moved_m", "depth_camera_margin_m", "depth_disagree_frac"):

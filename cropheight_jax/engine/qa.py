@@ -37,12 +37,18 @@ FLAGS: dict[str, QAFlag] = {f.name: f for f in (
            "median band coverage over the plot's frames < qa.depth_min_coverage "
            "of the frame's columns"),
     QAFlag("near_camera", "depth",
-           "plants reach close to the camera's height or the edge of the sensor's view: "
-           "their tops may be cut off",
-           "95th percentile of the plot's heights > mast height - qa.depth_camera_margin_m"),
+           "plants reach close to the camera's height or the top edge of its view at the "
+           "measured row: their tops may be cut off, heights read low",
+           "95th percentile of the plot's plant heights > min(mast height, height the top "
+           "image row sees at the measured row) - qa.depth_camera_margin_m"),
     QAFlag("methods_disagree", "depth",
            "the frames (method 1) and registered (method 2) plot means disagree",
            "|mean_frames - mean_registered| > qa.depth_disagree_frac of their mean"),
+    QAFlag("row_gaps", "depth",
+           "the measured row has empty stretches (missing plants): leaves arching into a gap "
+           "pass for short plants, so the mean may be low and the count high",
+           "more than qa.depth_max_gap_frac of the registered contour between the plot's first "
+           "and last plant lower than 0.3 of its median plant height"),
     QAFlag("few_plants", "depth",
            "few plants were resolved on the plot: its mean carries large sampling error",
            "fewer than qa.depth_min_plants plants seen by the method"),

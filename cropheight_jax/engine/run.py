@@ -197,7 +197,7 @@ def run_session(session: Session, runner, workdir: str, *, batch_size: int, pref
         for p in _iter_parts(workdir):
             if int(os.path.basename(p)[5:14]) >= position:
                 os.remove(p)
-        prep = {k: v for k, v in saved.items() if k.startswith("band__")}
+        prep = {k: v for k, v in saved.items() if k.startswith(("band__", "row__"))}
     else:
         for p in _iter_parts(workdir):
             os.remove(p)

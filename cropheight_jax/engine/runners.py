@@ -173,14 +173,29 @@ class DepthRunner:
         self.calib = depth.DepthCalib.from_attrs(session.calibration)
         self._layout = None
         self.estimator = None
+        #: the session's measured row (prepare(); None unless front_row="session")
+        self.row = None
         #: batch placement over several local devices (None: one device, nothing placed)
         self.sharding = frame_sharding(config.engine.devices)
 
     def prepare(self, saved: dict | None = None) -> dict:
-        return {}
+        """Estimates the session's measured row (``front_row="session"``) from frames
+        sampled over the whole session (:mod:`cropheight_jax.pipelines.depth_row`)."""
+        if self.cfg.front_row != "session":
+            return {}
+        from cropheight_jax.pipelines import depth_row
+        if saved is not None and "row__z_m" in saved:
+            self.row = depth_row.SessionRow.from_arrays(saved)
+        else:
+            self.row = depth_row.session_row(self.session.read_frames, self.session.n_frames,
+                                             self.calib, cfg=self.cfg,
+                                             prior_m=self.session.row_distance_m)
+        return self.row.to_arrays()
 
     def describe(self) -> dict:
         d = {"calibration": dict(self.session.calibration)}
+        if self.row is not None:
+            d["measured_row"] = self.row.describe()
         if self.estimator is not None:
             d["registered_estimator"] = self.estimator
         d["frames_estimator"] = self.pipe.frames_estimator(self.cfg)
@@ -190,12 +205,17 @@ class DepthRunner:
         return self.pipe.init_state(self.session.frame_shape, cfg=self.cfg)
 
     def step(self, state, batch):
-        arrays, calib = (batch.frames, batch.valid, batch.plot_index), self.calib
+        B = batch.frames.shape[0]
+        row = self.row.prior(batch.start, B) if self.row is not None \
+            else self.pipe.no_row_prior(B, cfg=self.cfg)
+        arrays, calib = (batch.frames, batch.valid, batch.plot_index, row.z_m), self.calib
         if self.sharding is not None:  # frames split over the devices, state/calib replicated
             state, arrays, calib = self.sharding.place_step(state, arrays, calib)
         # sharded: stages 1-4 as one vmapped computation, so the partitioner splits them
         fmap = "map" if self.sharding is None else "vmap"
-        state, fr = self.pipe.process_batch(state, *arrays, calib, cfg=self.cfg, frame_map=fmap)
+        state, fr = self.pipe.process_batch(state, *arrays[:3], calib,
+                                            self.pipe.RowPrior(arrays[3], row.spacing_m),
+                                            cfg=self.cfg, frame_map=fmap)
         n = batch.count
         out = {}
         for k, v in fr._asdict().items():
@@ -230,6 +250,9 @@ class DepthRunner:
         peaks: dict[int, list[np.ndarray]] = {}
         plants: dict[int, list[np.ndarray]] = {}
         counts: dict[int, int] = {}
+        gaps: dict[int, list[int]] = {}
+        # per-frame QA evidence per plot: frame index, row used, band coverage, has contour
+        frame_qa: dict[int, list[tuple]] = {}
         # hidden plants' upper bounds, pooled per plot (methods 1 and 2)
         bounds: dict[str, dict[int, list[np.ndarray]]] = {"frames": {}, "registered": {}}
         keys = ("contour_m", "contour_x_m", "shift_m", "peak_height_m", "peak_x_m")
@@ -253,14 +276,22 @@ class DepthRunner:
             bounds["registered"].setdefault(run_plot, []).append(res.hidden_bound_m)
             plants.setdefault(run_plot, []).append(np.asarray(res.plant_height_m, np.float64))
             counts[run_plot] = counts.get(run_plot, 0) + int(res.plant_count)
+            g = gaps.setdefault(run_plot, [0, 0])
+            g[0] += res.gap_samples
+            g[1] += res.low_samples
 
         pos = 0
         for part in parts:
             n = part["contour_m"].shape[0]
             pi = plot_index[pos:pos + n]
             ph = part["peak_height_m"]
+            has = np.isfinite(part["contour_m"]).any(axis=1)
             for plot in np.unique(pi[pi >= 0]):
-                peaks.setdefault(int(plot), []).append(ph[pi == plot].ravel())
+                sel = pi == plot
+                peaks.setdefault(int(plot), []).append(ph[sel].ravel())
+                frame_qa.setdefault(int(plot), []).append(
+                    (pos + np.flatnonzero(sel), part["front_row_z_m"][sel],
+                     part["band_coverage"][sel], has[sel]))
             # split the part into contiguous runs of one plot
             edges = np.flatnonzero(np.diff(pi)) + 1
             for seg in np.split(np.arange(n), edges):
@@ -275,23 +306,46 @@ class DepthRunner:
                         run[k].append(part[k][seg])
             pos += n
         close_run()
+
         def plot_mean(method, mean_fn, p, samples):
             """The method's plot mean over all runs of the plot (None: no sample)."""
             b = np.concatenate(bounds[method].get(p, [np.zeros(0)]))
             m = mean_fn(samples, b, cfg=self.cfg)
             return m if np.isfinite(m) else None
 
+        # the session's row per frame: the followed row, else the median row used
+        zf_all = [np.concatenate([q[1] for q in v]) for v in frame_qa.values()]
+        z_ref = float(np.nanmedian(np.concatenate(zf_all))) \
+            if zf_all and np.isfinite(np.concatenate(zf_all)).any() else np.nan
         # each method's plot mean accounts for the plants hidden in the profile
         # (DepthConfig.frames_mean / registered_mean; run.json's estimators say how)
         out = []
         for plot in np.unique(plot_index[plot_index >= 0]):
             p = int(plot)
             pk = np.concatenate(peaks.get(p, [np.zeros(0)]))
-            out.append(PlotSamples(p, "frames", pk, None,
-                                   plot_mean("frames", self.pipe.frames_plot_mean, p, pk)))
             pl = np.concatenate(plants.get(p, [np.zeros(0)]))
-            out.append(PlotSamples(p, "registered", pl, counts.get(p, 0),
-                                   plot_mean("registered", self.pipe.registered_plot_mean, p, pl)))
+            m1 = plot_mean("frames", self.pipe.frames_plot_mean, p, pk)
+            m2 = plot_mean("registered", self.pipe.registered_plot_mean, p, pl)
+            fq = frame_qa.get(p, [])
+            fidx = np.concatenate([q[0] for q in fq]) if fq else np.zeros(0, np.int64)
+            zf = np.concatenate([q[1] for q in fq]) if fq else np.zeros(0)
+            ref = self.row.at(fidx) if self.row is not None else np.full(zf.shape, z_ref)
+            g = gaps.get(p, [0, 0])
+            ev = self.pipe.PlotEvidence(
+                frames=int(fidx.size),
+                frames_with_contour=int(sum(int(q[3].sum()) for q in fq)),
+                row_offset_m=np.abs(zf - ref),
+                band_coverage=np.concatenate([q[2] for q in fq]) if fq else np.zeros(0),
+                heights_m=pl, mean_frames_m=np.nan if m1 is None else m1,
+                mean_registered_m=np.nan if m2 is None else m2,
+                gap_samples=g[0], low_samples=g[1],
+                mast_height_m=float(self.session.calibration["mast_height_m"]),
+                view_top_m=self.pipe.view_top_height(
+                    self.session.calibration, float(np.nanmedian(ref)) if np.isfinite(ref).any()
+                    else np.nan))
+            flags = self.pipe.plot_qa(ev, qa=self.qa)
+            out.append(PlotSamples(p, "frames", pk, None, m1, qa_flags=flags))
+            out.append(PlotSamples(p, "registered", pl, counts.get(p, 0), m2, qa_flags=flags))
         return out
 
     def truth_means(self, plot_index: np.ndarray) -> dict[int, float]:

@@ -178,13 +178,55 @@ def front_row_mode(Y: jnp.ndarray, Z: jnp.ndarray, valid: jnp.ndarray, *, bin_m:
     Returns:
       () float32 Z_fr, NaN when no above-ground pixel is valid.
     """
+    counts = z_histogram(Y, Z, valid, bin_m=bin_m, z_max_m=z_max_m, ground_m=ground_m,
+                         stride=stride)
+    return nearest_mode(counts, bin_m=bin_m, min_frac=min_frac, min_prominence=min_prominence,
+                        smooth_bins=smooth_bins)
+
+
+def z_histogram(Y: jnp.ndarray, Z: jnp.ndarray, valid: jnp.ndarray, *, bin_m: float,
+                z_max_m: float, ground_m: float, stride: int = 1) -> jnp.ndarray:
+    """Histogram of Z over the valid pixels higher than ``ground_m``.
+
+    Args:
+      Y, Z: (H, W) float32 robot-frame height and horizontal distance.
+      valid: (H, W) bool.
+      bin_m, z_max_m: bin width and range ``[0, z_max_m)`` (static).
+      ground_m: pixels at or below this height are ground (static).
+      stride: pixel sub-sampling step (static), 1 = every pixel.
+
+    Returns:
+      (nb,) float32 counts, ``nb = max(round(z_max_m / bin_m), 3)``; bin ``i``
+      is ``[i bin_m, (i + 1) bin_m)``.
+    """
     nb = max(int(round(z_max_m / bin_m)), 3)
     if stride > 1:
         Y, Z, valid = Y[::stride, ::stride], Z[::stride, ::stride], valid[::stride, ::stride]
     keep = valid & (Y > ground_m) & (Z >= 0) & (Z < nb * bin_m)
     b = jnp.clip(jnp.floor(Z / bin_m).astype(jnp.int32), 0, nb - 1)
     b = jnp.where(keep, b, nb).reshape(-1)
-    counts = jnp.zeros((nb,), _F32).at[b].add(1.0, mode="drop")
+    return jnp.zeros((nb,), _F32).at[b].add(1.0, mode="drop")
+
+
+def _centroid(counts: jnp.ndarray, i, *, bin_m: float, smooth_bins: int) -> jnp.ndarray:
+    """Centroid (m) of the raw counts within ``smooth_bins`` bins of bin ``i``."""
+    k = jnp.arange(counts.shape[-1])
+    w = jnp.where(jnp.abs(k - i) <= smooth_bins, counts, 0.0)
+    centre = (k.astype(_F32) + 0.5) * bin_m
+    return jnp.sum(w * centre) / jnp.maximum(jnp.sum(w), 1.0)
+
+
+def nearest_mode(counts: jnp.ndarray, *, bin_m: float, min_frac: float, min_prominence: float,
+                 smooth_bins: int) -> jnp.ndarray:
+    """Z of the nearest prominent mode of a :func:`z_histogram` (rule of :func:`front_row_mode`).
+
+    Args:
+      counts: (nb,) float32 histogram.
+      bin_m, min_frac, min_prominence, smooth_bins: as in :func:`front_row_mode`.
+
+    Returns:
+      () float32, NaN without a mode.
+    """
     hs = signal1d.triangle_smooth(counts, half=smooth_bins)
     left = jnp.concatenate([jnp.zeros((1,), _F32), hs[:-1]])
     right = jnp.concatenate([hs[1:], jnp.zeros((1,), _F32)])
@@ -193,12 +235,38 @@ def front_row_mode(Y: jnp.ndarray, Z: jnp.ndarray, valid: jnp.ndarray, *, bin_m:
     is_mode = ((hs > left) & (hs >= right) & (hs >= min_frac * top) & (hs > 0)
                & (prom >= min_prominence * hs))
     i = jnp.argmax(is_mode)                       # first (nearest) mode
-    k = jnp.arange(nb)
-    near = jnp.abs(k - i) <= smooth_bins
-    w = jnp.where(near, counts, 0.0)
-    centre = (k.astype(_F32) + 0.5) * bin_m
-    zc = jnp.sum(w * centre) / jnp.maximum(jnp.sum(w), 1.0)
+    zc = _centroid(counts, i, bin_m=bin_m, smooth_bins=smooth_bins)
     return jnp.where(jnp.any(is_mode), zc, jnp.nan)
+
+
+def mode_near(counts: jnp.ndarray, z0, *, half_m: float, bin_m: float, smooth_bins: int,
+              min_count: float = 1.0) -> jnp.ndarray:
+    """Z of the highest bin of a :func:`z_histogram` within ``half_m`` of ``z0``.
+
+    The counts are smoothed as in :func:`nearest_mode`; the result is the
+    centroid of the raw counts within ``smooth_bins`` bins of the highest
+    smoothed bin whose centre lies in ``[z0 - half_m, z0 + half_m]``, clipped
+    to that window.
+
+    Args:
+      counts: (nb,) float32 histogram.
+      z0: () float, the window's centre (m); NaN gives NaN.
+      half_m: the window's half-width (m).
+      bin_m, smooth_bins: as in :func:`nearest_mode`.
+      min_count: fewest raw counts in the window for a result.
+
+    Returns:
+      () float32, NaN when the window holds fewer than ``min_count`` counts.
+    """
+    nb = counts.shape[-1]
+    centre = (jnp.arange(nb, dtype=_F32) + 0.5) * bin_m
+    inside = jnp.abs(centre - z0) <= half_m
+    hs = jnp.where(inside, signal1d.triangle_smooth(counts, half=smooth_bins), -1.0)
+    i = jnp.argmax(hs)
+    zc = jnp.clip(_centroid(counts, i, bin_m=bin_m, smooth_bins=smooth_bins),
+                  z0 - half_m, z0 + half_m)
+    enough = jnp.sum(jnp.where(inside, counts, 0.0)) >= min_count
+    return jnp.where(enough, zc, jnp.nan).astype(_F32)
 
 
 def band_mask(Z: jnp.ndarray, valid: jnp.ndarray, z_front, *, near_m: float,

@@ -1,12 +1,14 @@
-"""Top-down depth pipeline (seed method 2): height contours, per-frame peaks, registration.
+"""Top-down depth pipeline (seed method 2): the jitted per-frame step.
 
 Per frame (one jitted step per batch, :func:`process_batch`):
 
 1. deproject the depth image (0 = no measurement, masked out of every stage);
 2. transform to the robot frame (X along travel, Y height, Z towards the rows);
-3. keep the front row: a band of Z around the front row's distance Z_fr
-   (``cfg.front_row``: nearest dense Z mode by default, the paper's radial rule,
-   or none), optionally narrowed around the plants' line (``cfg.row_line_half_m``);
+3. keep the front row: a band of Z around the measured row's distance Z_fr
+   (``cfg.front_row``: the session's row followed along the pass by default,
+   :mod:`cropheight_jax.pipelines.depth_row`; the nearest dense Z mode of each
+   frame; the paper's radial rule; or none), optionally narrowed around the
+   plants' line (``cfg.row_line_half_m``);
 4. height contour: per-column max of Y over kept pixels, NaN where a column has
    none; on the default metric grid the columns are resampled onto
    ``cfg.grid_size`` samples of ``cfg.grid_step_m`` along X, centred on the camera;
@@ -15,21 +17,9 @@ Per frame (one jitted step per batch, :func:`process_batch`):
 6. the shift (m) from the previous valid frame of the same plot, by the masked
    L1 shift search over the middle range (all candidate shifts at once).
 
-Per plot (:func:`register_plot`, called by the engine once per contiguous run of
-frames of a plot): cumulative offsets, a global contour (overlaps averaged) and
-the plants, either as the global contour's peaks (the paper, ``"global"``) or as
-clusters of the registered peaks of all frames (``"clusters"``, the default);
-then the plants hidden in the profile (under a taller neighbour) are inferred
-from the gaps between the plants seen and the plant spacing, and counted
-(``cfg.hidden_plants``), and the plot mean is the censored-normal
-maximum-likelihood mean of the plants seen and the hidden ones, each bounded
-above by the contour over it (``cfg.registered_mean``).
-
-Method 1's plot mean (:func:`frames_plot`, per run of frames of a plot, from
-the per-frame outputs): the frames' peaks at their registered positions, the
-plants hidden in the gaps between them (same gap rule), each bounded above by
-the nearest frame's median-filtered contour, and the censored-normal mean
-(``cfg.frames_mean``); the peak heights stay the method's samples.
+The per-plot estimators that run on the host after the step (registration,
+plant clusters, hidden plants, censored means, QA) are in
+:mod:`cropheight_jax.pipelines.depth_plots`; their names are re-exported here.
 
 Sign of shifts: ``shift_m > 0`` when the camera moved towards +X between the
 two frames; the registered position of a sample at X in frame f is
@@ -125,6 +115,8 @@ class DepthFrames(NamedTuple):
         the same plot (m, camera travel), NaN if none.
       front_row_z_m: (B,) float32 the front row's distance Z_fr used (NaN if none).
       n_peaks: (B,) int32 peaks found before packing (may exceed P).
+      band_coverage: (B,) float32 fraction of the image columns with a pixel in
+        the front-row band (NaN for padding frames).
     """
     contour_m: jnp.ndarray
     contour_x_m: jnp.ndarray
@@ -133,38 +125,7 @@ class DepthFrames(NamedTuple):
     shift_m: jnp.ndarray
     front_row_z_m: jnp.ndarray
     n_peaks: jnp.ndarray
-
-
-class RegisteredPlot(NamedTuple):
-    """Method-2 result for one run of frames of one plot.
-
-    Attributes:
-      plant_height_m: (M,) float32 height of each plant seen (resolved on the profile).
-      plant_x_m: (M,) float32 its registered position (m along travel from the
-        camera of the run's first frame).
-      plant_count: M + Q, the plants seen and the hidden ones inferred
-        (``DepthConfig.hidden_plants``; Q = 0 when off).
-      global_x_m: (G,) float32 positions of the global contour's samples.
-      global_contour_m: (G,) float32 the global (stitched, median-filtered) contour.
-      estimator: how the plants and the mean were obtained: the
-        ``DepthConfig.registered_estimator`` (``"clusters"`` or ``"global"``),
-        followed by ``" + hidden plants (spacing S m)"`` and
-        ``" + censored mean"`` when those are on (recorded in run.json).
-      hidden_x_m: (Q,) float32 inferred positions of the hidden plants.
-      hidden_bound_m: (Q,) float32 upper bound of each hidden plant's height:
-        the global contour's maximum within half a plant spacing (NaN if none).
-      mean_height_m: the run's method-2 mean (:func:`registered_plot_mean`),
-        NaN when no plant was seen or when not fitted (``fit_mean=False``).
-    """
-    plant_height_m: np.ndarray
-    plant_x_m: np.ndarray
-    plant_count: int
-    global_x_m: np.ndarray
-    global_contour_m: np.ndarray
-    estimator: str
-    hidden_x_m: np.ndarray = np.zeros(0, np.float32)
-    hidden_bound_m: np.ndarray = np.zeros(0, np.float32)
-    mean_height_m: float = math.nan
+    band_coverage: jnp.ndarray
 
 
 # ---------------------------------------------------------------------------------------
@@ -211,8 +172,25 @@ class FramePlanes(NamedTuple):
     kept: jnp.ndarray
 
 
-def frame_planes(depth: jnp.ndarray, calib: DepthCalib, *, cfg: DepthConfig) -> FramePlanes:
-    """Deprojection, robot-frame transform and front-row filter of one frame.
+class RowPrior(NamedTuple):
+    """The session's measured row for a batch (``front_row="session"``), traced.
+
+    Attributes:
+      z_m: (B,) float32 the followed row's distance Z at each frame (m); NaN = no
+        session estimate (the frame's own nearest mode is used).
+      spacing_m: () float32 row spacing the band is scaled by (m).
+    """
+    z_m: jnp.ndarray
+    spacing_m: jnp.ndarray
+
+
+def no_row_prior(batch: int, *, cfg: DepthConfig) -> RowPrior:
+    """A :class:`RowPrior` without a session estimate (NaN rows, the config's spacing)."""
+    return RowPrior(jnp.full((batch,), jnp.nan, jnp.float32), jnp.float32(cfg.row_spacing_m))
+
+
+def robot_planes(depth: jnp.ndarray, calib: DepthCalib, *, cfg: DepthConfig):
+    """Stages 1-2 of one frame: deprojection, noise reduction, robot-frame transform.
 
     Args:
       depth: (H, W) uint16.
@@ -220,7 +198,7 @@ def frame_planes(depth: jnp.ndarray, calib: DepthCalib, *, cfg: DepthConfig) -> 
       cfg: static config.
 
     Returns:
-      :class:`FramePlanes`.
+      (X, Y, Z, z, valid): (H, W) float32 planes (m) and the (H, W) bool valid mask.
     """
     x, y, z, valid = geometry.deproject(depth, calib.fx, calib.fy, calib.cx, calib.cy,
                                         calib.depth_scale_m)
@@ -230,11 +208,46 @@ def frame_planes(depth: jnp.ndarray, calib: DepthCalib, *, cfg: DepthConfig) -> 
                                      k_sigma=cfg.depth_smooth_k_sigma)
         x, y = geometry.camera_xy(z, calib.fx, calib.fy, calib.cx, calib.cy)
     X, Y, Z = geometry.to_robot_frame(x, y, z, calib.camera_pitch_deg, calib.mast_height_m)
-    if cfg.front_row == "mode":
-        zf = geometry.front_row_mode(Y, Z, valid, bin_m=cfg.mode_bin_m, z_max_m=cfg.max_range_m,
-                                     ground_m=cfg.ground_clearance_m, min_frac=cfg.mode_min_frac,
-                                     min_prominence=cfg.mode_min_prominence,
-                                     smooth_bins=cfg.mode_smooth_bins, stride=cfg.mode_stride)
+    return X, Y, Z, z, valid
+
+
+def row_histogram(Y: jnp.ndarray, Z: jnp.ndarray, valid: jnp.ndarray, *,
+                  cfg: DepthConfig) -> jnp.ndarray:
+    """(nb,) float32 histogram of Z over a frame's above-ground pixels (the row modes')."""
+    return geometry.z_histogram(Y, Z, valid, bin_m=cfg.mode_bin_m, z_max_m=cfg.max_range_m,
+                                ground_m=cfg.ground_clearance_m, stride=cfg.mode_stride)
+
+
+def _nearest_mode(counts, cfg: DepthConfig):
+    return geometry.nearest_mode(counts, bin_m=cfg.mode_bin_m, min_frac=cfg.mode_min_frac,
+                                 min_prominence=cfg.mode_min_prominence,
+                                 smooth_bins=cfg.mode_smooth_bins)
+
+
+def frame_planes(depth: jnp.ndarray, calib: DepthCalib, *, cfg: DepthConfig,
+                 z_prior=jnp.nan, spacing_m=None) -> FramePlanes:
+    """Deprojection, robot-frame transform and front-row filter of one frame.
+
+    Args:
+      depth: (H, W) uint16.
+      calib: the session's calibration.
+      cfg: static config.
+      z_prior: () the session's followed row at this frame (``front_row="session"``;
+        NaN: none, the frame's nearest mode is used).
+      spacing_m: () row spacing the band is scaled by (default ``cfg.row_spacing_m``).
+
+    Returns:
+      :class:`FramePlanes`.
+    """
+    X, Y, Z, z, valid = robot_planes(depth, calib, cfg=cfg)
+    spacing = cfg.row_spacing_m if spacing_m is None else spacing_m
+    if cfg.front_row in ("session", "mode"):
+        counts = row_histogram(Y, Z, valid, cfg=cfg)
+        zf = _nearest_mode(counts, cfg)
+        if cfg.front_row == "session":
+            zn = geometry.mode_near(counts, z_prior, half_m=cfg.row_refine_m,
+                                    bin_m=cfg.mode_bin_m, smooth_bins=cfg.mode_smooth_bins)
+            zf = jnp.where(jnp.isnan(z_prior), zf, jnp.where(jnp.isnan(zn), z_prior, zn))
     elif cfg.front_row == "radial":
         R = geometry.radial_image(Y, Z, calib.mast_height_m)
         zf = geometry.front_row_radial(R, Z, valid)
@@ -243,7 +256,8 @@ def frame_planes(depth: jnp.ndarray, calib: DepthCalib, *, cfg: DepthConfig) -> 
     if cfg.front_row == "none":
         mask = valid
     else:
-        mask = geometry.band_mask(Z, valid, zf, near_m=cfg.band_near_m, far_m=cfg.band_far_m)
+        mask = geometry.band_mask(Z, valid, zf, near_m=cfg.band_near_frac * spacing,
+                                  far_m=cfg.band_far_frac * spacing)
         if cfg.row_line_half_m > 0:
             zf = row_line(Y, Z, mask)
             mask = geometry.band_mask(Z, valid, zf, near_m=cfg.row_line_half_m,
@@ -277,27 +291,35 @@ def row_line(Y: jnp.ndarray, Z: jnp.ndarray, mask: jnp.ndarray) -> jnp.ndarray:
     return _nan_median(jnp.where(high, zat, jnp.nan))
 
 
-def frame_contour(depth: jnp.ndarray, calib: DepthCalib, *, cfg: DepthConfig):
+def frame_contour(depth: jnp.ndarray, calib: DepthCalib, *, cfg: DepthConfig,
+                  z_prior=jnp.nan, spacing_m=None):
     """One depth frame to its height contour (stage 4: per-column max of Y).
 
     Args:
       depth: (H, W) uint16.
       calib: the session's calibration.
       cfg: static config.
+      z_prior, spacing_m: the session's row at this frame (see :func:`frame_planes`).
 
     Returns:
-      (contour (K,), contour_x (K,), z_front ()) float32.
+      (contour (K,), contour_x (K,), z_front (), coverage ()) float32; coverage is
+      the fraction of image columns with a pixel in the front-row band.
     """
-    X, Y, _, z, _, zf, mask = frame_planes(depth, calib, cfg=cfg)
+    X, Y, _, z, _, zf, mask = frame_planes(depth, calib, cfg=cfg, z_prior=z_prior,
+                                           spacing_m=spacing_m)
     if cfg.grid == "metric":
         ymax, xat, zat = geometry.column_max(Y, mask, X, z)
         grid = metric_grid(cfg)
         contour = geometry.grid_resample(ymax, xat, 0.5 * zat / calib.fx, x0_m=float(grid[0]),
                                          step_m=cfg.grid_step_m, size=cfg.grid_size,
                                          max_span=cfg.grid_max_span)
-        return contour, jnp.asarray(grid), zf
+        return contour, jnp.asarray(grid), zf, _coverage(ymax)
     ymax, xat = geometry.column_max(Y, mask, X)
-    return ymax, xat, zf
+    return ymax, xat, zf, _coverage(ymax)
+
+
+def _coverage(column_top: jnp.ndarray) -> jnp.ndarray:
+    return jnp.mean(jnp.isfinite(column_top).astype(jnp.float32))
 
 
 def smooth_contours(contour: jnp.ndarray, *, cfg: DepthConfig):
@@ -368,17 +390,21 @@ def _plot_travel(state: DepthState, valid, same, shift_any):
     return t, d, t_last, d_last
 
 
-def _process(state: DepthState, depth, valid, plot_index, calib: DepthCalib, *, cfg: DepthConfig,
-             frame_map: str):
+def _process(state: DepthState, depth, valid, plot_index, calib: DepthCalib, row: RowPrior, *,
+             cfg: DepthConfig, frame_map: str):
     B = depth.shape[0]
-    one = lambda d: frame_contour(d, calib, cfg=cfg)   # noqa: E731
-    contour, cx, zf = jax.vmap(one)(depth) if frame_map == "vmap" else jax.lax.map(one, depth)
+
+    def one(a):
+        return frame_contour(a[0], calib, cfg=cfg, z_prior=a[1], spacing_m=row.spacing_m)
+    args = (depth, row.z_m)
+    contour, cx, zf, cov = jax.vmap(one)(args) if frame_map == "vmap" else jax.lax.map(one, args)
     if cfg.grid == "metric":
         cx = cx[0]
     k = contour.shape[-1]
     nanf = jnp.float32(jnp.nan)
     contour = jnp.where(valid[:, None], contour, nanf)
     zf = jnp.where(valid, zf, nanf)
+    cov = jnp.where(valid, cov, nanf)
     med, sm = smooth_contours(contour, cfg=cfg)
     pos = _peak_positions(cx, B)
     if cfg.grid == "columns":
@@ -441,13 +467,14 @@ def _process(state: DepthState, depth, valid, plot_index, calib: DepthCalib, *, 
         plot_travel_m=t_last, direction=d_last)
     out = DepthFrames(contour_m=contour, contour_x_m=cx if cfg.grid == "metric" else pos,
                       peak_height_m=ph, peak_x_m=px, shift_m=shift_m, front_row_z_m=zf,
-                      n_peaks=jnp.where(valid, npk, 0))
+                      n_peaks=jnp.where(valid, npk, 0), band_coverage=cov)
     return new_state, out
 
 
 @functools.partial(jax.jit, static_argnames=("cfg", "frame_map"))
-def process_batch(state: DepthState, depth, valid, plot_index, calib: DepthCalib, *,
-                  cfg: DepthConfig, frame_map: str = "map") -> tuple[DepthState, DepthFrames]:
+def process_batch(state: DepthState, depth, valid, plot_index, calib: DepthCalib,
+                  row: RowPrior | None = None, *, cfg: DepthConfig,
+                  frame_map: str = "map") -> tuple[DepthState, DepthFrames]:
     """One fixed-shape batch of depth frames through the pipeline (jitted, cfg static).
 
     Args:
@@ -457,6 +484,9 @@ def process_batch(state: DepthState, depth, valid, plot_index, calib: DepthCalib
         and their outputs are NaN).
       plot_index: (B,) int32 plot of each frame (-1 = none).
       calib: the session's :class:`DepthCalib` (traced).
+      row: the session's measured row at each frame (:class:`RowPrior`, traced;
+        :func:`cropheight_jax.pipelines.depth_row.estimate_session_row` gives it);
+        None = no session estimate (``front_row="session"`` then acts as ``"mode"``).
       cfg: the method's config (static).
       frame_map: one of :data:`~cropheight_jax.pipelines.frame_map.FRAME_MAPS`
         (static): ``"map"`` (default) or ``"vmap"`` for a batch sharded over
@@ -470,409 +500,24 @@ def process_batch(state: DepthState, depth, valid, plot_index, calib: DepthCalib
     eager ``jnp.asarray`` outside it cost a dispatch, and on CPU a copy, per batch).
     """
     check_frame_map(frame_map)
-    return _process(state, jnp.asarray(depth), jnp.asarray(valid, bool),
-                    jnp.asarray(plot_index, jnp.int32), calib, cfg=cfg, frame_map=frame_map)
+    depth = jnp.asarray(depth)
+    if row is None:
+        row = no_row_prior(depth.shape[0], cfg=cfg)
+    row = RowPrior(jnp.asarray(row.z_m, jnp.float32).reshape(depth.shape[:1]),
+                   jnp.asarray(row.spacing_m, jnp.float32))
+    return _process(state, depth, jnp.asarray(valid, bool),
+                    jnp.asarray(plot_index, jnp.int32), calib, row, cfg=cfg, frame_map=frame_map)
 
 
-# ---------------------------------------------------------------------------------------
-def _bucket(n: int, lo: int = 8) -> int:
-    b = lo
-    while b < n:
-        b *= 2
-    return b
+# the host-side per-plot estimators live in depth_plots; their names resolve here too
+_PLOT_NAMES = frozenset({
+    "FramesPlot", "PlotEvidence", "RegisteredPlot", "censored_mean", "frames_estimator",
+    "frames_plot", "frames_plot_mean", "hidden_plant_positions", "plot_qa", "register_plot",
+    "registered_plot_mean", "view_top_height"})
 
 
-@functools.partial(jax.jit, static_argnames=("cfg", "G", "radius"))
-def _register(contour, start, *, cfg: DepthConfig, G: int,
-              radius: int):
-    """Jitted core of :func:`register_plot` (frames padded to a bucket with NaN rows).
-
-    Returns ``(gmed, gpk, clusters)``: the global median contour, and the
-    estimator's result only (``gpk`` for ``"global"``, ``clusters`` for
-    ``"clusters"``, the other None).
-    """
-    F, k = contour.shape
-    med, sm = smooth_contours(contour, cfg=cfg)
-    gmed, gcount = registration.stitch(med, start, length=G)
-    L = cfg.samples("peak")
-    if cfg.registered_estimator == "global":
-        gsm, _ = registration.stitch(sm, start, length=G)
-        return gmed, peaks.local_peaks(gsm, half_window=L, plateaus=cfg.peak_plateaus), None
-    # per-frame peaks at their registered positions, in global samples
-    fpk = peaks.local_peaks(sm, half_window=L, plateaus=cfg.peak_plateaus)
-    fpos = jnp.arange(k, dtype=jnp.float32)[None, :] + start[:, None].astype(jnp.float32)
-    cl = registration.cluster_peaks(fpos.reshape(-1), med.reshape(-1), fpk.reshape(-1),
-                                    gcount, radius=radius, min_support=cfg.cluster_min_support,
-                                    length=G)
-    return gmed, None, cl
-
-
-def _drop_outliers(h: np.ndarray, x: np.ndarray, *, cfg: DepthConfig):
-    """Drops plants whose modified z-score (Iglewicz & Hoaglin) exceeds ``cfg.outlier_z``.
-
-    Method 1's rule (in :func:`_process`, per frame) on a plot's plants: the
-    scale is the MAD, at least ``cfg.outlier_mad_floor`` of the median; a zero
-    scale keeps every plant; fewer than ``cfg.outlier_min_ref`` plants are kept as
-    they are.
-    """
-    if cfg.outlier_z <= 0 or h.size < max(cfg.outlier_min_ref, 1):
-        return h, x
-    med = np.median(h)
-    scale = max(float(np.median(np.abs(h - med))), cfg.outlier_mad_floor * float(med))
-    if not scale > 0:
-        return h, x
-    keep = ~(0.6745 * np.abs(h - med) / scale > cfg.outlier_z)
-    return h[keep], x[keep]
-
-
-def hidden_plant_positions(plant_x_m, *, spacing_m: float, lo_m: float = -np.inf,
-                           hi_m: float = np.inf) -> np.ndarray:
-    """Positions of the plants hidden between (and beyond) the plants seen along a row.
-
-    A gap ``d`` between consecutive plants holds ``round(d / spacing_m) - 1``
-    plants, evenly spread; the stretch from ``lo_m`` to the first plant holds
-    ``round(d / spacing_m - 1/2)`` (the first plant of a regular row lies half
-    a spacing in), spaced ``spacing_m`` back from it, and likewise after the
-    last plant up to ``hi_m`` (infinite ends: none).
-
-    Args:
-      plant_x_m: (M,) positions of the plants seen (any order).
-      spacing_m: the row's plant spacing (m, > 0).
-      lo_m, hi_m: ends of the stretch of row the plants belong to.
-
-    Returns:
-      (Q,) float64 positions, sorted.
-    """
-    if not spacing_m > 0:
-        raise ValueError(f"spacing_m must be > 0, got {spacing_m!r}")
-    x = np.sort(np.asarray(plant_x_m, np.float64).reshape(-1))
-    if x.size == 0:
-        return np.zeros(0)
-    d = np.diff(x)
-    k = np.maximum(np.rint(d / spacing_m), 1).astype(np.int64)
-    gap = np.repeat(np.arange(d.size), k - 1)
-    j = np.arange(gap.size) - np.repeat(np.cumsum(k - 1) - (k - 1), k - 1) + 1
-    inner = x[gap] + d[gap] * j / k[gap]
-    parts = [inner]
-    if np.isfinite(lo_m):
-        n = max(int(np.rint((x[0] - lo_m) / spacing_m - 0.5)), 0)
-        parts.append(x[0] - spacing_m * np.arange(1, n + 1))
-    if np.isfinite(hi_m):
-        n = max(int(np.rint((hi_m - x[-1]) / spacing_m - 0.5)), 0)
-        parts.append(x[-1] + spacing_m * np.arange(1, n + 1))
-    return np.sort(np.concatenate(parts))
-
-
-@jax.jit
-def _censored_mean(h, hm, c, cm):
-    """Censored-normal ML mean (inputs padded to buckets: one compile per bucket pair)."""
-    return censored.censored_normal_mle(h, hm, c, cm)[0]
-
-
-def censored_mean(observed, bounds) -> float:
-    """Censored-normal maximum-likelihood mean of heights seen and hidden ones.
-
-    Args:
-      observed: (N,) heights measured (non-finite entries are ignored).
-      bounds: (Q,) upper bounds of the hidden heights (non-finite = no bound
-        known: ignored).
-
-    Returns:
-      The mean (m); NaN when no height was observed.
-    """
-    h = np.asarray(observed, np.float32).reshape(-1)
-    h = h[np.isfinite(h)]
-    if h.size == 0:
-        return math.nan
-    cb = np.asarray(bounds, np.float32).reshape(-1)
-    cb = cb[np.isfinite(cb)]
-    nh, nc = _bucket(h.size), _bucket(max(cb.size, 1))
-    hp = np.zeros(nh, np.float32)
-    hp[:h.size] = h
-    cp = np.zeros(nc, np.float32)
-    cp[:cb.size] = cb
-    return float(_censored_mean(hp, np.arange(nh) < h.size, cp, np.arange(nc) < cb.size))
-
-
-def _row_max(vals: np.ndarray) -> np.ndarray:
-    """Max of the finite entries of each row of a (Q, n) array (NaN for a row without)."""
-    ok = np.isfinite(vals)
-    return np.where(ok.any(axis=1), np.max(np.where(ok, vals, -np.inf), axis=1), np.nan)
-
-
-def registered_plot_mean(observed, bounds, *, cfg: DepthConfig) -> float:
-    """The method-2 plot mean from a plot's plant heights and its hidden plants' bounds.
-
-    Args:
-      observed: (N,) the heights of the plants seen (non-finite entries ignored).
-      bounds: (Q,) the hidden plants' upper bounds (:attr:`RegisteredPlot.hidden_bound_m`
-        of the plot's runs, pooled; non-finite ignored).
-      cfg: ``cfg.registered_mean == "censored"`` with ``cfg.hidden_plants``: the
-        censored-normal ML mean (:func:`censored_mean`); otherwise the mean of
-        the plants seen.
-
-    Returns:
-      The mean (m), NaN without a finite height.
-    """
-    return _plot_mean(observed, bounds, censored=_registered_censored(cfg))
-
-
-def _registered_censored(cfg: DepthConfig) -> bool:
-    """Whether method 2's plot mean is the censored one (it needs the hidden plants)."""
-    return cfg.registered_mean == "censored" and cfg.hidden_plants
-
-
-def _plot_mean(observed, bounds, *, censored: bool) -> float:
-    """Censored-normal ML mean of the finite ``observed`` with the hidden plants'
-    ``bounds`` (``censored``), else their mean; NaN without a finite height."""
-    h = np.asarray(observed, np.float64).reshape(-1)
-    h = h[np.isfinite(h)]
-    if h.size == 0:
-        return math.nan
-    return censored_mean(h, bounds) if censored else float(np.mean(h))
-
-
-def _run_offsets(shift_m, F: int) -> tuple[np.ndarray, float]:
-    """Camera offsets (F,) of a run's frames from its first camera, and the median travel.
-
-    ``shift_m[0]`` is ignored; missing shifts are replaced by the run's median
-    (constant travel speed; 0 when none is known).
-    """
-    sh = np.asarray(shift_m, np.float64).reshape(-1)
-    if sh.shape != (F,):
-        raise ValueError(f"shift_m must be ({F},), got {sh.shape}")
-    steps = sh[1:].copy()
-    fin = np.isfinite(steps)
-    steps[~fin] = float(np.median(steps[fin])) if fin.any() else 0.0
-    offset = np.concatenate([[0.0], np.cumsum(steps)])
-    travel = abs(float(np.median(steps))) if steps.size else 0.0
-    return offset, travel
-
-
-def _run_stretch(offset: np.ndarray, travel: float) -> tuple[float, float]:
-    """The stretch of row a run's cameras passed over: first to last camera ± half a
-    travel (infinite when no travel is known: a single frame or no shift)."""
-    if travel > 0:
-        return float(offset.min()) - travel / 2, float(offset.max()) + travel / 2
-    return -np.inf, np.inf
-
-
-def _run_contours(contour_m, contour_x_m) -> tuple[np.ndarray, np.ndarray]:
-    """A run's (F, K) contours and their (F, K) positions ((K,) broadcast), validated."""
-    contour = np.asarray(contour_m, np.float32)
-    if contour.ndim != 2 or contour.shape[0] < 1:
-        raise ValueError(f"contour_m must be (F, K) with F >= 1, got {contour.shape}")
-    F, k = contour.shape
-    cx = np.asarray(contour_x_m, np.float32)
-    if cx.ndim == 1:
-        cx = np.broadcast_to(cx, (F, k))
-    if cx.shape != (F, k):
-        raise ValueError(f"contour_x_m must be ({k},) or ({F}, {k}), got {cx.shape}")
-    return contour, cx
-
-
-def register_plot(contour_m, contour_x_m, shift_m, *, cfg: DepthConfig,
-                  fit_mean: bool = True) -> RegisteredPlot:
-    """Method 2 for one contiguous run of frames of one plot.
-
-    Args:
-      contour_m: (F, K) float32 contours of the run's frames (from :func:`process_batch`).
-      contour_x_m: (K,) or (F, K) their sample positions.
-      shift_m: (F,) shifts; ``shift_m[0]`` (relative to a frame before the run)
-        is ignored and missing shifts (NaN: registration failed) are replaced by
-        the run's median shift (constant travel speed; 0 when none is known).
-      cfg: the method's config.
-      fit_mean: compute the run's ``mean_height_m`` (:func:`registered_plot_mean`);
-        False leaves it NaN, for a caller that pools the runs of a plot and fits
-        the plot's mean once (the engine).
-
-    Returns:
-      :class:`RegisteredPlot`. Plants are restricted to the stretch of row the
-      run's cameras passed over (first to last camera, ± half the median travel),
-      so plants of neighbouring plots in view are not counted (a run of one frame,
-      or with no shift known, keeps every plant in view). Plants whose height is
-      an outlier for the plot (``cfg.outlier_z``) are dropped.
-    """
-    contour, cx = _run_contours(contour_m, contour_x_m)
-    F, k = contour.shape
-    offset, travel = _run_offsets(shift_m, F)
-    if cfg.grid == "metric":
-        step = cfg.grid_step_m
-        x_first = float(metric_grid(cfg)[0])
-    else:   # columns: mean column spacing and the X intercept of column 0
-        st = np.asarray(sample_step(jnp.asarray(cx), cfg=cfg))
-        st = st[np.isfinite(st)]
-        step = float(np.median(st)) if st.size else cfg.grid_step_m
-        icp = cx - np.arange(k, dtype=np.float32)[None, :] * step
-        x_first = float(np.nanmedian(icp)) if np.isfinite(icp).any() else -(k - 1) / 2 * step
-    rel = np.round(offset / step).astype(np.int64)
-    g_lo = int(rel.min())
-    start = (rel - g_lo).astype(np.int32)
-    G = _bucket(int(start.max()) + k + 1, lo=max(k, 8))
-    Fb = _bucket(F)
-    cpad = np.full((Fb, k), np.nan, np.float32)
-    cpad[:F] = contour
-    spad = np.zeros(Fb, np.int32)
-    spad[:F] = start
-    radius = max(int(round(cfg.cluster_radius_frac * cfg.plant_spacing_m / step)), 1)
-    gmed, gpk, cl = _register(cpad, spad, cfg=cfg, G=G, radius=radius)
-    origin = x_first + g_lo * step          # position of global sample 0
-    gpos = (origin + np.arange(G) * step).astype(np.float32)
-    gmed = np.asarray(gmed)
-    lo_m, hi_m = _run_stretch(offset, travel)
-    if cfg.registered_estimator == "global":
-        sel = np.asarray(gpk) & (gpos >= lo_m) & (gpos <= hi_m)
-        h, x = gmed[sel], gpos[sel]
-    else:
-        plant, height, pos, _ = (np.asarray(a) for a in cl)
-        xm = origin + pos * step
-        sel = plant & (xm >= lo_m) & (xm <= hi_m)
-        h, x = height[sel], xm[sel]
-    h, x = _drop_outliers(h, x, cfg=cfg)
-    estimator = cfg.registered_estimator
-    hx = np.zeros(0)
-    bound = np.zeros(0)
-    if cfg.hidden_plants:
-        estimator += f" + hidden plants (spacing {cfg.plant_spacing_m:g} m)"
-        if h.size:
-            hx = hidden_plant_positions(x, spacing_m=cfg.plant_spacing_m, lo_m=lo_m, hi_m=hi_m)
-        # upper bound of a hidden apex: the highest contour within half a spacing
-        if hx.size:
-            r = max(int(round(0.5 * cfg.plant_spacing_m / step)), 0)
-            gi = np.rint((hx - origin) / step).astype(np.int64)
-            win = gi[:, None] + np.arange(-r, r + 1)[None, :]
-            inside = (win >= 0) & (win < G)
-            bound = _row_max(np.where(inside, gmed[np.clip(win, 0, G - 1)], np.nan))
-    if _registered_censored(cfg):
-        estimator += " + censored mean"
-    mean = registered_plot_mean(h, bound, cfg=cfg) if fit_mean else math.nan
-    return RegisteredPlot(plant_height_m=h.astype(np.float32), plant_x_m=x.astype(np.float32),
-                          plant_count=int(h.size + hx.size), global_x_m=gpos,
-                          global_contour_m=gmed.astype(np.float32), estimator=estimator,
-                          hidden_x_m=hx.astype(np.float32),
-                          hidden_bound_m=bound.astype(np.float32), mean_height_m=mean)
-
-
-# ---------------------------------------------------------------------------------------
-class FramesPlot(NamedTuple):
-    """Method-1 plot mean inputs for one run of frames of one plot.
-
-    Attributes:
-      peak_height_m: (N,) float32 the finite peak heights of the run's frames
-        (the method's samples, unchanged).
-      peak_x_m: (N,) float32 their registered positions (m along travel from the
-        camera of the run's first frame).
-      hidden_x_m: (Q,) float32 positions of the plants inferred hidden between
-        (and beyond) the peaks, within the run's stretch of row (none with
-        ``frames_mean="samples"``).
-      hidden_bound_m: (Q,) float32 upper bound of each hidden plant's height:
-        the maximum of the median-filtered contour within half a plant spacing
-        of its position, in the frame whose camera is nearest (the frame whose
-        strip covers it); NaN where that frame has no measurement there.
-      mean_height_m: the run's method-1 mean (:func:`frames_plot_mean`), NaN
-        without peaks or when not fitted (``fit_mean=False``).
-      estimator: :func:`frames_estimator` of the config (recorded in run.json).
-    """
-    peak_height_m: np.ndarray
-    peak_x_m: np.ndarray
-    hidden_x_m: np.ndarray
-    hidden_bound_m: np.ndarray
-    mean_height_m: float
-    estimator: str
-
-
-def frames_estimator(cfg: DepthConfig) -> str:
-    """How the method-1 (``frames``) plot mean is computed under ``cfg`` (for run.json)."""
-    if cfg.frames_mean == "samples":
-        return "samples (mean of the frames' peak heights)"
-    return (f"censored (frames' peaks + plants hidden between them, spacing "
-            f"{cfg.plant_spacing_m:g} m, bounded by the frames' contours; censored-normal "
-            "ML mean)")
-
-
-def frames_plot_mean(observed, bounds, *, cfg: DepthConfig) -> float:
-    """The method-1 plot mean from a plot's peak heights and its hidden plants' bounds.
-
-    Args:
-      observed: (N,) the plot's peak heights (non-finite entries ignored).
-      bounds: (Q,) the hidden plants' upper bounds (:attr:`FramesPlot.hidden_bound_m`
-        of the plot's runs, pooled; non-finite ignored).
-      cfg: ``cfg.frames_mean`` picks the estimator: ``"censored"``, the
-        censored-normal ML mean (:func:`censored_mean`), or ``"samples"``, the
-        peaks' mean (bounds unused).
-
-    Returns:
-      The mean (m), NaN without a finite peak height.
-    """
-    return _plot_mean(observed, bounds, censored=cfg.frames_mean == "censored")
-
-
-@functools.partial(jax.jit, static_argnames=("cfg",))
-def _median_contours(contour, *, cfg: DepthConfig):
-    """Median-filtered contours (F, K) (frames padded to a bucket: one compile per bucket)."""
-    return signal1d.median_filter(contour, size=cfg.samples("median"))
-
-
-def frames_plot(peak_height_m, peak_x_m, contour_m, contour_x_m, shift_m, *,
-                cfg: DepthConfig, fit_mean: bool = True) -> FramesPlot:
-    """Method 1's plot mean for one contiguous run of frames of one plot.
-
-    A frame's peaks are the plants that stand out of its height profile, the
-    taller ones: a shorter plant under a taller neighbour's panicle or leaves
-    makes no peak, so the peaks' mean is biased upwards. The run's peaks are
-    placed at their registered positions (the frame's X plus its camera's
-    offset, the cumulative registration shift, as in :func:`register_plot`);
-    with the default ``frame_strip="travel"`` the frames' strips tile the row,
-    so each stretch of row is looked at by one frame. A gap between
-    consecutive peaks holds the plants hidden there
-    (:func:`hidden_plant_positions` with ``cfg.plant_spacing_m``, also towards
-    the ends of the run's stretch of row); each is bounded above by the
-    median-filtered contour over it in the frame whose camera is nearest. The
-    peak heights stay the method's samples; only the plot mean uses the
-    hidden plants (:func:`frames_plot_mean`, ``cfg.frames_mean``).
-
-    Args:
-      peak_height_m: (F, P) the run's peak heights (NaN-padded, from :func:`process_batch`).
-      peak_x_m: (F, P) their X (m, relative to each frame's camera).
-      contour_m: (F, K) the run's contours.
-      contour_x_m: (K,) or (F, K) their sample positions.
-      shift_m: (F,) shifts (``shift_m[0]`` ignored, missing ones replaced by
-        the run's median, as in :func:`register_plot`).
-      cfg: the method's config.
-      fit_mean: compute the run's ``mean_height_m`` (:func:`frames_plot_mean`);
-        False leaves it NaN (see :func:`register_plot`).
-
-    Returns:
-      :class:`FramesPlot`.
-    """
-    contour, cx = _run_contours(contour_m, contour_x_m)
-    F, k = contour.shape
-    ph = np.asarray(peak_height_m, np.float32)
-    px = np.asarray(peak_x_m, np.float32)
-    if ph.ndim != 2 or ph.shape[0] != F or px.shape != ph.shape:
-        raise ValueError(f"peak_height_m and peak_x_m must both be ({F}, P), got "
-                         f"{ph.shape} and {px.shape}")
-    offset, travel = _run_offsets(shift_m, F)
-    fin = np.isfinite(ph) & np.isfinite(px)
-    h = ph[fin]
-    x = (px.astype(np.float64) + offset[:, None])[fin]
-    hx = np.zeros(0)
-    bound = np.zeros(0)
-    if cfg.frames_mean == "censored" and h.size:
-        lo_m, hi_m = _run_stretch(offset, travel)
-        hx = hidden_plant_positions(x, spacing_m=cfg.plant_spacing_m, lo_m=lo_m, hi_m=hi_m)
-        if np.isfinite(lo_m):   # interior gaps beyond the stretch (peaks of a full view)
-            hx = hx[(hx >= lo_m) & (hx <= hi_m)]
-    if hx.size:
-        Fb = _bucket(F)
-        cpad = np.full((Fb, k), np.nan, np.float32)
-        cpad[:F] = contour
-        med = np.asarray(_median_contours(cpad, cfg=cfg))[:F]
-        near = np.argmin(np.abs(hx[:, None] - offset[None, :]), axis=1)     # (Q,) frame
-        d = cx[near].astype(np.float64) + offset[near, None] - hx[:, None]  # (Q, K)
-        bound = _row_max(np.where(np.abs(d) <= 0.5 * cfg.plant_spacing_m + 1e-9, med[near],
-                                  np.nan))
-    mean = frames_plot_mean(h, bound, cfg=cfg) if fit_mean else math.nan
-    return FramesPlot(peak_height_m=h.astype(np.float32), peak_x_m=x.astype(np.float32),
-                      hidden_x_m=hx.astype(np.float32), hidden_bound_m=bound.astype(np.float32),
-                      mean_height_m=mean, estimator=frames_estimator(cfg))
+def __getattr__(name: str):
+    if name in _PLOT_NAMES:
+        from cropheight_jax.pipelines import depth_plots
+        return getattr(depth_plots, name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

@@ -124,6 +124,55 @@ def intrinsics(frame_shape: Sequence[int]) -> dict[str, float]:
 
 
 @dataclass(frozen=True)
+class Rig:
+    """A camera rig and the rows it passes (one synthetic depth session's conditions).
+
+    Attributes:
+      mast_height_m: height of the optical centre above ground (m).
+      camera_pitch_deg: optical axis below horizontal (degrees).
+      row_distance_m: horizontal distance Z of the measured row (m).
+      row_spacing_m: distance between crop rows (m).
+      hfov_deg: horizontal field of view (degrees); None = the RealSense-like
+        :data:`INTRINSICS_640x480` scaled to the frame.
+      principal_offset: (du, dv) principal point offset from the image centre, as
+        fractions of (W, H) (used with ``hfov_deg``).
+      n_rows: rows rendered, the measured one first.
+    """
+    mast_height_m: float
+    camera_pitch_deg: float
+    row_distance_m: float
+    row_spacing_m: float = 0.75
+    hfov_deg: float | None = None
+    principal_offset: tuple[float, float] = (0.0, 0.0)
+    n_rows: int = 3
+
+    @classmethod
+    def from_setup(cls, setup: "str | Rig") -> "Rig":
+        """The rig of a :data:`SETUPS` key (a Rig is returned as it is)."""
+        if isinstance(setup, Rig):
+            return setup
+        if setup not in SETUPS:
+            raise ValueError(f"setup must be one of {sorted(SETUPS)} or a Rig, got {setup!r}")
+        return cls(row_spacing_m=ROW_SPACING_M, n_rows=N_ROWS, **SETUPS[setup])
+
+    def intrinsics(self, frame_shape: Sequence[int]) -> dict[str, float]:
+        """Pinhole intrinsics (fx, fy, cx, cy) of an (H, W) depth image of this rig."""
+        if self.hfov_deg is None:
+            return intrinsics(frame_shape)
+        h, w = int(frame_shape[0]), int(frame_shape[1])
+        f = (w / 2.0) / math.tan(math.radians(self.hfov_deg) / 2)
+        du, dv = self.principal_offset
+        return {"fx": f, "fy": f * INTRINSICS_640x480["fy"] / INTRINSICS_640x480["fx"],
+                "cx": (w - 1) / 2.0 + du * w, "cy": (h - 1) / 2.0 + dv * h}
+
+    def describe(self) -> dict:
+        """The rig as plain numbers (for tables and JSON)."""
+        return {"mast_height_m": self.mast_height_m, "camera_pitch_deg": self.camera_pitch_deg,
+                "row_distance_m": self.row_distance_m, "row_spacing_m": self.row_spacing_m,
+                "hfov_deg": self.hfov_deg, "principal_offset": list(self.principal_offset)}
+
+
+@dataclass(frozen=True)
 class _Camera:
     h: float
     pitch_rad: float
@@ -187,9 +236,8 @@ class DepthScene:
         return int(self.x_cam_m.shape[0])
 
 
-def _check_args(plot_order, plot_height_m, setup, frames_per_plot, alley_frames, frame_shape):
-    if setup not in SETUPS:
-        raise ValueError(f"setup must be one of {sorted(SETUPS)}, got {setup!r}")
+def _check_args(plot_order, plot_height_m, rig, frames_per_plot, alley_frames, frame_shape,
+                back_height_m):
     order = np.asarray(list(plot_order), dtype=np.int64)
     heights = np.asarray(plot_height_m, dtype=np.float64)
     if order.ndim != 1 or order.size == 0:
@@ -198,11 +246,21 @@ def _check_args(plot_order, plot_height_m, setup, frames_per_plot, alley_frames,
         raise ValueError(f"plot_order entries must index plot_height_m (P={heights.size})")
     if not np.all(np.isfinite(heights)) or heights[order].min() <= 0.1:
         raise ValueError("plot heights of the plots in plot_order must be finite and > 0.1 m")
-    top = heights[order].max() * (1 + 2.5 * PLANT_HEIGHT_CV)
-    s = SETUPS[setup]
-    if top > s["mast_height_m"] - 0.2:
-        raise ValueError(f"plants up to {top:.2f} m would reach the camera of set-up {setup!r} "
-                         f"(mast {s['mast_height_m']} m)")
+    # the tallest plant (2.5 sd) stays 0.2 m under the camera, 0.1 m in the rows behind
+    grow = 1 + 2.5 * PLANT_HEIGHT_CV
+    tops = [(heights[order].max() * grow, 0.2, "measured row")]
+    if back_height_m is not None:
+        back = np.asarray(back_height_m, np.float64)
+        if back.shape != (rig.n_rows - 1, order.size) or not np.all(np.isfinite(back)) \
+                or (back.size and back.min() <= 0.1):
+            raise ValueError(f"back_height_m must be ({rig.n_rows - 1}, {order.size}) heights "
+                             f"> 0.1 m, got shape {back.shape}")
+        if back.size:
+            tops.append((back.max() * grow, 0.1, "rows behind"))
+    for top, margin, where in tops:
+        if top > rig.mast_height_m - margin:
+            raise ValueError(f"plants up to {top:.2f} m in the {where} would reach the camera "
+                             f"(mast {rig.mast_height_m} m)")
     if int(frames_per_plot) < 1 or int(alley_frames) < 0:
         raise ValueError("frames_per_plot must be >= 1 and alley_frames >= 0")
     if len(frame_shape) != 2 or min(frame_shape) < 8:
@@ -210,36 +268,44 @@ def _check_args(plot_order, plot_height_m, setup, frames_per_plot, alley_frames,
     return order, heights
 
 
-def build_scene(*, plot_order: Sequence[int], plot_height_m, setup: str, seed: int,
+def build_scene(*, plot_order: Sequence[int], plot_height_m, setup: "str | Rig", seed: int,
                 frames_per_plot: int, alley_frames: int = 4,
-                frame_shape: Sequence[int] = (480, 640)) -> DepthScene:
+                frame_shape: Sequence[int] = (480, 640), back_height_m=None,
+                gap_m: Sequence[float] | None = None,
+                missing_plant_p: float = MISSING_PLANT_P) -> DepthScene:
     """Lays out the plots, plants and camera path of a depth session.
 
     Args:
       plot_order: plot rows (indices into ``plot_height_m``) along the measured
         row, in travel order.
       plot_height_m: (P,) genotype mean height (m) per plot row.
-      setup: a key of :data:`SETUPS`.
+      setup: a key of :data:`SETUPS` or a :class:`Rig`.
       seed: random seed; the scene is a deterministic function of the arguments.
       frames_per_plot: frames whose camera position lies in each plot
         (plot length ~ ``frames_per_plot * TRAVEL_M``).
       alley_frames: frames between consecutive plots (``plot_index`` -1).
       frame_shape: (H, W) of the depth image.
+      back_height_m: (n_rows - 1, S) genotype means of the rows behind the measured
+        one per plot segment (default: drawn from :data:`BACK_ROW_HEIGHT_M`).
+      gap_m: (S,) length of a stretch without plants in each plot of the measured
+        row (m, at a random place inside the plot; default none).
+      missing_plant_p: probability that a plant is missing.
 
     Returns:
       A :class:`DepthScene`.
     """
-    order, heights = _check_args(plot_order, plot_height_m, setup, frames_per_plot,
-                                 alley_frames, frame_shape)
+    rig = Rig.from_setup(setup)
+    order, heights = _check_args(plot_order, plot_height_m, rig, frames_per_plot,
+                                 alley_frames, frame_shape, back_height_m)
     fpp, alley = int(frames_per_plot), int(alley_frames)
     H, W = int(frame_shape[0]), int(frame_shape[1])
-    s = SETUPS[setup]
-    intr = intrinsics((H, W))
-    cam = _Camera(h=float(s["mast_height_m"]), pitch_rad=math.radians(s["camera_pitch_deg"]),
+    n_rows = rig.n_rows
+    intr = rig.intrinsics((H, W))
+    cam = _Camera(h=float(rig.mast_height_m), pitch_rad=math.radians(rig.camera_pitch_deg),
                   H=H, W=W, **intr)
     calibration = {"depth_scale_m": DEPTH_SCALE_M, **intr,
-                   "camera_pitch_deg": float(s["camera_pitch_deg"]),
-                   "mast_height_m": float(s["mast_height_m"])}
+                   "camera_pitch_deg": float(rig.camera_pitch_deg),
+                   "mast_height_m": float(rig.mast_height_m)}
     rng = np.random.default_rng(np.random.SeedSequence([int(seed), 0x5D3]))
 
     # camera path and frame -> plot
@@ -256,21 +322,28 @@ def build_scene(*, plot_order: Sequence[int], plot_height_m, setup: str, seed: i
     timestamp = np.arange(n) / FRAME_RATE_HZ
 
     # genotype means per row and segment
-    seg_mean = np.empty((N_ROWS, S))
+    seg_mean = np.empty((n_rows, S))
     seg_mean[0] = heights[order]
-    seg_mean[1:] = rng.uniform(*BACK_ROW_HEIGHT_M, size=(N_ROWS - 1, S))
-    row_z = float(s["row_distance_m"]) + ROW_SPACING_M * np.arange(N_ROWS)
+    back = rng.uniform(*BACK_ROW_HEIGHT_M, size=(n_rows - 1, S))
+    seg_mean[1:] = back if back_height_m is None else np.asarray(back_height_m, np.float64)
+    row_z = float(rig.row_distance_m) + rig.row_spacing_m * np.arange(n_rows)
+    # the options' own draws come from a stream of their own (default scenes unchanged)
+    rng_opt = np.random.default_rng(np.random.SeedSequence([int(seed), 0x0A7]))
+    gaps = np.zeros(S) if gap_m is None else np.asarray(gap_m, np.float64).reshape(S)
 
     # plants
     xs, rows, segs = [], [], []
-    for r in range(N_ROWS):
+    for r in range(n_rows):
         for k in range(S):
             lo, hi = plot_x[k]
             m = max(1, int(round((hi - lo) / PLANT_SPACING_M)))
             x = lo + (np.arange(m) + 0.5) * (hi - lo) / m
             pitch = (hi - lo) / m
             x = x + np.clip(PLANT_JITTER_M * rng.standard_normal(m), -0.4 * pitch, 0.4 * pitch)
-            keep = rng.random(m) >= MISSING_PLANT_P
+            keep = rng.random(m) >= missing_plant_p
+            if r == 0 and gaps[k] > 0:
+                g0 = rng_opt.uniform(lo, max(hi - gaps[k], lo))
+                keep &= ~((x >= g0) & (x < g0 + gaps[k]))
             if not keep.any():
                 keep[m // 2] = True
             xs.append(np.clip(x[keep], lo, hi))
@@ -718,9 +791,12 @@ def render_depth_frames(scene: DepthScene, frames: Sequence[int] | slice | None 
 
 
 def write_depth_session(f: h5py.File, name: str, *, plot_order: Sequence[int], plot_height_m,
-                        setup: str, seed: int, date: str, frames_per_plot: int,
+                        setup: "str | Rig", seed: int, date: str, frames_per_plot: int,
                         alley_frames: int = 4, frame_shape: Sequence[int] = (480, 640),
-                        compression: str | None = "lzf") -> None:
+                        compression: str | None = "lzf", back_height_m=None,
+                        gap_m: Sequence[float] | None = None,
+                        missing_plant_p: float = MISSING_PLANT_P,
+                        write_row_distance: bool = False) -> None:
     """Renders and writes ``/sessions/<name>`` (modality ``depth``) with truth.
 
     Frames are rendered and written in chunks (memory does not grow with the
@@ -732,11 +808,14 @@ def write_depth_session(f: h5py.File, name: str, *, plot_order: Sequence[int], p
 
     Args: see :func:`build_scene`; ``f`` an h5py file with ``/sessions``
       (see :func:`cropheight_jax.io.season_writer.write_root`), ``date``
-      ISO 8601, ``compression`` a filter name of ``season_writer``.
+      ISO 8601, ``compression`` a filter name of ``season_writer``;
+      ``write_row_distance`` also writes the rig's nominal ``row_distance_m``
+      attribute (the optional prior of SEASON_FORMAT.md).
     """
     scene = build_scene(plot_order=plot_order, plot_height_m=plot_height_m, setup=setup,
                         seed=seed, frames_per_plot=frames_per_plot, alley_frames=alley_frames,
-                        frame_shape=frame_shape)
+                        frame_shape=frame_shape, back_height_m=back_height_m, gap_m=gap_m,
+                        missing_plant_p=missing_plant_p)
     ds = create_session(f, name, modality="depth", date=date, n_frames=scene.n_frames,
                         frame_shape=scene.frame_shape, plot_index=scene.plot_index,
                         calibration=scene.calibration, timestamp_s=scene.timestamp_s,
@@ -744,4 +823,123 @@ def write_depth_session(f: h5py.File, name: str, *, plot_order: Sequence[int], p
     for a in range(0, scene.n_frames, _CHUNK_FRAMES):
         b = min(a + _CHUNK_FRAMES, scene.n_frames)
         ds[a:b] = render_depth_frames(scene, np.arange(a, b))
+    if write_row_distance:
+        f["sessions"][name].attrs["row_distance_m"] = float(scene.row_z_m[0])
     write_truth(f, name, scene.truth)
+
+
+# ----------------------------------------------------------------------------- random rigs
+#: Ranges the random rigs are drawn from (uniform), wider than the rigs met in the field.
+RIG_RANGES: dict[str, tuple[float, float]] = {
+    "mast_height_m": (1.8, 3.8), "camera_pitch_deg": (28.0, 72.0), "hfov_deg": (55.0, 92.0),
+    "row_distance_m": (0.45, 1.7), "row_spacing_m": (0.55, 0.95),
+    "principal_offset": (-0.04, 0.04)}
+#: Genotype means (m) by season stage of the plots that are not drawn short or tall.
+STAGE_HEIGHT_M = {"early": (0.3, 1.0), "late": (0.9, 2.6)}
+#: A short measured plot (m) and how much taller the rows behind it are (factor).
+SHORT_PLOT_M = (0.3, 0.6)
+SHORT_BEHIND_FACTOR = (2.0, 5.0)
+#: Chance of a stretch without plants in a plot and its length (m); missing-plant rate.
+GAP_P = 0.35
+GAP_M = (0.15, 0.5)
+MISSING_P_RANGE = (0.02, 0.12)
+
+
+@dataclass(frozen=True)
+class RandomSession:
+    """The conditions of one random depth session (:func:`random_session`)."""
+    seed: int
+    rig: Rig
+    stage: str
+    plot_height_m: np.ndarray      # (P,) measured row, in travel order
+    back_height_m: np.ndarray      # (n_rows - 1, P)
+    gap_m: np.ndarray              # (P,)
+    missing_plant_p: float
+    write_row_distance: bool
+    frame_shape: tuple[int, int] = (480, 640)
+
+    def describe(self) -> dict:
+        return {"seed": self.seed, **self.rig.describe(), "stage": self.stage,
+                "plot_height_m": [round(float(v), 3) for v in self.plot_height_m],
+                "row_distance_prior": self.write_row_distance}
+
+
+def _row_in_view(rig: Rig, frame_shape, top_m: float) -> bool:
+    """Whether the measured row, from near the ground up to ``top_m``, lies inside the
+    frame's rows (with a 5 % margin): a rig is set up to see its row."""
+    intr = rig.intrinsics(frame_shape)
+    cam = _Camera(h=rig.mast_height_m, pitch_rad=math.radians(rig.camera_pitch_deg),
+                  H=int(frame_shape[0]), W=int(frame_shape[1]), **intr)
+    for Y in (0.15, top_m):
+        y, z = cam.yz(Y, rig.row_distance_m)
+        if z <= 0.2:
+            return False
+        v = cam.cy - cam.fy * y / z
+        if not 0.05 * cam.H <= v <= 0.95 * cam.H:
+            return False
+    return True
+
+
+def random_rig(rng: np.random.Generator, *, frame_shape=(480, 640)) -> Rig:
+    """A rig drawn uniformly from :data:`RIG_RANGES` that sees its measured row.
+
+    Draws are repeated until the measured row (from 0.15 m up to 1 m, or the
+    camera's reach) lies inside the frame: pitch, mast and row distance are
+    drawn independently, as a user mounts a camera, and only rigs that cannot
+    see the row they measure are discarded.
+    """
+    R = RIG_RANGES
+    while True:
+        u = {k: rng.uniform(*v) for k, v in R.items() if k != "principal_offset"}
+        off = tuple(float(x) for x in rng.uniform(*R["principal_offset"], size=2))
+        rig = Rig(mast_height_m=round(u["mast_height_m"], 3),
+                  camera_pitch_deg=round(u["camera_pitch_deg"], 2),
+                  row_distance_m=round(u["row_distance_m"], 3),
+                  row_spacing_m=round(u["row_spacing_m"], 3),
+                  hfov_deg=round(u["hfov_deg"], 2), principal_offset=off, n_rows=3)
+        if _row_in_view(rig, frame_shape, min(1.0, rig.mast_height_m - 0.6)):
+            return rig
+
+
+def random_session(seed: int, *, n_plots: int = 4, frame_shape=(480, 640)) -> RandomSession:
+    """The conditions of a random depth session: a rig and a season, deterministic in ``seed``.
+
+    One plot is short (:data:`SHORT_PLOT_M`) in front of rows
+    :data:`SHORT_BEHIND_FACTOR` times taller, one is tall in front of short rows,
+    the others are drawn from the season stage's range (:data:`STAGE_HEIGHT_M`)
+    with rows behind of any height; plots may have a stretch without plants
+    (:data:`GAP_P`, :data:`GAP_M`); heights are capped so the plants stay 0.2 m
+    under the camera. Half the sessions carry the nominal ``row_distance_m``.
+    """
+    if n_plots < 2:
+        raise ValueError("n_plots must be >= 2 (a short and a tall plot)")
+    rng = np.random.default_rng(np.random.SeedSequence([int(seed), 0x416]))
+    rig = random_rig(rng, frame_shape=frame_shape)
+    hmax = (rig.mast_height_m - 0.25) / (1 + 2.5 * PLANT_HEIGHT_CV)
+    stage = "early" if rng.random() < 0.5 else "late"
+    lo, hi = STAGE_HEIGHT_M[stage]
+    front = rng.uniform(lo, min(hi, hmax), n_plots)
+    back = rng.uniform(0.3, hmax, (rig.n_rows - 1, n_plots))
+    k_short, k_tall = rng.choice(n_plots, 2, replace=False)
+    front[k_short] = rng.uniform(*SHORT_PLOT_M)
+    back[:, k_short] = np.minimum(front[k_short] * rng.uniform(*SHORT_BEHIND_FACTOR,
+                                                              rig.n_rows - 1), hmax)
+    front[k_tall] = rng.uniform(min(1.2, hmax), hmax)
+    back[:, k_tall] = front[k_tall] * rng.uniform(0.25, 0.5, rig.n_rows - 1)
+    back = np.maximum(back, 0.25)
+    gaps = np.where(rng.random(n_plots) < GAP_P, rng.uniform(*GAP_M, n_plots), 0.0)
+    return RandomSession(seed=int(seed), rig=rig, stage=stage, plot_height_m=front,
+                         back_height_m=back, gap_m=gaps,
+                         missing_plant_p=float(rng.uniform(*MISSING_P_RANGE)),
+                         write_row_distance=bool(rng.random() < 0.5),
+                         frame_shape=tuple(frame_shape))
+
+
+def build_random_scene(rs: RandomSession, *, frames_per_plot: int = 30,
+                       alley_frames: int = 4) -> DepthScene:
+    """The scene of a :class:`RandomSession` (plots in order 0..P-1)."""
+    return build_scene(plot_order=list(range(rs.plot_height_m.size)),
+                       plot_height_m=rs.plot_height_m, setup=rs.rig, seed=rs.seed,
+                       frames_per_plot=frames_per_plot, alley_frames=alley_frames,
+                       frame_shape=rs.frame_shape, back_height_m=rs.back_height_m,
+                       gap_m=rs.gap_m, missing_plant_p=rs.missing_plant_p)

@@ -98,3 +98,50 @@ def make_synthetic_field(path: str | os.PathLike, *, modality: str = "both", n_p
             os.remove(tmp)
         raise
     return path
+
+
+def make_random_depth_field(path: str | os.PathLike, *, seeds, n_plots: int = 4,
+                            frames_per_plot: int = 30, depth_shape=(480, 640),
+                            compression: str = "lzf") -> str:
+    """Writes a season file of random depth rigs (one session per seed) and returns its path.
+
+    Session ``rig_<seed>`` is :func:`cropheight_jax.synth.depth.random_session` of that
+    seed (a random rig, season stage, short and tall plots before rows of other
+    heights, gaps and missing plants), with its own ``n_plots`` plots
+    ``R<seed>-P<k>`` in ``/plots``; half the sessions carry the nominal
+    ``row_distance_m``. The rig's conditions are in the session's
+    ``synthetic_rig`` attribute (JSON). Written atomically.
+    """
+    import json
+
+    from cropheight_jax.synth import depth as sd
+
+    seeds = [int(s) for s in seeds]
+    if not seeds or len(set(seeds)) != len(seeds):
+        raise ValueError("seeds must be distinct and at least one")
+    path = os.fspath(path)
+    plot_ids = [f"R{s}-P{k + 1}" for s in seeds for k in range(n_plots)]
+    d = os.path.dirname(os.path.abspath(path))
+    fd, tmp = tempfile.mkstemp(prefix=".synth.", suffix=".h5.tmp", dir=d)
+    os.close(fd)
+    try:
+        with h5py.File(tmp, "w") as f:
+            write_root(f, plot_ids, None, field=f"random depth rigs (seeds {seeds})")
+            for j, s in enumerate(seeds):
+                rs = sd.random_session(s, n_plots=n_plots, frame_shape=tuple(depth_shape))
+                name = f"rig_{s}"
+                sd.write_depth_session(
+                    f, name, plot_order=list(range(j * n_plots, (j + 1) * n_plots)),
+                    plot_height_m=np.concatenate([np.full(j * n_plots, 1.0), rs.plot_height_m]),
+                    setup=rs.rig, seed=s, date="2026-08-01", frames_per_plot=frames_per_plot,
+                    frame_shape=tuple(depth_shape), compression=compression,
+                    back_height_m=rs.back_height_m, gap_m=rs.gap_m,
+                    missing_plant_p=rs.missing_plant_p,
+                    write_row_distance=rs.write_row_distance)
+                f["sessions"][name].attrs["synthetic_rig"] = json.dumps(rs.describe())
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.remove(tmp)
+        raise
+    return path

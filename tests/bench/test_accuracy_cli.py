@@ -11,7 +11,7 @@ from cropheight_jax.cli import main
 from cropheight_jax.config.depth import DepthConfig
 from cropheight_jax.engine import devices
 
-TINY = ["--seeds", "1", "--setups", "A", "--frames-per-plot", "4", "--plots", "2"]
+TINY = ["--seeds", "1", "--setups", "A", "--frames-per-plot", "4", "--plots", "2", "--rigs", "0"]
 
 
 @pytest.fixture(autouse=True)
@@ -44,6 +44,32 @@ def test_accuracy_command_writes_what_it_measured(tmp_path, capsys):
                                   seeds=[1], setups=["A"], frames_per_plot=4, n_plots=2)
     for k in ("method1_pct", "method2_pct", "count_pct"):
         np.testing.assert_allclose(lib["sessions"][0][k], row[k], rtol=1e-6)
+
+
+def test_random_rigs_through_the_engine(tmp_path, capsys):
+    """The random rigs go through the whole engine; every plot's errors and flags are
+    reported, and a second run reuses the field in --workdir."""
+    out, wd = tmp_path / "rigs.json", tmp_path / "wd"
+    argv = ["accuracy", "--setups", "--rig-seeds", "5", "--plots", "2",
+            "--frames-per-plot", "5", "--workdir", str(wd), "--json", str(out)]
+    assert main(argv) == 0
+    printed = capsys.readouterr().out.splitlines()
+    rr = json.loads(out.read_text())["random_rigs"]
+    (rig,) = rr["rigs"]
+    assert rig["seed"] == 5 and rig["session"] == "rig_5"
+    assert len(rr["plots"]) == 2 and rr["summary"]["plots"] == 2
+    for p in rr["plots"]:
+        assert isinstance(p["qa_flags"], str) and p["truth_m"] > 0
+        assert p["wrong"] == (max(abs(p["method1_pct"]), abs(p["method2_pct"])) > 10)
+    s = rr["summary"]
+    assert s["wrong_flagged"] <= s["wrong"] and s["false_alarms"] <= s["flagged"]
+    assert printed[-1].startswith("RIGS 1 random rigs, 2 plots")
+    fields = list(wd.glob("*.h5"))
+    assert len(fields) == 1
+    mtime = fields[0].stat().st_mtime_ns
+    assert main(argv) == 0
+    assert fields[0].stat().st_mtime_ns == mtime                 # reused, not re-rendered
+    assert json.loads(out.read_text())["random_rigs"]["plots"] == rr["plots"]
 
 
 @pytest.mark.parametrize("bad, msg", [

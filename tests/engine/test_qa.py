@@ -46,8 +46,9 @@ def test_every_flag_names_its_threshold_field():
         assert {n[3:] for n in named} <= fields, f.name
 
 
-def test_data_schema_readme_lists_the_flags():
-    with open(os.path.join(ROOT, "data_schema", "README.md"), encoding="utf-8") as fh:
+@pytest.mark.parametrize("page", ["data_schema/README.md", "README.md"])
+def test_readmes_list_the_flags(page):
+    with open(os.path.join(ROOT, page), encoding="utf-8") as fh:
         text = fh.read()
     block = text.split("<!-- qa-flags:begin -->")[1].split("<!-- qa-flags:end -->")[0]
     assert block.strip() == qa.markdown_table().strip()

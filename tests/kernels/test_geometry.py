@@ -165,6 +165,69 @@ def test_front_row_mode_matches_numpy(stride):
         assert abs(got - 0.9) < 0.1       # the nearest row, though the next one is denser
 
 
+def np_mode_near(counts, z0, half_m, bin_m, smooth_bins, min_count=1.0):
+    """NumPy float64 reference of geometry.mode_near (a loop over the window's bins)."""
+    nb = counts.size
+    tri = np.array([smooth_bins + 1 - abs(k) for k in range(-smooth_bins, smooth_bins + 1)])
+    hs = np.convolve(counts.astype(np.float64), tri, "same")
+    centre = (np.arange(nb) + 0.5) * bin_m
+    best, bi, total = -np.inf, None, 0.0
+    for i in range(nb):
+        if abs(centre[i] - z0) <= half_m:
+            total += counts[i]
+            if hs[i] > best:
+                best, bi = hs[i], i
+    if bi is None or total < min_count:
+        return np.nan
+    sel = np.abs(np.arange(nb) - bi) <= smooth_bins
+    zc = np.sum(counts[sel] * centre[sel]) / max(counts[sel].sum(), 1.0)
+    return float(np.clip(zc, z0 - half_m, z0 + half_m))
+
+
+@pytest.mark.parametrize("stride", [1, 3])
+def test_z_histogram_matches_numpy(stride, rng):
+    Y, Z = _rows_scene(rng, (0.9, 1.65), (500, 900))
+    valid = rng.random((H, W)) < 0.9
+    kw = dict(bin_m=0.05, z_max_m=4.0, ground_m=0.1, stride=stride)
+    got = np.asarray(geometry.z_histogram(Y, Z, valid, **kw))
+    Ys, Zs, vs = Y[::stride, ::stride], Z[::stride, ::stride], valid[::stride, ::stride]
+    keep = vs & (Ys > 0.1) & (Zs >= 0) & (Zs < 80 * 0.05)
+    ref = np.bincount(np.clip(np.floor(Zs[keep] / np.float32(0.05)).astype(int), 0, 79),
+                      minlength=80)
+    np.testing.assert_array_equal(got, ref)       # integer counts: exact
+
+
+def test_mode_near_matches_numpy(rng):
+    for _ in range(5):
+        counts = np.round(rng.random(60) * 30).astype(np.float32)
+        counts[rng.random(60) < 0.3] = 0
+        z0, half = float(rng.uniform(0.3, 2.7)), float(rng.uniform(0.04, 0.4))
+        got = float(geometry.mode_near(counts, np.float32(z0), half_m=half, bin_m=0.05,
+                                       smooth_bins=2))
+        np.testing.assert_allclose(got, np_mode_near(counts, z0, half, 0.05, 2), atol=1e-5)
+    # the window holds nothing, or the centre is NaN: NaN
+    counts = np.zeros(60, np.float32)
+    counts[40] = 5
+    assert np.isnan(float(geometry.mode_near(counts, np.float32(0.5), half_m=0.2, bin_m=0.05,
+                                             smooth_bins=2)))
+    assert np.isnan(float(geometry.mode_near(counts, np.float32(np.nan), half_m=0.2,
+                                             bin_m=0.05, smooth_bins=2)))
+
+
+def test_mode_near_stays_on_a_sparse_row_before_a_dense_one(rng):
+    """A short, sparse front row 0.6 m before a dense row: the nearest mode rule can lose
+    it (min_frac), the window around the session's row keeps it."""
+    Y, Z = _rows_scene(rng, (0.9, 1.5), (60, 3000))
+    valid = np.ones((H, W), bool)
+    counts = geometry.z_histogram(Y, Z, valid, bin_m=0.05, z_max_m=4.0, ground_m=0.1)
+    near = float(geometry.nearest_mode(counts, bin_m=0.05, min_frac=0.05, min_prominence=0.5,
+                                       smooth_bins=2))
+    assert abs(near - 1.5) < 0.1                       # the per-frame rule jumps
+    got = float(geometry.mode_near(counts, np.float32(0.92), half_m=0.15, bin_m=0.05,
+                                   smooth_bins=2))
+    assert abs(got - 0.9) < 0.06
+
+
 def test_band_mask_matches_numpy():
     rng = np.random.default_rng()
     Z = rng.uniform(0, 3, (H, W)).astype(np.float32)
@@ -269,6 +332,24 @@ class TestFrontRowMode(KernelChecks):
     def make_args(self, rng):
         Y, Z = _rows_scene(rng, (0.8, 1.55), (400, 900))
         return Y, Z, rng.random((H, W)) < 0.9
+
+
+class TestModeNear(KernelChecks):
+    kernel = staticmethod(functools.partial(geometry.mode_near, half_m=0.2, bin_m=0.05,
+                                            smooth_bins=2))
+
+    def make_args(self, rng):
+        return (np.round(rng.random(60) * 30).astype(np.float32),
+                np.float32(rng.uniform(0.5, 2.5)))
+
+
+class TestZHistogram(KernelChecks):
+    kernel = staticmethod(functools.partial(geometry.z_histogram, bin_m=0.05, z_max_m=4.0,
+                                            ground_m=0.1, stride=2))
+
+    def make_args(self, rng):
+        return (rng.uniform(0, 2, (H, W)).astype(np.float32),
+                rng.uniform(0, 4, (H, W)).astype(np.float32), rng.random((H, W)) < 0.8)
 
 
 class TestProminences(KernelChecks):

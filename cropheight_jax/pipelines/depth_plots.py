@@ -1,0 +1,650 @@
+"""Top-down depth pipeline: the per-plot estimators, run on the host after the jitted step.
+
+Per plot (:func:`register_plot`, called by the engine once per contiguous run of
+frames of a plot): cumulative offsets, a global contour (overlaps averaged) and
+the plants, either as the global contour's peaks (the paper, ``"global"``) or as
+clusters of the registered peaks of all frames (``"clusters"``, the default);
+then the plants hidden in the profile (under a taller neighbour) are inferred
+from the gaps between the plants seen and the plant spacing, and counted
+(``cfg.hidden_plants``), and the plot mean is the censored-normal
+maximum-likelihood mean of the plants seen and the hidden ones, each bounded
+above by the contour over it (``cfg.registered_mean``).
+
+Method 1's plot mean (:func:`frames_plot`, per run of frames of a plot, from
+the per-frame outputs): the frames' peaks at their registered positions, the
+plants hidden in the gaps between them (same gap rule), each bounded above by
+the nearest frame's median-filtered contour, and the censored-normal mean
+(``cfg.frames_mean``); the peak heights stay the method's samples.
+
+:func:`plot_qa` gives a plot's quality flags (:mod:`cropheight_jax.engine.qa`).
+
+References: Jin, Kohavi, Ji & Zakhor, "Top Down Approach to Height Histogram
+Estimation of Biomass Sorghum in the Field", IS&T Electronic Imaging 2018.
+"""
+from __future__ import annotations
+
+import functools
+import math
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from cropheight_jax.config.depth import DepthConfig
+from cropheight_jax.kernels import censored, peaks, registration, signal1d
+from cropheight_jax.pipelines.depth import metric_grid, sample_step, smooth_contours
+
+
+class RegisteredPlot(NamedTuple):
+    """Method-2 result for one run of frames of one plot.
+
+    Attributes:
+      plant_height_m: (M,) float32 height of each plant seen (resolved on the profile).
+      plant_x_m: (M,) float32 its registered position (m along travel from the
+        camera of the run's first frame).
+      plant_count: M + Q, the plants seen and the hidden ones inferred
+        (``DepthConfig.hidden_plants``; Q = 0 when off).
+      global_x_m: (G,) float32 positions of the global contour's samples.
+      global_contour_m: (G,) float32 the global (stitched, median-filtered) contour.
+      estimator: how the plants and the mean were obtained: the
+        ``DepthConfig.registered_estimator`` (``"clusters"`` or ``"global"``),
+        followed by ``" + hidden plants (spacing S m)"`` and
+        ``" + censored mean"`` when those are on (recorded in run.json).
+      hidden_x_m: (Q,) float32 inferred positions of the hidden plants.
+      hidden_bound_m: (Q,) float32 upper bound of each hidden plant's height:
+        the global contour's maximum within half a plant spacing (NaN if none).
+      mean_height_m: the run's method-2 mean (:func:`registered_plot_mean`),
+        NaN when no plant was seen or when not fitted (``fit_mean=False``).
+      gap_samples: samples of the global contour between the run's first and last
+        plant seen, and ``low_samples`` those of them lower than
+        :data:`GAP_LOW_FRAC` of the plants' median height (empty row: the ground
+        or low leaves show; the ``row_gaps`` QA flag).
+    """
+    plant_height_m: np.ndarray
+    plant_x_m: np.ndarray
+    plant_count: int
+    global_x_m: np.ndarray
+    global_contour_m: np.ndarray
+    estimator: str
+    hidden_x_m: np.ndarray = np.zeros(0, np.float32)
+    hidden_bound_m: np.ndarray = np.zeros(0, np.float32)
+    mean_height_m: float = math.nan
+    gap_samples: int = 0
+    low_samples: int = 0
+
+
+#: A global-contour sample lower than this fraction of a plot's median plant height is empty row.
+GAP_LOW_FRAC = 0.3
+
+
+# ---------------------------------------------------------------------------------------
+def _bucket(n: int, lo: int = 8) -> int:
+    b = lo
+    while b < n:
+        b *= 2
+    return b
+
+
+@functools.partial(jax.jit, static_argnames=("cfg", "G", "radius"))
+def _register(contour, start, *, cfg: DepthConfig, G: int,
+              radius: int):
+    """Jitted core of :func:`register_plot` (frames padded to a bucket with NaN rows).
+
+    Returns ``(gmed, gpk, clusters)``: the global median contour, and the
+    estimator's result only (``gpk`` for ``"global"``, ``clusters`` for
+    ``"clusters"``, the other None).
+    """
+    F, k = contour.shape
+    med, sm = smooth_contours(contour, cfg=cfg)
+    gmed, gcount = registration.stitch(med, start, length=G)
+    L = cfg.samples("peak")
+    if cfg.registered_estimator == "global":
+        gsm, _ = registration.stitch(sm, start, length=G)
+        return gmed, peaks.local_peaks(gsm, half_window=L, plateaus=cfg.peak_plateaus), None
+    # per-frame peaks at their registered positions, in global samples
+    fpk = peaks.local_peaks(sm, half_window=L, plateaus=cfg.peak_plateaus)
+    fpos = jnp.arange(k, dtype=jnp.float32)[None, :] + start[:, None].astype(jnp.float32)
+    cl = registration.cluster_peaks(fpos.reshape(-1), med.reshape(-1), fpk.reshape(-1),
+                                    gcount, radius=radius, min_support=cfg.cluster_min_support,
+                                    length=G)
+    return gmed, None, cl
+
+
+def _drop_outliers(h: np.ndarray, x: np.ndarray, *, cfg: DepthConfig):
+    """Drops plants whose modified z-score (Iglewicz & Hoaglin) exceeds ``cfg.outlier_z``.
+
+    Method 1's rule (in :func:`_process`, per frame) on a plot's plants: the
+    scale is the MAD, at least ``cfg.outlier_mad_floor`` of the median; a zero
+    scale keeps every plant; fewer than ``cfg.outlier_min_ref`` plants are kept as
+    they are.
+    """
+    if cfg.outlier_z <= 0 or h.size < max(cfg.outlier_min_ref, 1):
+        return h, x
+    med = np.median(h)
+    scale = max(float(np.median(np.abs(h - med))), cfg.outlier_mad_floor * float(med))
+    if not scale > 0:
+        return h, x
+    keep = ~(0.6745 * np.abs(h - med) / scale > cfg.outlier_z)
+    return h[keep], x[keep]
+
+
+def leaf_gaps(h, x, *, cfg: DepthConfig) -> tuple[np.ndarray, np.ndarray]:
+    """Empty stretches of row that leaves arch over, and the peaks they made.
+
+    Where plants are missing, the leaves of the plants on either side arch into the
+    gap a fifth or so under the plants' tops, and their bumps pass for a run of
+    short plants. Plant heights vary independently along a row, so a run of
+    consecutive heights (by position) all lower than the median by more than
+    ``cfg.gap_low_z`` scales, spanning at least two plant spacings, is taken for
+    such a gap: its heights are not plants, and no hidden plant is inferred in it.
+    The scale is that of the heights above the median (their median distance to
+    it / 0.6745, at least ``cfg.outlier_mad_floor`` of the median), which the
+    gap's bumps do not widen. ``gap_low_z = 0`` or fewer than
+    ``cfg.outlier_min_ref`` heights: no gap.
+
+    Args:
+      h: (N,) heights (m); x: (N,) their positions along the row (m).
+      cfg: the method's config.
+
+    Returns:
+      ``(keep, gaps)``: (N,) bool, the heights that are plants, and (G, 2) the
+      gaps' [start, end] positions (m, half a plant spacing beyond the run's ends).
+    """
+    h = np.asarray(h, np.float64)
+    x = np.asarray(x, np.float64)
+    keep = np.ones(h.shape, bool)
+    none = np.zeros((0, 2))
+    if cfg.gap_low_z <= 0 or h.size < max(cfg.outlier_min_ref, 1):
+        return keep, none
+    med = float(np.median(h))
+    up = h[h >= med] - med
+    scale = max(float(np.median(up)) / 0.6745 if up.size else 0.0,
+                cfg.outlier_mad_floor * med)
+    o = np.argsort(x, kind="stable")
+    low = h[o] < med - cfg.gap_low_z * scale
+    # maximal runs of low heights in position order
+    edges = np.flatnonzero(np.diff(np.concatenate([[0], low.astype(np.int8), [0]])))
+    gaps = []
+    for a, b in zip(edges[0::2], edges[1::2]):
+        x0, x1 = x[o[a]], x[o[b - 1]]
+        if x1 - x0 >= 2 * cfg.plant_spacing_m - 1e-9:
+            keep[o[a:b]] = False
+            gaps.append((x0 - cfg.plant_spacing_m / 2, x1 + cfg.plant_spacing_m / 2))
+    return keep, np.array(gaps).reshape(-1, 2)
+
+
+def _outside(pos: np.ndarray, gaps: np.ndarray) -> np.ndarray:
+    """The positions that lie in none of the (G, 2) intervals."""
+    if gaps.size == 0 or pos.size == 0:
+        return pos
+    inside = ((pos[:, None] >= gaps[None, :, 0]) & (pos[:, None] <= gaps[None, :, 1])).any(1)
+    return pos[~inside]
+
+
+def _drop_empty_gaps(hx: np.ndarray, bound: np.ndarray, seen: np.ndarray, *,
+                     cfg: DepthConfig) -> tuple[np.ndarray, np.ndarray]:
+    """Keeps the hidden plants whose bound reaches ``cfg.hidden_min_frac`` of the median
+    of the heights seen (or is unknown): lower, the gap is empty row, not a hidden plant."""
+    if cfg.hidden_min_frac <= 0 or hx.size == 0 or seen.size == 0:
+        return hx, bound
+    keep = ~(bound < cfg.hidden_min_frac * float(np.median(seen)))
+    return hx[keep], bound[keep]
+
+
+def hidden_plant_positions(plant_x_m, *, spacing_m: float, lo_m: float = -np.inf,
+                           hi_m: float = np.inf) -> np.ndarray:
+    """Positions of the plants hidden between (and beyond) the plants seen along a row.
+
+    A gap ``d`` between consecutive plants holds ``round(d / spacing_m) - 1``
+    plants, evenly spread; the stretch from ``lo_m`` to the first plant holds
+    ``round(d / spacing_m - 1/2)`` (the first plant of a regular row lies half
+    a spacing in), spaced ``spacing_m`` back from it, and likewise after the
+    last plant up to ``hi_m`` (infinite ends: none).
+
+    Args:
+      plant_x_m: (M,) positions of the plants seen (any order).
+      spacing_m: the row's plant spacing (m, > 0).
+      lo_m, hi_m: ends of the stretch of row the plants belong to.
+
+    Returns:
+      (Q,) float64 positions, sorted.
+    """
+    if not spacing_m > 0:
+        raise ValueError(f"spacing_m must be > 0, got {spacing_m!r}")
+    x = np.sort(np.asarray(plant_x_m, np.float64).reshape(-1))
+    if x.size == 0:
+        return np.zeros(0)
+    d = np.diff(x)
+    k = np.maximum(np.rint(d / spacing_m), 1).astype(np.int64)
+    gap = np.repeat(np.arange(d.size), k - 1)
+    j = np.arange(gap.size) - np.repeat(np.cumsum(k - 1) - (k - 1), k - 1) + 1
+    inner = x[gap] + d[gap] * j / k[gap]
+    parts = [inner]
+    if np.isfinite(lo_m):
+        n = max(int(np.rint((x[0] - lo_m) / spacing_m - 0.5)), 0)
+        parts.append(x[0] - spacing_m * np.arange(1, n + 1))
+    if np.isfinite(hi_m):
+        n = max(int(np.rint((hi_m - x[-1]) / spacing_m - 0.5)), 0)
+        parts.append(x[-1] + spacing_m * np.arange(1, n + 1))
+    return np.sort(np.concatenate(parts))
+
+
+@jax.jit
+def _censored_mean(h, hm, c, cm):
+    """Censored-normal ML mean (inputs padded to buckets: one compile per bucket pair)."""
+    return censored.censored_normal_mle(h, hm, c, cm)[0]
+
+
+def censored_mean(observed, bounds) -> float:
+    """Censored-normal maximum-likelihood mean of heights seen and hidden ones.
+
+    Args:
+      observed: (N,) heights measured (non-finite entries are ignored).
+      bounds: (Q,) upper bounds of the hidden heights (non-finite = no bound
+        known: ignored).
+
+    Returns:
+      The mean (m); NaN when no height was observed.
+    """
+    h = np.asarray(observed, np.float32).reshape(-1)
+    h = h[np.isfinite(h)]
+    if h.size == 0:
+        return math.nan
+    cb = np.asarray(bounds, np.float32).reshape(-1)
+    cb = cb[np.isfinite(cb)]
+    nh, nc = _bucket(h.size), _bucket(max(cb.size, 1))
+    hp = np.zeros(nh, np.float32)
+    hp[:h.size] = h
+    cp = np.zeros(nc, np.float32)
+    cp[:cb.size] = cb
+    return float(_censored_mean(hp, np.arange(nh) < h.size, cp, np.arange(nc) < cb.size))
+
+
+def _row_max(vals: np.ndarray) -> np.ndarray:
+    """Max of the finite entries of each row of a (Q, n) array (NaN for a row without)."""
+    ok = np.isfinite(vals)
+    return np.where(ok.any(axis=1), np.max(np.where(ok, vals, -np.inf), axis=1), np.nan)
+
+
+def registered_plot_mean(observed, bounds, *, cfg: DepthConfig) -> float:
+    """The method-2 plot mean from a plot's plant heights and its hidden plants' bounds.
+
+    Args:
+      observed: (N,) the heights of the plants seen (non-finite entries ignored).
+      bounds: (Q,) the hidden plants' upper bounds (:attr:`RegisteredPlot.hidden_bound_m`
+        of the plot's runs, pooled; non-finite ignored).
+      cfg: ``cfg.registered_mean == "censored"`` with ``cfg.hidden_plants``: the
+        censored-normal ML mean (:func:`censored_mean`); otherwise the mean of
+        the plants seen.
+
+    Returns:
+      The mean (m), NaN without a finite height.
+    """
+    return _plot_mean(observed, bounds, censored=_registered_censored(cfg))
+
+
+def _registered_censored(cfg: DepthConfig) -> bool:
+    """Whether method 2's plot mean is the censored one (it needs the hidden plants)."""
+    return cfg.registered_mean == "censored" and cfg.hidden_plants
+
+
+def _plot_mean(observed, bounds, *, censored: bool) -> float:
+    """Censored-normal ML mean of the finite ``observed`` with the hidden plants'
+    ``bounds`` (``censored``), else their mean; NaN without a finite height."""
+    h = np.asarray(observed, np.float64).reshape(-1)
+    h = h[np.isfinite(h)]
+    if h.size == 0:
+        return math.nan
+    return censored_mean(h, bounds) if censored else float(np.mean(h))
+
+
+def _run_offsets(shift_m, F: int) -> tuple[np.ndarray, float]:
+    """Camera offsets (F,) of a run's frames from its first camera, and the median travel.
+
+    ``shift_m[0]`` is ignored; missing shifts are replaced by the run's median
+    (constant travel speed; 0 when none is known).
+    """
+    sh = np.asarray(shift_m, np.float64).reshape(-1)
+    if sh.shape != (F,):
+        raise ValueError(f"shift_m must be ({F},), got {sh.shape}")
+    steps = sh[1:].copy()
+    fin = np.isfinite(steps)
+    steps[~fin] = float(np.median(steps[fin])) if fin.any() else 0.0
+    offset = np.concatenate([[0.0], np.cumsum(steps)])
+    travel = abs(float(np.median(steps))) if steps.size else 0.0
+    return offset, travel
+
+
+def _run_stretch(offset: np.ndarray, travel: float) -> tuple[float, float]:
+    """The stretch of row a run's cameras passed over: first to last camera ± half a
+    travel (infinite when no travel is known: a single frame or no shift)."""
+    if travel > 0:
+        return float(offset.min()) - travel / 2, float(offset.max()) + travel / 2
+    return -np.inf, np.inf
+
+
+def _run_contours(contour_m, contour_x_m) -> tuple[np.ndarray, np.ndarray]:
+    """A run's (F, K) contours and their (F, K) positions ((K,) broadcast), validated."""
+    contour = np.asarray(contour_m, np.float32)
+    if contour.ndim != 2 or contour.shape[0] < 1:
+        raise ValueError(f"contour_m must be (F, K) with F >= 1, got {contour.shape}")
+    F, k = contour.shape
+    cx = np.asarray(contour_x_m, np.float32)
+    if cx.ndim == 1:
+        cx = np.broadcast_to(cx, (F, k))
+    if cx.shape != (F, k):
+        raise ValueError(f"contour_x_m must be ({k},) or ({F}, {k}), got {cx.shape}")
+    return contour, cx
+
+
+def register_plot(contour_m, contour_x_m, shift_m, *, cfg: DepthConfig,
+                  fit_mean: bool = True) -> RegisteredPlot:
+    """Method 2 for one contiguous run of frames of one plot.
+
+    Args:
+      contour_m: (F, K) float32 contours of the run's frames (from :func:`process_batch`).
+      contour_x_m: (K,) or (F, K) their sample positions.
+      shift_m: (F,) shifts; ``shift_m[0]`` (relative to a frame before the run)
+        is ignored and missing shifts (NaN: registration failed) are replaced by
+        the run's median shift (constant travel speed; 0 when none is known).
+      cfg: the method's config.
+      fit_mean: compute the run's ``mean_height_m`` (:func:`registered_plot_mean`);
+        False leaves it NaN, for a caller that pools the runs of a plot and fits
+        the plot's mean once (the engine).
+
+    Returns:
+      :class:`RegisteredPlot`. Plants are restricted to the stretch of row the
+      run's cameras passed over (first to last camera, ± half the median travel),
+      so plants of neighbouring plots in view are not counted (a run of one frame,
+      or with no shift known, keeps every plant in view). Plants whose height is
+      an outlier for the plot (``cfg.outlier_z``) are dropped.
+    """
+    contour, cx = _run_contours(contour_m, contour_x_m)
+    F, k = contour.shape
+    offset, travel = _run_offsets(shift_m, F)
+    if cfg.grid == "metric":
+        step = cfg.grid_step_m
+        x_first = float(metric_grid(cfg)[0])
+    else:   # columns: mean column spacing and the X intercept of column 0
+        st = np.asarray(sample_step(jnp.asarray(cx), cfg=cfg))
+        st = st[np.isfinite(st)]
+        step = float(np.median(st)) if st.size else cfg.grid_step_m
+        icp = cx - np.arange(k, dtype=np.float32)[None, :] * step
+        x_first = float(np.nanmedian(icp)) if np.isfinite(icp).any() else -(k - 1) / 2 * step
+    rel = np.round(offset / step).astype(np.int64)
+    g_lo = int(rel.min())
+    start = (rel - g_lo).astype(np.int32)
+    G = _bucket(int(start.max()) + k + 1, lo=max(k, 8))
+    Fb = _bucket(F)
+    cpad = np.full((Fb, k), np.nan, np.float32)
+    cpad[:F] = contour
+    spad = np.zeros(Fb, np.int32)
+    spad[:F] = start
+    radius = max(int(round(cfg.cluster_radius_frac * cfg.plant_spacing_m / step)), 1)
+    gmed, gpk, cl = _register(cpad, spad, cfg=cfg, G=G, radius=radius)
+    origin = x_first + g_lo * step          # position of global sample 0
+    gpos = (origin + np.arange(G) * step).astype(np.float32)
+    gmed = np.asarray(gmed)
+    lo_m, hi_m = _run_stretch(offset, travel)
+    if cfg.registered_estimator == "global":
+        sel = np.asarray(gpk) & (gpos >= lo_m) & (gpos <= hi_m)
+        h, x = gmed[sel], gpos[sel]
+    else:
+        plant, height, pos, _ = (np.asarray(a) for a in cl)
+        xm = origin + pos * step
+        sel = plant & (xm >= lo_m) & (xm <= hi_m)
+        h, x = height[sel], xm[sel]
+    h, x = _drop_outliers(h, x, cfg=cfg)
+    keep, gaps = leaf_gaps(h, x, cfg=cfg)
+    h, x = h[keep], x[keep]
+    estimator = cfg.registered_estimator
+    hx = np.zeros(0)
+    bound = np.zeros(0)
+    if cfg.hidden_plants:
+        estimator += f" + hidden plants (spacing {cfg.plant_spacing_m:g} m)"
+        if h.size:
+            hx = _outside(hidden_plant_positions(x, spacing_m=cfg.plant_spacing_m, lo_m=lo_m,
+                                                 hi_m=hi_m), gaps)
+        # upper bound of a hidden apex: the highest contour within half a spacing
+        if hx.size:
+            r = max(int(round(0.5 * cfg.plant_spacing_m / step)), 0)
+            gi = np.rint((hx - origin) / step).astype(np.int64)
+            win = gi[:, None] + np.arange(-r, r + 1)[None, :]
+            inside = (win >= 0) & (win < G)
+            bound = _row_max(np.where(inside, gmed[np.clip(win, 0, G - 1)], np.nan))
+            hx, bound = _drop_empty_gaps(hx, bound, h, cfg=cfg)
+    if _registered_censored(cfg):
+        estimator += " + censored mean"
+    mean = registered_plot_mean(h, bound, cfg=cfg) if fit_mean else math.nan
+    n_gap = n_low = 0
+    if h.size >= 2:
+        between = (gpos >= x.min()) & (gpos <= x.max())
+        g = gmed[between]
+        n_gap = int(g.size)
+        n_low = int(np.sum(~(g >= GAP_LOW_FRAC * float(np.median(h)))))   # NaN counts as low
+    return RegisteredPlot(plant_height_m=h.astype(np.float32), plant_x_m=x.astype(np.float32),
+                          plant_count=int(h.size + hx.size), global_x_m=gpos,
+                          global_contour_m=gmed.astype(np.float32), estimator=estimator,
+                          hidden_x_m=hx.astype(np.float32),
+                          hidden_bound_m=bound.astype(np.float32), mean_height_m=mean,
+                          gap_samples=n_gap, low_samples=n_low)
+
+
+# ---------------------------------------------------------------------------------------
+class FramesPlot(NamedTuple):
+    """Method-1 plot mean inputs for one run of frames of one plot.
+
+    Attributes:
+      peak_height_m: (N,) float32 the finite peak heights of the run's frames
+        (the method's samples, unchanged).
+      peak_x_m: (N,) float32 their registered positions (m along travel from the
+        camera of the run's first frame).
+      hidden_x_m: (Q,) float32 positions of the plants inferred hidden between
+        (and beyond) the peaks, within the run's stretch of row (none with
+        ``frames_mean="samples"``).
+      hidden_bound_m: (Q,) float32 upper bound of each hidden plant's height:
+        the maximum of the median-filtered contour within half a plant spacing
+        of its position, in the frame whose camera is nearest (the frame whose
+        strip covers it); NaN where that frame has no measurement there.
+      mean_height_m: the run's method-1 mean (:func:`frames_plot_mean`), NaN
+        without peaks or when not fitted (``fit_mean=False``).
+      estimator: :func:`frames_estimator` of the config (recorded in run.json).
+    """
+    peak_height_m: np.ndarray
+    peak_x_m: np.ndarray
+    hidden_x_m: np.ndarray
+    hidden_bound_m: np.ndarray
+    mean_height_m: float
+    estimator: str
+
+
+def frames_estimator(cfg: DepthConfig) -> str:
+    """How the method-1 (``frames``) plot mean is computed under ``cfg`` (for run.json)."""
+    if cfg.frames_mean == "samples":
+        return "samples (mean of the frames' peak heights)"
+    return (f"censored (frames' peaks + plants hidden between them, spacing "
+            f"{cfg.plant_spacing_m:g} m, bounded by the frames' contours; censored-normal "
+            "ML mean)")
+
+
+def frames_plot_mean(observed, bounds, *, cfg: DepthConfig) -> float:
+    """The method-1 plot mean from a plot's peak heights and its hidden plants' bounds.
+
+    Args:
+      observed: (N,) the plot's peak heights (non-finite entries ignored).
+      bounds: (Q,) the hidden plants' upper bounds (:attr:`FramesPlot.hidden_bound_m`
+        of the plot's runs, pooled; non-finite ignored).
+      cfg: ``cfg.frames_mean`` picks the estimator: ``"censored"``, the
+        censored-normal ML mean (:func:`censored_mean`), or ``"samples"``, the
+        peaks' mean (bounds unused).
+
+    Returns:
+      The mean (m), NaN without a finite peak height.
+    """
+    return _plot_mean(observed, bounds, censored=cfg.frames_mean == "censored")
+
+
+@functools.partial(jax.jit, static_argnames=("cfg",))
+def _median_contours(contour, *, cfg: DepthConfig):
+    """Median-filtered contours (F, K) (frames padded to a bucket: one compile per bucket)."""
+    return signal1d.median_filter(contour, size=cfg.samples("median"))
+
+
+def frames_plot(peak_height_m, peak_x_m, contour_m, contour_x_m, shift_m, *,
+                cfg: DepthConfig, fit_mean: bool = True) -> FramesPlot:
+    """Method 1's plot mean for one contiguous run of frames of one plot.
+
+    A frame's peaks are the plants that stand out of its height profile, the
+    taller ones: a shorter plant under a taller neighbour's panicle or leaves
+    makes no peak, so the peaks' mean is biased upwards. The run's peaks are
+    placed at their registered positions (the frame's X plus its camera's
+    offset, the cumulative registration shift, as in :func:`register_plot`);
+    with the default ``frame_strip="travel"`` the frames' strips tile the row,
+    so each stretch of row is looked at by one frame. A gap between
+    consecutive peaks holds the plants hidden there
+    (:func:`hidden_plant_positions` with ``cfg.plant_spacing_m``, also towards
+    the ends of the run's stretch of row); each is bounded above by the
+    median-filtered contour over it in the frame whose camera is nearest. The
+    peak heights stay the method's samples; only the plot mean uses the
+    hidden plants (:func:`frames_plot_mean`, ``cfg.frames_mean``).
+
+    Args:
+      peak_height_m: (F, P) the run's peak heights (NaN-padded, from :func:`process_batch`).
+      peak_x_m: (F, P) their X (m, relative to each frame's camera).
+      contour_m: (F, K) the run's contours.
+      contour_x_m: (K,) or (F, K) their sample positions.
+      shift_m: (F,) shifts (``shift_m[0]`` ignored, missing ones replaced by
+        the run's median, as in :func:`register_plot`).
+      cfg: the method's config.
+      fit_mean: compute the run's ``mean_height_m`` (:func:`frames_plot_mean`);
+        False leaves it NaN (see :func:`register_plot`).
+
+    Returns:
+      :class:`FramesPlot`.
+    """
+    contour, cx = _run_contours(contour_m, contour_x_m)
+    F, k = contour.shape
+    ph = np.asarray(peak_height_m, np.float32)
+    px = np.asarray(peak_x_m, np.float32)
+    if ph.ndim != 2 or ph.shape[0] != F or px.shape != ph.shape:
+        raise ValueError(f"peak_height_m and peak_x_m must both be ({F}, P), got "
+                         f"{ph.shape} and {px.shape}")
+    offset, travel = _run_offsets(shift_m, F)
+    fin = np.isfinite(ph) & np.isfinite(px)
+    h = ph[fin]
+    x = (px.astype(np.float64) + offset[:, None])[fin]
+    keep, gaps = leaf_gaps(h, x, cfg=cfg)
+    hm, xm = h[keep], x[keep]                   # the mean's plants (the samples stay h)
+    hx = np.zeros(0)
+    bound = np.zeros(0)
+    if cfg.frames_mean == "censored" and hm.size:
+        lo_m, hi_m = _run_stretch(offset, travel)
+        hx = _outside(hidden_plant_positions(xm, spacing_m=cfg.plant_spacing_m, lo_m=lo_m,
+                                             hi_m=hi_m), gaps)
+        if np.isfinite(lo_m):   # interior gaps beyond the stretch (peaks of a full view)
+            hx = hx[(hx >= lo_m) & (hx <= hi_m)]
+    if hx.size:
+        Fb = _bucket(F)
+        cpad = np.full((Fb, k), np.nan, np.float32)
+        cpad[:F] = contour
+        med = np.asarray(_median_contours(cpad, cfg=cfg))[:F]
+        near = np.argmin(np.abs(hx[:, None] - offset[None, :]), axis=1)     # (Q,) frame
+        d = cx[near].astype(np.float64) + offset[near, None] - hx[:, None]  # (Q, K)
+        bound = _row_max(np.where(np.abs(d) <= 0.5 * cfg.plant_spacing_m + 1e-9, med[near],
+                                  np.nan))
+        hx, bound = _drop_empty_gaps(hx, bound, hm, cfg=cfg)
+    mean = frames_plot_mean(hm, bound, cfg=cfg) if fit_mean else math.nan
+    return FramesPlot(peak_height_m=h.astype(np.float32), peak_x_m=x.astype(np.float32),
+                      hidden_x_m=hx.astype(np.float32), hidden_bound_m=bound.astype(np.float32),
+                      mean_height_m=mean, estimator=frames_estimator(cfg))
+
+
+# ---------------------------------------------------------------------------------------
+class PlotEvidence(NamedTuple):
+    """What a depth plot's QA looks at (pooled over its runs of frames).
+
+    Attributes:
+      frames: frames of the plot.
+      frames_with_contour: of them, frames with a measurement in the band.
+      row_offset_m: (F,) |Z used - the session's row| per frame (m; NaN unknown).
+      band_coverage: (F,) fraction of the image columns with a band pixel.
+      heights_m: the plot's registered plant heights (m).
+      mean_frames_m, mean_registered_m: the two methods' plot means (NaN: none).
+      gap_samples, low_samples: :attr:`RegisteredPlot.gap_samples` / ``low_samples``, summed.
+      mast_height_m: the camera's height (m).
+      view_top_m: the highest point the camera sees at the measured row's distance
+        (:func:`view_top_height`; inf when the frame's top edge looks upwards).
+    """
+    frames: int
+    frames_with_contour: int
+    row_offset_m: np.ndarray
+    band_coverage: np.ndarray
+    heights_m: np.ndarray
+    mean_frames_m: float
+    mean_registered_m: float
+    gap_samples: int
+    low_samples: int
+    mast_height_m: float
+    view_top_m: float = math.inf
+
+
+def view_top_height(calibration, z_row_m: float) -> float:
+    """Height (m) where the ray of the frame's top pixel row crosses the distance ``z_row_m``.
+
+    Plants taller than this at the measured row are cut off by the top edge of the
+    view: their heights read low (the ``near_camera`` flag).
+
+    Args:
+      calibration: the session's depth attributes (``fy``, ``cy``, ``camera_pitch_deg``,
+        ``mast_height_m``).
+      z_row_m: horizontal distance of the measured row (m); NaN gives inf.
+
+    Returns:
+      The height (m), inf when the top row looks level or upwards.
+    """
+    if not math.isfinite(z_row_m):
+        return math.inf
+    up = math.atan2(float(calibration["cy"]) + 0.5, float(calibration["fy"]))
+    down = math.radians(float(calibration["camera_pitch_deg"])) - up
+    if down <= 0:
+        return math.inf
+    return float(calibration["mast_height_m"]) - z_row_m * math.tan(down)
+
+
+def plot_qa(ev: PlotEvidence, *, qa) -> tuple[str, ...]:
+    """The QA flags of a depth plot (both methods), names of :data:`cropheight_jax.engine.qa.FLAGS`.
+
+    Args:
+      ev: the plot's :class:`PlotEvidence`.
+      qa: the run's :class:`~cropheight_jax.config.QAConfig` (thresholds).
+
+    Returns:
+      The flags raised (any order).
+    """
+    from cropheight_jax.engine.qa import few_frames
+    flags = []
+    off = np.asarray(ev.row_offset_m, np.float64)
+    off = off[np.isfinite(off)]
+    if off.size and (np.median(off) > qa.depth_row_moved_m
+                     or np.mean(off > qa.depth_row_moved_m) > qa.depth_row_off_frac):
+        flags.append("row_moved")
+    if few_frames(ev.frames_with_contour, ev.frames, qa):
+        flags.append("few_frames")
+    cov = np.asarray(ev.band_coverage, np.float64)
+    cov = cov[np.isfinite(cov)]
+    if not cov.size or np.median(cov) < qa.depth_min_coverage:
+        flags.append("low_coverage")
+    h = np.asarray(ev.heights_m, np.float64)
+    h = h[np.isfinite(h)]
+    ceiling = min(ev.mast_height_m, ev.view_top_m) - qa.depth_camera_margin_m
+    if h.size and np.percentile(h, 95) > ceiling:
+        flags.append("near_camera")
+    a, b = ev.mean_frames_m, ev.mean_registered_m
+    if math.isfinite(a) and math.isfinite(b) and abs(a - b) > qa.depth_disagree_frac * 0.5 * (a + b):
+        flags.append("methods_disagree")
+    if h.size < qa.depth_min_plants:
+        flags.append("few_plants")
+    if ev.gap_samples and ev.low_samples > qa.depth_max_gap_frac * ev.gap_samples:
+        flags.append("row_gaps")
+    return tuple(flags)

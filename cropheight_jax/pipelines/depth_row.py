@@ -1,0 +1,216 @@
+"""The measured row of a depth session (``DepthConfig.front_row = "session"``).
+
+A rig drives along its row at a distance that changes by centimetres over a
+plot, while plot heights change abruptly from one plot to the next: a short or
+missing plot in front of a tall row makes a frame's own nearest histogram mode
+jump to the row behind. So the row is estimated once per session from frames
+spread over it, then followed slowly:
+
+1. each sampled frame's Z histogram of above-ground pixels
+   (:func:`~cropheight_jax.pipelines.depth.row_histogram`), normalised to sum 1
+   (every frame weighs the same), averaged over the frames;
+2. the session's row: the nearest prominent mode of the pooled histogram (the
+   rule of :func:`~cropheight_jax.kernels.geometry.nearest_mode`), or, when the
+   session carries the rig's nominal ``row_distance_m``, the mode nearest to it
+   within half a row spacing (the prior itself when there is none);
+3. the row spacing the band is scaled by: the distance to the next prominent
+   mode when it is closer than ``DepthConfig.row_spacing_m``;
+4. the followed row: each sampled frame's highest mode within
+   ``row_track_m`` of the session's row, a running median over 5 sampled
+   frames, interpolated to every frame (:meth:`SessionRow.at`).
+
+Design notes: ``docs/depth_method.md``.
+"""
+from __future__ import annotations
+
+import functools
+import math
+from typing import Callable, NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from cropheight_jax.config.depth import DepthConfig
+from cropheight_jax.kernels import geometry, signal1d
+from cropheight_jax.pipelines import depth as P
+
+#: sampled frames of the running median of the followed row
+TRACK_MEDIAN_FRAMES = 5
+#: plausible row spacings (m): a farther mode outside this range is no row spacing
+SPACING_RANGE_M = (0.3, 1.6)
+
+
+class SessionRow(NamedTuple):
+    """A session's measured row.
+
+    Attributes:
+      z_m: the session's row distance Z (m); NaN when none was found.
+      spacing_m: the row spacing the band is scaled by (m).
+      source: how ``z_m`` was found: ``"histogram"``, ``"prior+histogram"``
+        (the mode nearest the session's ``row_distance_m``), ``"prior"`` (no mode
+        near it) or ``"none"``.
+      frame: (S,) int64 the sampled frames.
+      track_m: (S,) float64 the followed row at them (m).
+    """
+    z_m: float
+    spacing_m: float
+    source: str
+    frame: np.ndarray
+    track_m: np.ndarray
+
+    def at(self, frames) -> np.ndarray:
+        """(n,) float32 the followed row at ``frames`` (NaN without a session row)."""
+        f = np.asarray(frames, np.float64)
+        if not math.isfinite(self.z_m) or self.frame.size == 0:
+            return np.full(f.shape, np.nan, np.float32)
+        return np.interp(f, self.frame, self.track_m).astype(np.float32)
+
+    def prior(self, start: int, batch: int) -> P.RowPrior:
+        """The :class:`~cropheight_jax.pipelines.depth.RowPrior` of a batch of ``batch``
+        frames from frame ``start``."""
+        return P.RowPrior(self.at(np.arange(start, start + batch)), np.float32(self.spacing_m))
+
+    def to_arrays(self) -> dict[str, np.ndarray]:
+        """The row as arrays (for checkpoints; :meth:`from_arrays` reads them back)."""
+        return {"row__z_m": np.float64(self.z_m), "row__spacing_m": np.float64(self.spacing_m),
+                "row__source": np.array(self.source), "row__frame": self.frame,
+                "row__track_m": self.track_m}
+
+    @classmethod
+    def from_arrays(cls, a) -> "SessionRow":
+        return cls(float(a["row__z_m"]), float(a["row__spacing_m"]), str(a["row__source"]),
+                   np.asarray(a["row__frame"], np.int64), np.asarray(a["row__track_m"]))
+
+    def describe(self) -> dict:
+        """For run.json: the row, its spacing, its source and how far it was followed."""
+        t = self.track_m[np.isfinite(self.track_m)]
+        return {"z_m": _r(self.z_m), "spacing_m": _r(self.spacing_m), "source": self.source,
+                "sampled_frames": int(self.frame.size),
+                "track_min_m": _r(t.min()) if t.size else None,
+                "track_max_m": _r(t.max()) if t.size else None}
+
+
+def _r(v) -> float | None:
+    v = float(v)
+    return round(v, 4) if math.isfinite(v) else None
+
+
+@functools.partial(jax.jit, static_argnames=("cfg",))
+def frame_histograms(depth, calib: P.DepthCalib, *, cfg: DepthConfig) -> jnp.ndarray:
+    """(S, nb) float32 row histograms of S depth frames (uint16 (S, H, W))."""
+    def one(d):
+        _, Y, Z, _, valid = P.robot_planes(d, calib, cfg=cfg)
+        return P.row_histogram(Y, Z, valid, cfg=cfg)
+    return jax.lax.map(one, jnp.asarray(depth))
+
+
+def _modes(h: np.ndarray, *, cfg: DepthConfig) -> np.ndarray:
+    """Bins of the prominent modes of a pooled histogram, nearest first."""
+    hs = np.asarray(signal1d.triangle_smooth(jnp.asarray(h, jnp.float32),
+                                             half=cfg.mode_smooth_bins), np.float64)
+    prom = np.asarray(geometry.prominences(jnp.asarray(hs, jnp.float32)), np.float64)
+    left = np.concatenate([[0.0], hs[:-1]])
+    right = np.concatenate([hs[1:], [0.0]])
+    top = hs.max() if hs.size else 0.0
+    is_mode = ((hs > left) & (hs >= right) & (hs >= cfg.mode_min_frac * top) & (hs > 0)
+               & (prom >= cfg.mode_min_prominence * hs))
+    return np.flatnonzero(is_mode)
+
+
+def _centroid(h: np.ndarray, i: int, *, cfg: DepthConfig) -> float:
+    k = np.arange(h.size)
+    w = np.where(np.abs(k - i) <= cfg.mode_smooth_bins, h, 0.0)
+    return float(np.sum(w * (k + 0.5) * cfg.mode_bin_m) / max(np.sum(w), 1e-12))
+
+
+def estimate_session_row(hists, frames, *, cfg: DepthConfig,
+                         prior_m: float | None = None) -> SessionRow:
+    """The session's measured row from the row histograms of sampled frames.
+
+    Args:
+      hists: (S, nb) row histograms (:func:`frame_histograms`).
+      frames: (S,) their frame indices, ascending.
+      cfg: the method's config.
+      prior_m: the session's nominal ``row_distance_m`` (None: none).
+
+    Returns:
+      :class:`SessionRow` (module docstring, steps 1-4).
+    """
+    h = np.asarray(hists, np.float64)
+    frames = np.asarray(frames, np.int64).reshape(-1)
+    tot = h.sum(axis=1, keepdims=True)
+    use = tot[:, 0] > 0
+    none = SessionRow(math.nan, cfg.row_spacing_m, "none", frames, np.full(frames.size, np.nan))
+    if not use.any():
+        if prior_m is None:
+            return none
+        return none._replace(z_m=float(prior_m), source="prior",
+                             track_m=np.full(frames.size, float(prior_m)))
+    pooled = (h[use] / tot[use]).mean(axis=0)
+    modes = _modes(pooled, cfg=cfg)
+    zs = np.array([_centroid(pooled, int(i), cfg=cfg) for i in modes])
+    if prior_m is not None:
+        near = np.flatnonzero(np.abs(zs - prior_m) <= 0.5 * cfg.row_spacing_m)
+        if near.size:
+            j = near[np.argmin(np.abs(zs[near] - prior_m))]
+            z, source = float(zs[j]), "prior+histogram"
+        else:
+            j, z, source = None, float(prior_m), "prior"
+    elif zs.size:
+        j, z, source = 0, float(zs[0]), "histogram"
+    else:
+        return none
+    spacing = cfg.row_spacing_m
+    if cfg.estimate_row_spacing:
+        d = zs - z
+        d = d[(d >= SPACING_RANGE_M[0]) & (d <= SPACING_RANGE_M[1])]
+        if d.size and d[0] < spacing:
+            spacing = float(d[0])
+    # followed row: each frame's mode near the session's row, running median
+    bins = (np.arange(h.shape[1]) + 0.5) * cfg.mode_bin_m
+    inside = np.abs(bins - z) <= cfg.row_track_m
+    local = np.full(frames.size, np.nan)
+    for s in np.flatnonzero(use & (h[:, inside].sum(axis=1) > 0)):
+        hs = np.asarray(signal1d.triangle_smooth(jnp.asarray(h[s], jnp.float32),
+                                                 half=cfg.mode_smooth_bins))
+        i = int(np.argmax(np.where(inside, hs, -1.0)))
+        local[s] = np.clip(_centroid(h[s], i, cfg=cfg), z - cfg.row_track_m, z + cfg.row_track_m)
+    track = _running_nanmedian(local, TRACK_MEDIAN_FRAMES)
+    track = np.where(np.isfinite(track), track, z)
+    return SessionRow(z, spacing, source, frames, track)
+
+
+def _running_nanmedian(v: np.ndarray, n: int) -> np.ndarray:
+    """Median of the finite values within ``n // 2`` entries of each entry (NaN if none)."""
+    r = n // 2
+    pad = np.concatenate([np.full(r, np.nan), v, np.full(r, np.nan)])
+    win = np.lib.stride_tricks.sliding_window_view(pad, n)
+    ok = np.isfinite(win).any(axis=1)
+    out = np.full(v.shape, np.nan)
+    if ok.any():
+        out[ok] = np.nanmedian(win[ok], axis=1)
+    return out
+
+
+def session_row(read: Callable[[np.ndarray], np.ndarray], n_frames: int, calib: P.DepthCalib,
+                *, cfg: DepthConfig, prior_m: float | None = None,
+                frames=None) -> SessionRow:
+    """Samples ``cfg.row_sample_frames`` frames evenly over a session and estimates its row.
+
+    Args:
+      read: returns the (S, H, W) uint16 frames at sorted indices.
+      n_frames: frames in the session.
+      calib: the session's calibration.
+      cfg: the method's config.
+      prior_m: the session's ``row_distance_m`` attribute, if it has one.
+      frames: the frame indices to sample from (sorted; default all ``n_frames``).
+    """
+    k = cfg.row_sample_frames
+    cand = np.arange(n_frames) if frames is None else np.asarray(frames, np.int64).reshape(-1)
+    idx = cand if cand.size <= k else \
+        cand[np.unique(np.linspace(0, cand.size - 1, k).round().astype(np.int64))]
+    if idx.size == 0:
+        return estimate_session_row(np.zeros((0, 1)), idx, cfg=cfg, prior_m=prior_m)
+    hists = np.asarray(frame_histograms(read(idx), calib, cfg=cfg))
+    return estimate_session_row(hists, idx, cfg=cfg, prior_m=prior_m)

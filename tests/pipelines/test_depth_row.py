@@ -1,0 +1,136 @@
+"""The session's measured row (pipelines.depth_row) and a depth plot's QA flags.
+
+| what | reference | tolerance |
+| --- | --- | --- |
+| session row from pooled histograms | the row the histograms were drawn around | one bin (0.05 m) |
+| row with a prior | the mode nearest the prior within half a spacing; the prior without one | exact source, one bin |
+| row spacing | distance to the next row's mode, only when closer than the config's | one bin |
+| followed row | a drift drawn into the histograms, clipped to row_track_m | 2 bins |
+| plot_qa | each flag's threshold in QAConfig, just over and just under | exact |
+"""
+import math
+
+import numpy as np
+import pytest
+
+from cropheight_jax.config import QAConfig
+from cropheight_jax.config.depth import DepthConfig
+from cropheight_jax.engine import qa as Q
+from cropheight_jax.pipelines import depth_plots as D
+from cropheight_jax.pipelines import depth_row as R
+
+CFG = DepthConfig()
+NB = int(round(CFG.max_range_m / CFG.mode_bin_m))
+
+
+def _hists(rng, rows, weights, n=40, drift=None):
+    """n histograms of Z: rows (m) with pixel weights, plus noise and a drift per frame."""
+    out = np.zeros((n, NB), np.float32)
+    for f in range(n):
+        d = 0.0 if drift is None else drift[f]
+        z = np.concatenate([rng.normal(r + d, 0.04, int(w)) for r, w in zip(rows, weights)]
+                           + [rng.uniform(0, CFG.max_range_m, 50)])
+        out[f] = np.bincount(np.clip((z / CFG.mode_bin_m).astype(int), 0, NB - 1), minlength=NB)
+    return out
+
+
+def test_sparse_front_row_before_a_dense_one(rng):
+    h = _hists(rng, (0.8, 1.5), (300, 3000))
+    row = R.estimate_session_row(h, np.arange(40) * 5, cfg=CFG)
+    assert row.source == "histogram"
+    assert abs(row.z_m - 0.8) < 0.05
+    assert abs(row.spacing_m - 0.7) < 0.05          # closer than the config's 0.75
+    np.testing.assert_allclose(row.at([0, 7, 195]), row.z_m, atol=0.1)
+
+
+def test_prior_picks_its_mode_or_stands_alone(rng):
+    h = _hists(rng, (0.8, 1.5), (2000, 2000))
+    row = R.estimate_session_row(h, np.arange(40), cfg=CFG, prior_m=1.45)
+    assert row.source == "prior+histogram" and abs(row.z_m - 1.5) < 0.05
+    row = R.estimate_session_row(h, np.arange(40), cfg=CFG, prior_m=3.0)
+    assert row.source == "prior" and row.z_m == 3.0
+
+
+def test_spacing_not_widened(rng):
+    h = _hists(rng, (0.8, 1.8), (1000, 1000))
+    assert R.estimate_session_row(h, np.arange(40), cfg=CFG).spacing_m == CFG.row_spacing_m
+
+
+def test_followed_row_drifts_slowly_and_is_bounded(rng):
+    drift = np.linspace(0.0, 0.3, 40)             # 0.3 m over the session: beyond row_track_m
+    h = _hists(rng, (1.0,), (2000,), drift=drift)
+    row = R.estimate_session_row(h, np.arange(40), cfg=CFG)
+    t = row.track_m
+    assert np.all(np.abs(t - row.z_m) <= CFG.row_track_m + 1e-9)
+    assert t[-1] - t[0] > 0.1                     # it follows the drift
+    assert np.all(np.abs(np.diff(t)) < 0.1)
+
+
+def test_no_pixels():
+    h = np.zeros((5, NB), np.float32)
+    row = R.estimate_session_row(h, np.arange(5), cfg=CFG)
+    assert math.isnan(row.z_m) and row.source == "none"
+    assert np.isnan(row.at([0, 3])).all()
+    assert R.estimate_session_row(h, np.arange(5), cfg=CFG, prior_m=1.1).z_m == 1.1
+
+
+def test_arrays_round_trip(rng):
+    row = R.estimate_session_row(_hists(rng, (0.9,), (500,)), np.arange(40) * 3, cfg=CFG)
+    back = R.SessionRow.from_arrays(row.to_arrays())
+    assert back.source == row.source and back.z_m == row.z_m
+    np.testing.assert_array_equal(back.at(np.arange(120)), row.at(np.arange(120)))
+
+
+# ---------------------------------------------------------------------------- plot_qa
+def _ev(**kw):
+    base = dict(frames=30, frames_with_contour=30, row_offset_m=np.zeros(30),
+                band_coverage=np.ones(30), heights_m=np.full(20, 1.0), mean_frames_m=1.0,
+                mean_registered_m=1.0, gap_samples=100, low_samples=0, mast_height_m=3.0,
+                view_top_m=math.inf)
+    base.update(kw)
+    return D.PlotEvidence(**base)
+
+
+QA = QAConfig()
+
+
+@pytest.mark.parametrize("flag,bad,good", [
+    ("row_moved", dict(row_offset_m=np.full(30, QA.depth_row_moved_m + 0.01)),
+     dict(row_offset_m=np.full(30, QA.depth_row_moved_m - 0.01))),
+    ("row_moved", dict(row_offset_m=np.r_[np.zeros(22), np.full(8, 0.5)]),   # 27 % of frames
+     dict(row_offset_m=np.r_[np.zeros(25), np.full(5, 0.5)])),               # 17 %
+    ("few_frames", dict(frames_with_contour=QA.min_frames - 1),
+     dict(frames_with_contour=QA.min_frames, frames=QA.min_frames)),
+    ("low_coverage", dict(band_coverage=np.full(30, QA.depth_min_coverage - 0.01)),
+     dict(band_coverage=np.full(30, QA.depth_min_coverage + 0.01))),
+    ("near_camera", dict(heights_m=np.full(20, 3.01 - QA.depth_camera_margin_m)),
+     dict(heights_m=np.full(20, 2.99 - QA.depth_camera_margin_m))),
+    ("near_camera", dict(view_top_m=1.0 + QA.depth_camera_margin_m - 0.01),
+     dict(view_top_m=1.0 + QA.depth_camera_margin_m + 0.01)),
+    ("methods_disagree", dict(mean_frames_m=1.0 + QA.depth_disagree_frac + 0.01),
+     dict(mean_frames_m=1.0 + QA.depth_disagree_frac - 0.01)),
+    ("few_plants", dict(heights_m=np.ones(QA.depth_min_plants - 1)),
+     dict(heights_m=np.ones(QA.depth_min_plants))),
+    ("row_gaps", dict(low_samples=int(100 * QA.depth_max_gap_frac) + 1),
+     dict(low_samples=int(100 * QA.depth_max_gap_frac))),
+])
+def test_plot_qa_thresholds(flag, bad, good):
+    assert flag in D.plot_qa(_ev(**bad), qa=QA)
+    assert flag not in D.plot_qa(_ev(**good), qa=QA)
+
+
+def test_plot_qa_clean_plot_and_registry():
+    assert D.plot_qa(_ev(), qa=QA) == ()
+    every = D.plot_qa(_ev(row_offset_m=np.ones(30), frames_with_contour=1,
+                          band_coverage=np.zeros(30), heights_m=np.full(2, 2.95),
+                          mean_frames_m=2.0, low_samples=50), qa=QA)
+    assert set(every) <= set(Q.FLAGS) and len(every) >= 6
+
+
+def test_view_top_height():
+    cal = {"fy": 400.0, "cy": 239.5, "camera_pitch_deg": 60.0, "mast_height_m": 2.5}
+    up = math.atan2(240.0, 400.0)
+    want = 2.5 - 1.2 * math.tan(math.radians(60.0) - up)
+    assert D.view_top_height(cal, 1.2) == pytest.approx(want)
+    assert D.view_top_height(dict(cal, camera_pitch_deg=20.0), 1.2) == math.inf
+    assert D.view_top_height(cal, float("nan")) == math.inf

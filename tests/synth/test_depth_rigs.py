@@ -1,0 +1,86 @@
+"""Random depth rigs (synth.depth.random_session / Rig) and their season file."""
+import json
+import math
+
+import h5py
+import numpy as np
+import pytest
+
+from cropheight_jax.io.schema import validate
+from cropheight_jax.synth import depth as sd
+from cropheight_jax.synth.field import make_random_depth_field
+
+
+def test_random_sessions_cover_the_ranges_and_see_their_row():
+    got = [sd.random_session(s) for s in range(60)]
+    R = sd.RIG_RANGES
+    for rs in got:
+        rig = rs.rig
+        for k in ("mast_height_m", "camera_pitch_deg", "row_distance_m", "row_spacing_m",
+                  "hfov_deg"):
+            lo, hi = R[k]
+            assert lo - 1e-6 <= getattr(rig, k) <= hi + 1e-6, (k, rig)
+        assert sd._row_in_view(rig, rs.frame_shape, min(1.0, rig.mast_height_m - 0.6))
+        h, b = rs.plot_height_m, rs.back_height_m
+        top = (rig.mast_height_m - 0.25) / (1 + 2.5 * sd.PLANT_HEIGHT_CV)
+        assert h.max() <= top + 1e-9 and b.max() <= top + 1e-9
+        short = np.flatnonzero(h <= sd.SHORT_PLOT_M[1] + 1e-9)
+        assert short.size and any(b[:, k].min() >= min(2 * h[k], top) - 1e-9 for k in short)
+    # the draws are spread: both stages, priors on and off, pitches low and high
+    assert {rs.stage for rs in got} == {"early", "late"}
+    assert {rs.write_row_distance for rs in got} == {True, False}
+    pitch = [rs.rig.camera_pitch_deg for rs in got]
+    assert min(pitch) < 40 and max(pitch) > 62
+    assert sum(rs.gap_m.max() > 0 for rs in got) > 10
+
+
+def test_random_session_is_deterministic():
+    a, b = sd.random_session(7), sd.random_session(7)
+    assert a.rig == b.rig and a.describe() == b.describe()
+    np.testing.assert_array_equal(a.back_height_m, b.back_height_m)
+    assert sd.random_session(8).rig != a.rig
+
+
+def test_rig_intrinsics():
+    rig = sd.Rig(mast_height_m=2.0, camera_pitch_deg=50, row_distance_m=1.0, hfov_deg=90.0,
+                 principal_offset=(0.01, -0.02))
+    i = rig.intrinsics((480, 640))
+    assert i["fx"] == pytest.approx(320.0)
+    assert 2 * math.degrees(math.atan(320 / i["fx"])) == pytest.approx(90.0)
+    assert i["cx"] == pytest.approx(319.5 + 6.4) and i["cy"] == pytest.approx(239.5 - 9.6)
+    assert sd.Rig.from_setup("A").intrinsics((480, 640)) == sd.intrinsics((480, 640))
+
+
+def test_gap_removes_the_measured_rows_plants():
+    kw = dict(plot_order=[0], plot_height_m=[1.0], setup="A", seed=3, frames_per_plot=30)
+    full = sd.build_scene(**kw, missing_plant_p=0.0)
+    gap = sd.build_scene(**kw, missing_plant_p=0.0, gap_m=[0.4])
+    n_full = full.truth["plant_height_m"].size
+    n_gap = gap.truth["plant_height_m"].size
+    assert n_full - n_gap == pytest.approx(0.4 / sd.PLANT_SPACING_M, abs=1.5)
+    x = np.sort(gap.truth["plant_x_m"])
+    assert np.diff(x).max() > 0.35
+
+
+def test_plants_may_not_reach_the_camera():
+    rig = sd.Rig(mast_height_m=1.9, camera_pitch_deg=50, row_distance_m=0.8)
+    with pytest.raises(ValueError, match="rows behind would reach the camera"):
+        sd.build_scene(plot_order=[0], plot_height_m=[0.5], setup=rig, seed=0,
+                       frames_per_plot=2, back_height_m=[[1.7], [1.0]])
+
+
+def test_random_field_file(tmp_path):
+    p = make_random_depth_field(tmp_path / "rigs.h5", seeds=[3, 4], n_plots=2,
+                                frames_per_plot=3, depth_shape=(48, 64))
+    assert validate(p) == []
+    with h5py.File(p, "r") as f:
+        ids = [v.decode() for v in f["plots/plot_id"][:]]
+        assert ids == ["R3-P1", "R3-P2", "R4-P1", "R4-P2"]
+        for s, name in ((3, "rig_3"), (4, "rig_4")):
+            g = f["sessions"][name]
+            rs = sd.random_session(s, n_plots=2, frame_shape=(48, 64))
+            assert json.loads(g.attrs["synthetic_rig"])["seed"] == s
+            assert ("row_distance_m" in g.attrs) == rs.write_row_distance
+            assert g.attrs["mast_height_m"] == rs.rig.mast_height_m
+            pp = g["truth/plant_plot_index"][:]
+            assert set(np.unique(pp)) <= {2 * (s - 3), 2 * (s - 3) + 1}
