@@ -43,7 +43,7 @@ def make_synthetic_field(path: str | os.PathLike, *, modality: str = "both", n_p
                          frames_per_plot: int = 30, seed: int = 0,
                          side_scenes=("wheat", "rice", "cluttered"), depth_setups=("A", "B"),
                          side_shape=(540, 960), depth_shape=(480, 640),
-                         compression: str = "lzf") -> str:
+                         compression: str = "lzf", geo: bool = False) -> str:
     """Writes a synthetic season file with truth (atomically) and returns its path.
 
     Args:
@@ -53,6 +53,8 @@ def make_synthetic_field(path: str | os.PathLike, *, modality: str = "both", n_p
       frames_per_plot: side frames per plot; depth frames per plot (~5 cm travel each).
       seed: random seed (the file is a deterministic function of the arguments).
       side_shape, depth_shape: (H, W) of the frames.
+      geo: also write a field map and GNSS tracks beside ``path`` and POSIX
+        frame times (:func:`cropheight_jax.synth.geo.add_geo`; needs ``[gis]``).
     """
     from cropheight_jax.synth.depth import write_depth_session
     from cropheight_jax.synth.side_rgb import write_side_session
@@ -92,6 +94,13 @@ def make_synthetic_field(path: str | os.PathLike, *, modality: str = "both", n_p
                         date=f"2026-08-{1 + 14 * j:02d}", frames_per_plot=frames_per_plot,
                         frame_shape=tuple(depth_shape), compression=compression)
                     k += 1
+            if geo:
+                from cropheight_jax.synth import depth as _depth
+                from cropheight_jax.synth.geo import add_geo
+                add_geo(f, path, plot_ids=plot_ids, genotypes=genotypes,
+                        extra={"block": np.arange(n_plots) % 2 + 1}, seed=seed,
+                        view_right_m={f"depth_{s}": _depth.SETUPS[s]["row_distance_m"]
+                                      for s in depth_setups})
         os.replace(tmp, path)
     except BaseException:
         if os.path.exists(tmp):
