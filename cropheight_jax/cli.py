@@ -440,9 +440,82 @@ def cmd_ingest(argv: Sequence[str]) -> int:
     return ingest_main(argv, prog="cropheight ingest")
 
 
+def build_assign_parser(prog: str = "cropheight assign-plots") -> argparse.ArgumentParser:
+    from cropheight_jax.io.ingest import add_gis_arguments
+    p = argparse.ArgumentParser(
+        prog=prog, description="Rewrite plot_index of sessions already in a season file from "
+        "a field map and each session's GNSS track (atomically: a failed run leaves the file "
+        "as it was). Needs the [gis] extra.")
+    p.add_argument("field", help="season file (.h5)")
+    p.add_argument("--session", action="append", required=True, metavar="NAME",
+                   help="session to assign (repeat, one --gnss each, same order)")
+    add_gis_arguments(p)
+    p.add_argument("--quiet", action="store_true", help="no summary")
+    _add_common(p)
+    return p
+
+
+def cmd_assign_plots(argv: Sequence[str], prog: str = "cropheight assign-plots") -> int:
+    args = build_assign_parser(prog).parse_args(list(argv))
+
+    def run() -> int:
+        from cropheight_jax.io.ingest import geo_options_from_args
+        from cropheight_jax.io.plot_assign import assign_plots_in_file
+        if not args.gnss:
+            raise ConfigError("give --gnss TRACK (one per --session)")
+        opts = geo_options_from_args(args)
+        log = (lambda s: None) if args.quiet else (lambda s: print(s, file=sys.stderr))
+        res = assign_plots_in_file(args.field, args.session, args.plot_map, args.gnss,
+                                   id_field=args.plot_id_field,
+                                   genotype_field=args.genotype_field, options=opts, log=log)
+        if not args.quiet:
+            for r in res:
+                same = "" if r.agree_before is None else \
+                    f", {100 * r.agree_before:.1f} % unchanged"
+                print(f"{r.path}: /sessions/{r.session}: {r.in_plots} of {r.n_frames} frames "
+                      f"in a plot ({r.edge_frames} left out near an edge, {r.poor_fix_frames} "
+                      f"with a poor fix{same})", file=sys.stderr)
+        return EXIT_OK
+
+    return run_reporting_errors(run, debug=args.debug,
+                                interrupted="interrupted; the season file was left unchanged")
+
+
+def build_export_parser(prog: str = "cropheight export") -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(
+        prog=prog, description="Export a results directory's plot heights for breeding "
+        "databases: BrAPI v2 observations (JSON) and/or a field-book CSV.")
+    p.add_argument("results_dir", help="output directory of cropheight process")
+    p.add_argument("--brapi", metavar="JSON", help="write BrAPI v2 ObservationNewRequest list")
+    p.add_argument("--fieldbook", metavar="CSV",
+                   help="write plot_id, trait, value, timestamp CSV")
+    p.add_argument("--config", metavar="TOML",
+                   help="[brapi] table overriding the run's (variable name/DbId, studyDbId)")
+    p.add_argument("--method", action="append", metavar="NAME",
+                   help="methods to export (default all: color, frames, registered)")
+    _add_common(p)
+    return p
+
+
+def cmd_export(argv: Sequence[str], prog: str = "cropheight export") -> int:
+    args = build_export_parser(prog).parse_args(list(argv))
+
+    def run() -> int:
+        from cropheight_jax.io.export import export_results
+        if not args.brapi and not args.fieldbook:
+            raise ConfigError("give --brapi FILE and/or --fieldbook FILE")
+        res = export_results(args.results_dir, brapi=args.brapi, fieldbook=args.fieldbook,
+                             config=args.config, methods=args.method)
+        for path, n in res.items():
+            print(f"{path}: {n} observations", file=sys.stderr)
+        return EXIT_OK
+
+    return run_reporting_errors(run, debug=args.debug)
+
+
 COMMANDS = {"process": cmd_process, "validate": cmd_validate, "synth": cmd_synth,
             "ingest": cmd_ingest, "calibrate": cmd_calibrate, "report": cmd_report,
-            "accuracy": cmd_accuracy}
+            "accuracy": cmd_accuracy, "assign-plots": cmd_assign_plots, "export": cmd_export}
 
 
 def enable_compile_cache() -> None:

@@ -6,11 +6,13 @@ A parameter file has one table per config::
     [depth]      # DepthConfig
     [engine]     # EngineConfig
     [qa]         # QAConfig (when a plot row is flagged)
+    [brapi]      # BrAPIConfig (identifiers of cropheight export)
 """
 from __future__ import annotations
 
 from dataclasses import dataclass, field
 
+from cropheight_jax.config.brapi import BrAPIConfig
 from cropheight_jax.config.base import load_toml, replace_from_mapping, to_toml
 from cropheight_jax.config.depth import DepthConfig
 from cropheight_jax.config.engine import EngineConfig
@@ -19,7 +21,7 @@ from cropheight_jax.config.side import SideConfig
 from cropheight_jax.io.errors import ConfigError
 
 SECTIONS = {"side_rgb": SideConfig, "depth": DepthConfig, "engine": EngineConfig,
-            "qa": QAConfig}
+            "qa": QAConfig, "brapi": BrAPIConfig}
 
 
 @dataclass(frozen=True)
@@ -29,6 +31,7 @@ class RunConfig:
     depth: DepthConfig = field(default_factory=DepthConfig)
     engine: EngineConfig = field(default_factory=EngineConfig)
     qa: QAConfig = field(default_factory=QAConfig)
+    brapi: BrAPIConfig = field(default_factory=BrAPIConfig)
 
     def to_toml(self) -> str:
         return to_toml({k: getattr(self, k) for k in SECTIONS})

@@ -59,7 +59,8 @@ from cropheight_jax.io import results
 from cropheight_jax.io.errors import ConfigError, CropHeightError, OutputError, SeasonFormatError
 from cropheight_jax.io.season import SeasonFile, Session
 
-OUTPUT_FILES = ("plot_heights.csv", "plot_heights.parquet", "plot_histograms.csv", "frames.h5")
+OUTPUT_FILES = ("plot_heights.csv", "plot_heights.parquet", "plot_histograms.csv", "frames.h5",
+                "plot_heights.geojson")
 
 
 class MissingDataWarning(UserWarning):
@@ -572,6 +573,11 @@ def _write_outputs(out_dir, rows, hists, done, config, run_json, log):
     results.write_csv(os.path.join(staging, "plot_histograms.csv"), hists,
                       results.HISTOGRAM_COLUMNS)
     write_frames_h5(os.path.join(staging, "frames.h5"), done, config.engine.compression)
+    if any(r.get("geometry_wkt") for r in rows):   # /plots has geometry (#19)
+        from cropheight_jax.io.export import write_plot_geojson
+        if not write_plot_geojson(os.path.join(staging, "plot_heights.geojson"), rows):
+            log("shapely is not installed: plot_heights.geojson not written "
+                "(pip install 'cropheight-jax[gis]')")
     for name in OUTPUT_FILES:
         p = os.path.join(staging, name)
         if os.path.exists(p):
@@ -588,4 +594,6 @@ def _write_outputs(out_dir, rows, hists, done, config, run_json, log):
         p = os.path.join(staging, name)
         if os.path.exists(p):
             os.replace(p, os.path.join(out_dir, name))
+        elif name == "plot_heights.geojson":   # never leave an earlier run's map behind
+            _delete(os.path.join(out_dir, name))
     shutil.rmtree(staging, ignore_errors=True)

@@ -898,9 +898,12 @@ def _write_session(f: h5py.File, source: FrameSource, *, session: str, date: str
             ts = None
     if ts is not None:
         g.create_dataset("timestamp_s", data=ts)
-    rows, new_ids = _update_plots(f, plots.plots, file, log)
-    pidx = plots.assign(n, ts, rows)
-    g.create_dataset("plot_index", data=pidx)
+    if plots.kind == "map":   # io/plot_assign.MapTrackAssignment: /plots and GNSS datasets
+        pidx, new_ids = plots.apply(f, g, ts, file=file, log=log)
+    else:
+        rows, new_ids = _update_plots(f, plots.plots, file, log)
+        pidx = plots.assign(n, ts, rows)
+        g.create_dataset("plot_index", data=pidx)
     return IngestResult(file, session, modality, n, frame_shape, new_ids,
                         int(np.count_nonzero(pidx < 0)))
 
@@ -985,6 +988,9 @@ def ingest_session(field: str | os.PathLike, source: FrameSource, *, session: st
         raise CropHeightError("the season file's directory does not exist", file=d)
     if os.path.isdir(target):
         raise CropHeightError("expected a season file (.h5), got a directory", file=target)
+    if plots.kind == "map" and not source.has_timestamps:
+        raise ConfigError("plots from --plot-map/--gnss need per-frame timestamps, but the "
+                          "source gives none (pass --timestamps FILE)", file=source.path)
     if plots.kind == "time" and not source.has_timestamps:
         raise ConfigError("the plots file uses time ranges (t_start_s, t_end_s) but the source "
                           "gives no per-frame timestamps (pass --timestamps FILE, or use "
@@ -1090,6 +1096,10 @@ def build_ingest_parser(prog: str = "cropheight ingest") -> argparse.ArgumentPar
                     "(inclusive) or t_start_s, t_end_s (start <= t < end)")
     pl.add_argument("--plot", metavar="ID", help="one plot for the whole session")
     pl.add_argument("--genotype", help="genotype of --plot")
+    pl.add_argument("--plot-map", metavar="FILE",
+                    help="field map (GeoJSON; GeoPackage/shapefile via pyogrio), with --gnss: "
+                    "plot = the polygon holding the camera's view point (needs [gis])")
+    add_gis_arguments(p, with_map=False)
     p.add_argument("--timestamps", metavar="FILE",
                    help="CSV of capture times for --side-images/--depth-png: timestamp_s, "
                    "optionally file (else one row per input file in natural order)")
@@ -1099,6 +1109,52 @@ def build_ingest_parser(prog: str = "cropheight ingest") -> argparse.ArgumentPar
     p.add_argument("--quiet", action="store_true", help="no progress bar or summary")
     p.add_argument("--debug", action="store_true", help="show tracebacks for errors")
     return p
+
+
+def add_gis_arguments(p: argparse.ArgumentParser, *, with_map: bool = True) -> None:
+    """The map-and-track flags, shared by ingest and ``cropheight assign-plots``."""
+    g = p.add_argument_group("plots from a field map and a GNSS track (needs [gis])")
+    if with_map:
+        g.add_argument("--plot-map", metavar="FILE", required=True,
+                       help="field map: GeoJSON (its declared CRS, WGS84 by default), "
+                       "GeoPackage or shapefile")
+    g.add_argument("--gnss", metavar="TRACK", action="append" if with_map else None,
+                   help="antenna track: NMEA 0183 (GGA/RMC) or CSV (time_s, lat, lon or "
+                   "easting, northing; optional fix_quality, heading_deg)")
+    g.add_argument("--plot-id-field", default="plot_id",
+                   help="map property holding the plot id (default plot_id)")
+    g.add_argument("--genotype-field", default="genotype",
+                   help="map property holding the genotype (default genotype)")
+    g.add_argument("--gnss-crs", metavar="CRS", help="CRS of a CSV track's easting/northing")
+    g.add_argument("--gnss-time-offset-s", type=float, default=0.0, metavar="S",
+                   help="added to timestamp_s to get the track's clock (default 0)")
+    g.add_argument("--lever-arm-m", metavar="F,R,U",
+                   help="antenna -> camera, metres forward, right, up (default 0,0,0)")
+    g.add_argument("--view-distance-m", type=float, metavar="D",
+                   help="camera -> viewed crop, horizontal metres (depth: the measured row; "
+                   "default its row_distance_m attribute)")
+    g.add_argument("--view-side", choices=("right", "left"), default="right",
+                   help="side of travel the camera looks to (default right)")
+    g.add_argument("--edge-buffer-m", type=float, default=0.0, metavar="M",
+                   help="leave out frames whose view point is closer than M to a plot edge")
+    g.add_argument("--min-fix", choices=("rtk", "float", "dgps", "gps"), default="rtk",
+                   help="worse fixes are marked poor (default rtk: RTK float or worse)")
+    g.add_argument("--drop-poor-fix", action="store_true",
+                   help="poor-fix frames get plot -1 (default: only marked)")
+
+
+def geo_options_from_args(args):
+    """:class:`cropheight_jax.io.plot_assign.GeoOptions` from the flags above."""
+    from cropheight_jax.io.geo import require_gis
+    require_gis("--plot-map/--gnss")
+    from cropheight_jax.io.plot_assign import GeoOptions, parse_lever_arm
+    return GeoOptions(lever_arm_m=parse_lever_arm(args.lever_arm_m),
+                      view_distance_m=args.view_distance_m, view_side=args.view_side,
+                      edge_buffer_m=args.edge_buffer_m, min_fix=args.min_fix,
+                      drop_poor_fix=args.drop_poor_fix,
+                      time_offset_s=_finite(args.gnss_time_offset_s, "--gnss-time-offset-s",
+                                            None),
+                      gnss_crs=args.gnss_crs)
 
 
 def source_from_args(args) -> FrameSource:
@@ -1152,8 +1208,20 @@ def source_from_args(args) -> FrameSource:
 
 
 def plots_from_args(args) -> PlotAssignment:
+    if (args.plot_map is None) != (args.gnss is None):
+        raise ConfigError("--plot-map and --gnss go together (a field map and the GNSS track "
+                          "of this pass)")
+    if args.plot_map is not None:
+        if args.plots_csv is not None or args.plot is not None or args.genotype is not None:
+            raise ConfigError("give exactly one of --plots-csv FILE, --plot ID or "
+                              "--plot-map FILE --gnss TRACK")
+        from cropheight_jax.io.plot_assign import MapTrackAssignment
+        return MapTrackAssignment(args.plot_map, args.gnss, id_field=args.plot_id_field,
+                                  genotype_field=args.genotype_field,
+                                  options=geo_options_from_args(args), date=args.date)
     if (args.plots_csv is None) == (args.plot is None):
-        raise ConfigError("give exactly one of --plots-csv FILE or --plot ID")
+        raise ConfigError("give exactly one of --plots-csv FILE, --plot ID or "
+                          "--plot-map FILE --gnss TRACK")
     if args.genotype is not None and args.plot is None:
         raise ConfigError("--genotype goes with --plot (put genotypes in the plots CSV)")
     if args.plot is not None:
