@@ -111,7 +111,7 @@ def _season_section(d: D.ReportData, page: _Page) -> str:
     extra = []
     for r in d.rows:
         for k in r:
-            if k not in _KNOWN_COLS and k not in extra:
+            if k not in _KNOWN_COLS and k not in extra and k != "geometry_wkt":
                 extra.append(k)
     for r in d.rows:
         rr = dict(r)
@@ -517,6 +517,10 @@ def write_report(results_dir, *, field_path=None, out_html=None, inline: bool = 
         sections = [("summary", "Summary", _summary_section(d)),
                     ("season", "Season", _season_section(d, page)),
                     ("histograms", "Histograms", _hist_section(d, page))]
+        from cropheight_jax.report.fieldmap import field_map_section
+        fmap = field_map_section(d.results_dir, page)   # plots with geometry (#19)
+        if fmap:
+            sections.insert(2, ("field-map", "Field map", fmap))
         log(f"report: tables and histograms ({time.perf_counter() - t0:.1f} s)")
         if any(s.modality == "side_rgb" for s in d.sessions):
             sections.append(("qa-side", "QA: side view", _qa_section(d, page, "side_rgb")))
