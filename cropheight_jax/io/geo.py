@@ -181,12 +181,12 @@ def _read_geojson(path: str):
 def _read_ogr(path: str):
     import shapely
     try:
-        import pyogrio
+        import pyogrio.raw
     except ImportError:
         raise ConfigError(f"reading a GeoPackage or shapefile needs pyogrio: {GIS_EXTRA}",
                           file=path) from None
     try:
-        meta, _fids, wkb, fields = pyogrio.read(path)
+        meta, _fids, wkb, fields = pyogrio.raw.read(path)
     except Exception as e:  # pyogrio's errors have no common base
         raise ConfigError(f"cannot read the plot map ({str(e).splitlines()[0]}); expected a "
                           f"GeoJSON, GeoPackage or shapefile", file=path) from None
