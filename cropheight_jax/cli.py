@@ -132,9 +132,22 @@ def _demo(args, cfg) -> int:
     base = args.demo or tempfile.mkdtemp(prefix="cropheight_demo_")
     os.makedirs(base, exist_ok=True)
     field = os.path.join(base, "demo_field.h5")
+    try:   # with the [gis] extra the demo also shows plots from a field map and GNSS tracks
+        import pynmea2, pyproj, shapely  # noqa: F401
+        geo = True
+    except ImportError:
+        geo = False
     if not os.path.exists(field):
         print(f"making the demo field {field} ...", file=sys.stderr)
-        make_demo_field(field)
+        make_demo_field(field, geo=geo)
+    if geo and os.path.exists(os.path.join(base, "demo_field_map.geojson")):
+        from cropheight_jax.synth.geo import assign_generated
+        agree = assign_generated(field)
+        if not args.quiet:
+            print("plots from the field map and GNSS tracks (demo_field_map.geojson, "
+                  "demo_field_<session>.nmea): " + ", ".join(
+                      f"{s} {100 * a:.1f} %" for s, a in agree.items()) +
+                  " of frames as the generator placed them", file=sys.stderr)
     res = _run_and_report(args, cfg, field, args.out or os.path.join(base, "demo_field_results"))
     print(format_truth_table(res.rows))
     print("(the demo's depth plots are 1 m of row, ~16 plants each, so a plot mean carries "
@@ -181,18 +194,25 @@ def cmd_synth(argv: Sequence[str], prog: str = "cropheight synth") -> int:
     p.add_argument("--depth-shape", type=_positive_int, nargs=2, default=(480, 640),
                    metavar=("H", "W"))
     p.add_argument("--compression", choices=("none", "lzf", "gzip", "blosc"), default="lzf")
+    p.add_argument("--geo", action="store_true",
+                   help="also write a field map (OUT_map.geojson) and GNSS tracks "
+                   "(OUT_<session>.nmea/.csv), frame times in UTC (needs [gis])")
     _add_common(p)
     args = p.parse_args(argv)
 
     def run():
         from cropheight_jax.synth.field import make_synthetic_field
+        if args.geo:
+            from cropheight_jax.io.geo import require_gis
+            require_gis("--geo")
         d = os.path.dirname(os.path.abspath(args.out))
         if not os.path.isdir(d):
             raise CropHeightError("output directory does not exist", file=d)
         make_synthetic_field(args.out, modality=args.modality, n_plots=args.plots,
                              frames_per_plot=args.frames_per_plot, seed=args.seed,
                              side_shape=tuple(args.side_shape),
-                             depth_shape=tuple(args.depth_shape), compression=args.compression)
+                             depth_shape=tuple(args.depth_shape), compression=args.compression,
+                             geo=args.geo)
         print(args.out)
         return EXIT_OK
     return _guard(args, run)

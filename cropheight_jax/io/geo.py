@@ -64,8 +64,9 @@ FRAME_DATASETS = ("easting_m", "northing_m", "lat", "lon", "fix_quality", "poor_
 
 
 def require_gis(what: str = "this feature"):
-    """Imports shapely, pyproj; a one-line ConfigError naming the extra when missing."""
+    """Imports shapely, pyproj, pynmea2; a one-line ConfigError naming the extra when missing."""
     try:
+        import pynmea2  # noqa: F401
         import pyproj  # noqa: F401
         import shapely  # noqa: F401
     except ImportError as e:

@@ -249,3 +249,26 @@ def add_geo(f, h5_path: str, *, plot_ids, genotypes, extra, seed: int,
         out["tracks"][name] = (nm, cs)
         out["view_right_m"][name] = view
     return out
+
+
+def assign_generated(h5_path: str, *, edge_buffer_m: float = 0.1, log=None) -> dict:
+    """Rewrites every session's ``plot_index`` of a field written with
+    ``geo=True`` from its map and NMEA tracks (the generator's lever arm and
+    viewing distances); returns {session: fraction of frames unchanged}."""
+    from cropheight_jax.io.plot_assign import GeoOptions, assign_plots_in_file
+    from cropheight_jax.synth import depth as _depth
+    stem = os.path.splitext(os.path.abspath(h5_path))[0]
+    import h5py
+    with h5py.File(h5_path, "r") as f:
+        names = list(f["sessions"])
+    out = {}
+    for name in names:
+        setup = name[len("depth_"):] if name.startswith("depth_") else None
+        view = (_depth.SETUPS[setup]["row_distance_m"] if setup in _depth.SETUPS
+                else SIDE_VIEW_DISTANCE_M)
+        opts = GeoOptions(lever_arm_m=LEVER_ARM_M, view_distance_m=view,
+                          edge_buffer_m=edge_buffer_m)
+        r = assign_plots_in_file(h5_path, [name], f"{stem}_map.geojson", [f"{stem}_{name}.nmea"],
+                                 options=opts, log=log)[0]
+        out[name] = r.agree_before
+    return out

@@ -15,6 +15,12 @@ def test_demo_makes_processes_and_reports_against_truth(tmp_path):
                  "run.json"):
         assert (out / name).exists(), name
     assert (tmp_path / "demo_field.h5").exists()
+    try:   # with the [gis] extra the demo's plots come from its field map and GNSS tracks
+        import shapely  # noqa: F401
+        assert (out / "plot_heights.geojson").exists()
+        assert (tmp_path / "demo_field_map.geojson").exists()
+    except ImportError:
+        pass
     run = json.loads((out / "run.json").read_text())
     sessions = set(run["sessions"])
     # the printed error against truth: one line per (session, method)

@@ -625,7 +625,7 @@ def _bad_cases(tmp):
         (base + ["--depth-png", good, "--pitch-deg", "30", "--mast-height-m", "0",
                  "--plot", "A"], "--mast-height-m must be positive"),
         (base + ["--depth-png", good, "--pitch-deg", "30", "--mast-height-m", "2"],
-         "exactly one of --plots-csv FILE or --plot ID"),
+         "exactly one of --plots-csv FILE, --plot ID or --plot-map"),
         (base + ["--depth-png", good, "--every", "0"] + dep, "--every must be a positive"),
         (base + ["--depth-png", good, "--plots-csv", tmp / "none.csv", "--pitch-deg", "30",
                  "--mast-height-m", "2"], f"{tmp / 'none.csv'}: plots file not found"),

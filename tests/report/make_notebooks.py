@@ -191,6 +191,31 @@ for r in rows:
     print(f"{r['plot_id']:6s} {r['genotype']:8s} {r['n']:3d} {r['mean_m']:8.3f} "
           f"{r['truth_mean_m']:8.3f} {(r['mean_m'] - r['truth_mean_m']) * 100:+9.2f}")
 season.close()"""))
+    c.append(new_markdown_cell("""\
+## 6. The plots on the field map
+
+With the `[gis]` extra, the synthetic field also comes with a field map (plot polygons,
+GeoJSON) and the rig's RTK GNSS track (NMEA). `plot_index` is then rewritten from where
+the camera looked (`cropheight assign-plots`), the session processed, and the plot means
+drawn where the plots lie (`plot_heights.geojson`, the report's field map)."""))
+    c.append(new_code_cell("""\
+try:
+    import pynmea2, pyproj, shapely  # the [gis] extra
+except ImportError:
+    print("pip install 'cropheight-jax[gis]' for this section")
+else:
+    from IPython.display import display
+    from cropheight_jax.engine.run import process_season
+    from cropheight_jax.report.fieldmap import load_geojson, plot_field_map
+    from cropheight_jax.synth.geo import assign_generated
+    geo_field = ch.make_synthetic_field(os.path.join(workdir, "geo.h5"), modality="side_rgb",
+                                        n_plots=N_PLOTS, frames_per_plot=FRAMES_PER_PLOT,
+                                        side_scenes=(SCENE,), side_shape=(360, 640), seed=1,
+                                        geo=True)
+    agree = assign_generated(geo_field)   # map + NMEA track -> plot_index
+    print({s: f"{100 * a:.1f} % of frames as the generator placed them" for s, a in agree.items()})
+    geo_res = process_season(geo_field, os.path.join(workdir, "geo_results"), progress=False)
+    display(plot_field_map(load_geojson(geo_res.out_dir)))"""))
     return _notebook(c)
 
 
