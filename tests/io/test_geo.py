@@ -405,3 +405,28 @@ def test_field_map_marks_flagged_plots():
     ax = fig.axes[0]
     assert [p.get_hatch() for p in ax.patches] == [None, "//"]
     assert any(t.get_text() == "!" for t in ax.texts)
+
+
+def test_csv_track_in_utm_with_logged_heading(geo_field, tmp_path, capsys):
+    """easting/northing in a CRS given by --gnss-crs, and a logged heading_deg."""
+    import csv
+    rows = list(csv.DictReader(_text(_track(geo_field, "depth_A", "csv")).splitlines()))
+    tr = pyproj.Transformer.from_crs("OGC:CRS84", "EPSG:32616", always_xy=True)
+    e, n = tr.transform([float(r["lon"]) for r in rows], [float(r["lat"]) for r in rows])
+    head = np.degrees(np.arctan2(np.gradient(e), np.gradient(n))) % 360
+    lines = ["time_s,easting,northing,fix_quality,heading_deg"] + [
+        f"{r['time_s']},{x:.4f},{y:.4f},{r['fix_quality']},{h:.2f}"
+        for r, x, y, h in zip(rows, e, n, head)]
+    p = tmp_path / "utm_track.csv"
+    p.write_text("\n".join(lines) + "\n")
+    c = _scrambled_copy(geo_field, tmp_path)
+    args = _assign_args(c, "depth_A", geo_field)
+    args[args.index("--gnss") + 1] = str(p)
+    assert main(args) == 2                      # easting/northing need their CRS
+    err = capsys.readouterr().err.strip()
+    assert "\n" not in err and "--gnss-crs" in err and str(p) in err
+    assert main(args + ["--gnss-crs", "EPSG:32616"]) == 0
+    with h5py.File(c) as f:
+        pi = f["sessions/depth_A/plot_index"][()]
+        assert f["sessions/depth_A"].attrs["gnss_heading"] == "logged"
+    assert np.mean(pi == geo_field["truth"]["depth_A"]) >= 0.995
