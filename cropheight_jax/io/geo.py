@@ -35,14 +35,14 @@ line naming the file and what was expected); nothing here writes files.
 """
 from __future__ import annotations
 
-import csv
 import datetime
 import json
 import math
 import os
 from dataclasses import dataclass, field
-from typing import Mapping, Sequence
+from typing import Sequence
 
+import h5py
 import numpy as np
 
 from cropheight_jax.io.errors import ConfigError, CropHeightError
@@ -748,10 +748,10 @@ def write_plot_map(f, plot_map: PlotMap, *, file: str, log=None) -> np.ndarray:
     cols["geometry_wkt"] = np.array(plot_map.wkt(), dtype=object)
     for name, new in cols.items():
         old = None
-        if name in g and isinstance(g[name], _h5py().Dataset) and g[name].ndim == 1:
+        if name in g and isinstance(g[name], h5py.Dataset) and g[name].ndim == 1:
             ds = g[name]
             old = (np.array(read_str_array(ds), dtype=object)
-                   if _h5py().check_string_dtype(ds.dtype) is not None else ds[()])
+                   if h5py.check_string_dtype(ds.dtype) is not None else ds[()])
             attrs = dict(ds.attrs)
             del g[name]
         elif name in g:
@@ -766,11 +766,6 @@ def write_plot_map(f, plot_map: PlotMap, *, file: str, log=None) -> np.ndarray:
             ds.attrs[k] = v
     g["geometry_wkt"].attrs["crs"] = WGS84
     return rows
-
-
-def _h5py():
-    import h5py
-    return h5py
 
 
 def write_assignment(group, a: Assignment) -> None:
