@@ -132,9 +132,22 @@ def _demo(args, cfg) -> int:
     base = args.demo or tempfile.mkdtemp(prefix="cropheight_demo_")
     os.makedirs(base, exist_ok=True)
     field = os.path.join(base, "demo_field.h5")
+    try:   # with the [gis] extra the demo also shows plots from a field map and GNSS tracks
+        import pynmea2, pyproj, shapely  # noqa: F401
+        geo = True
+    except ImportError:
+        geo = False
     if not os.path.exists(field):
         print(f"making the demo field {field} ...", file=sys.stderr)
-        make_demo_field(field)
+        make_demo_field(field, geo=geo)
+    if geo and os.path.exists(os.path.join(base, "demo_field_map.geojson")):
+        from cropheight_jax.synth.geo import assign_generated
+        agree = assign_generated(field)
+        if not args.quiet:
+            print("plots from the field map and GNSS tracks (demo_field_map.geojson, "
+                  "demo_field_<session>.nmea): " + ", ".join(
+                      f"{s} {100 * a:.1f} %" for s, a in agree.items()) +
+                  " of frames as the generator placed them", file=sys.stderr)
     res = _run_and_report(args, cfg, field, args.out or os.path.join(base, "demo_field_results"))
     print(format_truth_table(res.rows))
     print("(the demo's depth plots are 1 m of row, ~16 plants each, so a plot mean carries "
@@ -185,11 +198,17 @@ def cmd_synth(argv: Sequence[str], prog: str = "cropheight synth") -> int:
     p.add_argument("--random-rigs", type=_positive_int, metavar="N",
                    help="instead: N depth sessions of random rigs (synth.depth.random_session, "
                    "seeds SEED..SEED+N-1; --plots plots each, default 4)")
+    p.add_argument("--geo", action="store_true",
+                   help="also write a field map (OUT_map.geojson) and GNSS tracks "
+                   "(OUT_<session>.nmea/.csv), frame times in UTC (needs [gis])")
     _add_common(p)
     args = p.parse_args(argv)
 
     def run():
         from cropheight_jax.synth.field import make_random_depth_field, make_synthetic_field
+        if args.geo:
+            from cropheight_jax.io.geo import require_gis
+            require_gis("--geo")
         d = os.path.dirname(os.path.abspath(args.out))
         if not os.path.isdir(d):
             raise CropHeightError("output directory does not exist", file=d)
@@ -203,7 +222,8 @@ def cmd_synth(argv: Sequence[str], prog: str = "cropheight synth") -> int:
         make_synthetic_field(args.out, modality=args.modality, n_plots=args.plots or 7,
                              frames_per_plot=args.frames_per_plot, seed=args.seed,
                              side_shape=tuple(args.side_shape),
-                             depth_shape=tuple(args.depth_shape), compression=args.compression)
+                             depth_shape=tuple(args.depth_shape), compression=args.compression,
+                             geo=args.geo)
         print(args.out)
         return EXIT_OK
     return _guard(args, run)
@@ -493,9 +513,82 @@ def cmd_ingest(argv: Sequence[str]) -> int:
     return ingest_main(argv, prog="cropheight ingest")
 
 
+def build_assign_parser(prog: str = "cropheight assign-plots") -> argparse.ArgumentParser:
+    from cropheight_jax.io.ingest import add_gis_arguments
+    p = argparse.ArgumentParser(
+        prog=prog, description="Rewrite plot_index of sessions already in a season file from "
+        "a field map and each session's GNSS track (atomically: a failed run leaves the file "
+        "as it was). Needs the [gis] extra.")
+    p.add_argument("field", help="season file (.h5)")
+    p.add_argument("--session", action="append", required=True, metavar="NAME",
+                   help="session to assign (repeat, one --gnss each, same order)")
+    add_gis_arguments(p)
+    p.add_argument("--quiet", action="store_true", help="no summary")
+    _add_common(p)
+    return p
+
+
+def cmd_assign_plots(argv: Sequence[str], prog: str = "cropheight assign-plots") -> int:
+    args = build_assign_parser(prog).parse_args(list(argv))
+
+    def run() -> int:
+        from cropheight_jax.io.ingest import geo_options_from_args
+        from cropheight_jax.io.plot_assign import assign_plots_in_file
+        if not args.gnss:
+            raise ConfigError("give --gnss TRACK (one per --session)")
+        opts = geo_options_from_args(args)
+        log = (lambda s: None) if args.quiet else (lambda s: print(s, file=sys.stderr))
+        res = assign_plots_in_file(args.field, args.session, args.plot_map, args.gnss,
+                                   id_field=args.plot_id_field,
+                                   genotype_field=args.genotype_field, options=opts, log=log)
+        if not args.quiet:
+            for r in res:
+                same = "" if r.agree_before is None else \
+                    f", {100 * r.agree_before:.1f} % unchanged"
+                print(f"{r.path}: /sessions/{r.session}: {r.in_plots} of {r.n_frames} frames "
+                      f"in a plot ({r.edge_frames} left out near an edge, {r.poor_fix_frames} "
+                      f"with a poor fix{same})", file=sys.stderr)
+        return EXIT_OK
+
+    return run_reporting_errors(run, debug=args.debug,
+                                interrupted="interrupted; the season file was left unchanged")
+
+
+def build_export_parser(prog: str = "cropheight export") -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(
+        prog=prog, description="Export a results directory's plot heights for breeding "
+        "databases: BrAPI v2 observations (JSON) and/or a field-book CSV.")
+    p.add_argument("results_dir", help="output directory of cropheight process")
+    p.add_argument("--brapi", metavar="JSON", help="write BrAPI v2 ObservationNewRequest list")
+    p.add_argument("--fieldbook", metavar="CSV",
+                   help="write plot_id, trait, value, timestamp CSV")
+    p.add_argument("--config", metavar="TOML",
+                   help="[brapi] table overriding the run's (variable name/DbId, studyDbId)")
+    p.add_argument("--method", action="append", metavar="NAME",
+                   help="methods to export (default all: color, frames, registered)")
+    _add_common(p)
+    return p
+
+
+def cmd_export(argv: Sequence[str], prog: str = "cropheight export") -> int:
+    args = build_export_parser(prog).parse_args(list(argv))
+
+    def run() -> int:
+        from cropheight_jax.io.export import export_results
+        if not args.brapi and not args.fieldbook:
+            raise ConfigError("give --brapi FILE and/or --fieldbook FILE")
+        res = export_results(args.results_dir, brapi=args.brapi, fieldbook=args.fieldbook,
+                             config=args.config, methods=args.method)
+        for path, n in res.items():
+            print(f"{path}: {n} observations", file=sys.stderr)
+        return EXIT_OK
+
+    return run_reporting_errors(run, debug=args.debug)
+
+
 COMMANDS = {"process": cmd_process, "validate": cmd_validate, "synth": cmd_synth,
             "ingest": cmd_ingest, "calibrate": cmd_calibrate, "report": cmd_report,
-            "accuracy": cmd_accuracy}
+            "accuracy": cmd_accuracy, "assign-plots": cmd_assign_plots, "export": cmd_export}
 
 
 def enable_compile_cache() -> None:
