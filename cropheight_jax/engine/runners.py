@@ -163,6 +163,8 @@ class DepthRunner:
 
     modality = "depth"
     methods = ("frames", "registered")
+    #: the session's measured row (set by prepare(); None unless front_row="session")
+    row = None
 
     def __init__(self, session: Session, config: RunConfig):
         from cropheight_jax.pipelines import depth
@@ -173,8 +175,6 @@ class DepthRunner:
         self.calib = depth.DepthCalib.from_attrs(session.calibration)
         self._layout = None
         self.estimator = None
-        #: the session's measured row (prepare(); None unless front_row="session")
-        self.row = None
         #: batch placement over several local devices (None: one device, nothing placed)
         self.sharding = frame_sharding(config.engine.devices)
 
@@ -289,9 +289,10 @@ class DepthRunner:
             for plot in np.unique(pi[pi >= 0]):
                 sel = pi == plot
                 peaks.setdefault(int(plot), []).append(ph[sel].ravel())
+                nanf = np.full(n, np.nan, np.float32)     # parts of older runs lack these
                 frame_qa.setdefault(int(plot), []).append(
-                    (pos + np.flatnonzero(sel), part["front_row_z_m"][sel],
-                     part["band_coverage"][sel], has[sel]))
+                    (pos + np.flatnonzero(sel), part.get("front_row_z_m", nanf)[sel],
+                     part.get("band_coverage", nanf)[sel], has[sel]))
             # split the part into contiguous runs of one plot
             edges = np.flatnonzero(np.diff(pi)) + 1
             for seg in np.split(np.arange(n), edges):

@@ -74,6 +74,11 @@ class RegisteredPlot(NamedTuple):
     low_samples: int = 0
 
 
+#: A gap's heights lie at least this fraction of the median under it (leaves arch a fifth or
+#: so under the plants' tops; trends along a row are a few %).
+GAP_MIN_DROP = 0.05
+#: Fewest heights in a gap's run (it spans GAP_MIN_PLANTS - 1 plant spacings or more).
+GAP_MIN_PLANTS = 4
 #: A global-contour sample lower than this fraction of a plot's median plant height is empty row.
 GAP_LOW_FRAC = 0.3
 
@@ -136,8 +141,10 @@ def leaf_gaps(h, x, *, cfg: DepthConfig) -> tuple[np.ndarray, np.ndarray]:
     gap a fifth or so under the plants' tops, and their bumps pass for a run of
     short plants. Plant heights vary independently along a row, so a run of
     consecutive heights (by position) all lower than the median by more than
-    ``cfg.gap_low_z`` scales, spanning at least two plant spacings, is taken for
-    such a gap: its heights are not plants, and no hidden plant is inferred in it.
+    ``cfg.gap_low_z`` scales and by at least :data:`GAP_MIN_DROP` of it, spanning
+    at least ``GAP_MIN_PLANTS - 1`` plant spacings, is taken for such a gap: its
+    heights are not plants, and no hidden plant is inferred in it. (A slow trend
+    of a few % along the row is no gap.)
     The scale is that of the heights above the median (their median distance to
     it / 0.6745, at least ``cfg.outlier_mad_floor`` of the median), which the
     gap's bumps do not widen. ``gap_low_z = 0`` or fewer than
@@ -162,13 +169,13 @@ def leaf_gaps(h, x, *, cfg: DepthConfig) -> tuple[np.ndarray, np.ndarray]:
     scale = max(float(np.median(up)) / 0.6745 if up.size else 0.0,
                 cfg.outlier_mad_floor * med)
     o = np.argsort(x, kind="stable")
-    low = h[o] < med - cfg.gap_low_z * scale
+    low = h[o] < med - max(cfg.gap_low_z * scale, GAP_MIN_DROP * med)
     # maximal runs of low heights in position order
     edges = np.flatnonzero(np.diff(np.concatenate([[0], low.astype(np.int8), [0]])))
     gaps = []
     for a, b in zip(edges[0::2], edges[1::2]):
         x0, x1 = x[o[a]], x[o[b - 1]]
-        if x1 - x0 >= 2 * cfg.plant_spacing_m - 1e-9:
+        if x1 - x0 >= (GAP_MIN_PLANTS - 1) * cfg.plant_spacing_m - 1e-9:
             keep[o[a:b]] = False
             gaps.append((x0 - cfg.plant_spacing_m / 2, x1 + cfg.plant_spacing_m / 2))
     return keep, np.array(gaps).reshape(-1, 2)

@@ -76,16 +76,19 @@ from __future__ import annotations
 
 import dataclasses
 
+import types
+
 import numpy as np
 import pytest
 import scipy.ndimage
 
 from cropheight_jax.bench.accuracy import (FRAMES_PER_PLOT, N_PLOTS, plot_errors,
                                            run_depth_session, synthetic_session)
-from cropheight_jax.config import RunConfig
+from cropheight_jax.config import QAConfig, RunConfig
 from cropheight_jax.config.depth import DepthConfig
 from cropheight_jax.io.errors import ConfigError, CropHeightError
 from cropheight_jax.pipelines import depth as P
+from cropheight_jax.pipelines import depth_plots as DP  # _drop_outliers: the unit under test
 from cropheight_jax.synth import depth as sd
 
 
@@ -554,6 +557,9 @@ def test_engine_pools_a_plots_runs_into_one_plot_mean():
     plot_index[F - 1] = -1                               # an alley frame ends the first run
     runner = DepthRunner.__new__(DepthRunner)             # only plot_samples is exercised
     runner.pipe, runner.cfg, runner.estimator = P, cfg, None
+    runner.qa = QAConfig()
+    runner.session = types.SimpleNamespace(calibration={       # QA reads the view geometry
+        "mast_height_m": 3.2, "fy": 384.6, "cy": 237.7, "camera_pitch_deg": 45.0})
     reg = [s for s in runner.plot_samples(iter([part]), plot_index) if s.method == "registered"]
     runs = [P.register_plot(frames[a:b], grid, part["shift_m"][a:b], cfg=cfg)
             for a, b in ((0, F - 1), (F, 2 * F))]
@@ -673,14 +679,14 @@ def test_method2_outlier_rule_is_method1s():
     plant), no rule under outlier_min_ref plants, a zero scale keeps everything."""
     cfg = DepthConfig()
     h = np.array([1.0] * 5 + [1.2]); x = np.arange(6.0)
-    kept, kx = P._drop_outliers(h, x, cfg=cfg)                  # MAD 0, floor 0.02 m
+    kept, kx = DP._drop_outliers(h, x, cfg=cfg)                  # MAD 0, floor 0.02 m
     np.testing.assert_array_equal(kept, [1.0] * 5)
     np.testing.assert_array_equal(kx, np.arange(5.0))
-    assert P._drop_outliers(h[-2:], x[-2:], cfg=cfg)[0].size == 2          # < min_ref
+    assert DP._drop_outliers(h[-2:], x[-2:], cfg=cfg)[0].size == 2          # < min_ref
     for c in (dataclasses.replace(cfg, outlier_mad_floor=0.0),            # zero scale
               dataclasses.replace(cfg, outlier_z=0.0)):                    # rule off
-        assert P._drop_outliers(h, x, cfg=c)[0].size == 6
+        assert DP._drop_outliers(h, x, cfg=c)[0].size == 6
     spread = np.array([0.9, 1.0, 1.1, 1.0, 0.95, 1.05, 1.0])
-    assert P._drop_outliers(spread, np.arange(7.0), cfg=cfg)[0].size == 7  # no outlier
+    assert DP._drop_outliers(spread, np.arange(7.0), cfg=cfg)[0].size == 7  # no outlier
     wide = np.append(spread, 1.6)
-    assert P._drop_outliers(wide, np.arange(8.0), cfg=cfg)[0].max() == 1.1
+    assert DP._drop_outliers(wide, np.arange(8.0), cfg=cfg)[0].max() == 1.1
