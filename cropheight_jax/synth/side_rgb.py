@@ -75,6 +75,7 @@ split into chunks, and ``clean=True`` changes the pixels but not the geometry.
 """
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass
 from typing import NamedTuple
@@ -131,6 +132,160 @@ SCENE_SPECS: dict[str, SceneSpec] = {
     "cluttered": SceneSpec(2.80, 0.90, 0.67, (200, 162, 74), (190, 180, 84), 2.0, 0.3,
                            3.0, 2.5, 0.14, 11.0, (4.0, 14.0), 220.0, 180.0, True, 4.0),
 }
+
+#: Crops of the random passes: (ripe RGB, green RGB) per colour variant.
+CROP_COLOURS: dict[str, tuple] = {
+    "wheat": (((200, 162, 74), (190, 180, 84)),),                 # golden, H ~21 S ~161
+    "barley": (((214, 196, 130), (196, 190, 120)),),              # pale straw, H ~24 S ~100
+    "rice": (((132, 170, 72), (110, 150, 60)),                     # green, H ~43 S ~147
+             ((206, 180, 76), (176, 176, 72))),                   # golden, H ~24 S ~161
+}
+CROPS = tuple(CROP_COLOURS)
+#: Background kinds of the random passes (the scene whose background code draws them).
+BACKGROUNDS = ("sky", "treeline", "clutter")
+_BACKGROUND_SCENE = {"sky": "wheat", "treeline": "rice", "clutter": "cluttered"}
+#: Random-pass ranges (720-row frames; lengths scale with the frame height).
+PASS_SHAPE = (720, 1280)
+PASS_MM_PER_PX = (1.4, 2.4)
+PASS_GROUND_ROW = (640, 880)
+PASS_ROLL_DEG = (0.5, 2.0)
+PASS_JITTER_PX = (2.0, 6.0)
+PASS_STEP = (-0.30, 0.35)
+"""Relative height change from one plot to the next (at least 8 % either way)."""
+
+
+@dataclass(frozen=True)
+class PassSpec:
+    """One random side-view pass (:func:`random_pass`): what the renderer draws.
+
+    Lengths are pixels of the pass's own frames (``frame_shape``), unlike
+    :class:`SceneSpec`'s 540-row units.
+
+    Attributes:
+      crop: one of :data:`CROPS`; ``crop_rgb`` its (ripe, green) colours.
+      background: one of :data:`BACKGROUNDS`; ``tree_rgb`` the (dark, mid, light)
+        colours of a tree line (None: the default green trees).
+      tree_mode: how a tree line of the crop's hue differs from the crop:
+        ``"dark"`` (same hue and saturation, 18-63 % of its value), ``"pale"``
+        (same hue, 45-65 % of its saturation, 55-95 % of its value) or ``"exact"``
+        (the crop's own hue and saturation, 75-100 % of its value: no band
+        separates them; the QA flags' test).
+      frame_shape, mm_per_px, ground_row_px: geometry (ground row may lie below the frame).
+      roll_deg, jitter_px, exposure_sigma, chaff_per_frame: camera and scene.
+      plot_height_m: (P,) heights of the pass's plots.
+    """
+    crop: str
+    crop_rgb: tuple
+    background: str
+    tree_rgb: tuple | None
+    tree_mode: str
+    frame_shape: tuple[int, int]
+    mm_per_px: float
+    ground_row_px: float
+    roll_deg: float
+    jitter_px: float
+    exposure_sigma: float
+    chaff_per_frame: float
+    plot_height_m: tuple[float, ...]
+
+    def scene_spec(self) -> SceneSpec:
+        """The :class:`SceneSpec` the renderer uses (540-row units)."""
+        base = SCENE_SPECS["wheat" if self.crop != "rice" else "rice"]
+        s = self.frame_shape[0] / REF_ROWS
+        return SceneSpec(self.mm_per_px * s, self.ground_row_px / self.frame_shape[0], 0.0,
+                         tuple(self.crop_rgb[0]), tuple(self.crop_rgb[1]), base.speed_px,
+                         base.parallax, self.roll_deg, self.jitter_px / s, self.exposure_sigma,
+                         base.ear_spacing_px, base.ear_height_px, base.clump_spacing_px,
+                         base.dip_spacing_px, self.ground_row_px < self.frame_shape[0],
+                         self.chaff_per_frame)
+
+    def calibration(self) -> dict[str, float]:
+        """``{"mm_per_px", "ground_row_px"}`` of the pass."""
+        return {"mm_per_px": float(self.mm_per_px), "ground_row_px": float(self.ground_row_px)}
+
+    def height_range_m(self) -> tuple[float, float]:
+        """Heights (m) the pass can show (as :func:`height_range_m`)."""
+        return _height_range(self.scene_spec(), self.calibration(), *self.frame_shape)
+
+    def describe(self) -> str:
+        """One line: crop, background, scale, ground row, camera."""
+        bg = self.background + (f"/{self.tree_mode}" if self.background == "treeline" else "")
+        return (f"{self.crop} {bg} {self.mm_per_px:.2f}mm/px g{self.ground_row_px:.0f} "
+                f"roll{self.roll_deg:.1f} jit{self.jitter_px:.1f}")
+
+
+def _hsv_scaled(rgb, s_fac: float, v_fac: float, dh: float = 0.0):
+    """RGB triple with its HSV saturation / value scaled and hue shifted (OpenCV units)."""
+    hsv = cv2.cvtColor(np.uint8([[rgb]]), cv2.COLOR_RGB2HSV)[0, 0].astype(np.float64)
+    hsv = np.array([(hsv[0] + dh) % 180, np.clip(hsv[1] * s_fac, 0, 255),
+                    np.clip(hsv[2] * v_fac, 0, 255)])
+    out = cv2.cvtColor(np.uint8([[np.rint(hsv)]]), cv2.COLOR_HSV2RGB)[0, 0]
+    return tuple(float(v) for v in out)
+
+
+def random_pass(seed: int, *, n_plots: int = 4, frame_shape=PASS_SHAPE, crop: str | None = None,
+                background: str | None = None, tree_mode: str | None = None) -> PassSpec:
+    """Draws one random side-view pass from ``seed`` (deterministic).
+
+    Crop and colour variant (:data:`CROP_COLOURS`), background kind (sky, a tree
+    line of the crop's hue, clutter), scale (:data:`PASS_MM_PER_PX` at 720 rows,
+    scaled with the frame height), ground row (:data:`PASS_GROUND_ROW`, in or
+    below the frame), roll (0.1 deg or :data:`PASS_ROLL_DEG`), jitter, exposure
+    changes, chaff and ``n_plots`` plot heights whose steps from one plot to the
+    next lie in :data:`PASS_STEP` (at least 8 % either way).
+
+    Args:
+      seed: random seed.
+      n_plots: plots of the pass.
+      frame_shape: (H, W) of the frames.
+      crop, background, tree_mode: fix these instead of drawing them.
+
+    Returns:
+      :class:`PassSpec`.
+    """
+    rng = np.random.default_rng([int(seed), 77])
+    H, W = _check_shape(frame_shape)
+    k = H / PASS_SHAPE[0]
+    crop = crop or CROPS[int(rng.integers(len(CROPS)))]
+    variants = CROP_COLOURS[crop]
+    crop_rgb = variants[int(rng.integers(len(variants)))]
+    background = background or BACKGROUNDS[int(rng.integers(len(BACKGROUNDS)))]
+    mode = tree_mode or ("dark", "pale")[int(rng.integers(2))]
+    tree = None
+    if background == "treeline":
+        top = crop_rgb[0]
+        dh = float(rng.uniform(-3, 3))
+        if mode == "exact":
+            tree = (_hsv_scaled(top, 1.0, 0.75), _hsv_scaled(top, 1.0, 0.9), tuple(top))
+        elif mode == "dark":
+            f = float(rng.uniform(0.30, 0.45))
+            tree = tuple(_hsv_scaled(top, 1.0, f * g, dh) for g in (0.6, 1.0, 1.4))
+        else:
+            f = float(rng.uniform(0.45, 0.65))
+            tree = tuple(_hsv_scaled(top, f, g, dh) for g in (0.55, 0.75, 0.95))
+    mm = float(rng.uniform(*PASS_MM_PER_PX)) / k
+    ground = float(rng.uniform(*PASS_GROUND_ROW)) * k
+    roll = float(rng.uniform(*PASS_ROLL_DEG)) if rng.uniform() < 0.6 else 0.1
+    jitter = float(rng.uniform(*PASS_JITTER_PX)) * k if rng.uniform() < 0.6 else 0.7 * k
+    expo = float(rng.uniform(0.05, 0.16))
+    chaff = float(rng.uniform(0, 40))
+    spec = PassSpec(crop, crop_rgb, background, tree, mode, (H, W), mm, ground, roll, jitter,
+                    expo, chaff, ())
+    lo, hi = spec.height_range_m()
+    lo, hi = lo * 1.02, hi * 0.98
+    h = [float(rng.uniform(lo + 0.1 * (hi - lo), hi - 0.1 * (hi - lo)))]
+    for _ in range(n_plots - 1):
+        for _try in range(50):
+            up = rng.uniform() < 0.5
+            step = float(rng.uniform(0.08, PASS_STEP[1] if up else -PASS_STEP[0]))
+            nxt = h[-1] * (1 + step if up else 1 - step)
+            if lo <= nxt <= hi:
+                break
+        else:
+            nxt = float(np.clip(nxt, lo, hi))
+        h.append(nxt)
+    return dataclasses.replace(spec, plot_height_m=tuple(h))
+
 
 # Colours (RGB, 0..255).
 _SKY = {"wheat": ((95, 145, 215), (208, 214, 222)),
@@ -198,8 +353,10 @@ def scene_calibration(scene: str, frame_shape=(540, 960)) -> dict[str, float]:
 def height_range_m(scene: str, frame_shape=(540, 960)) -> tuple[float, float]:
     """Heights (m) whose base canopy row lies in ``TOP_ROW_LIMITS`` of H."""
     cal = scene_calibration(scene, frame_shape)
-    spec = SCENE_SPECS[scene]
-    h, w = int(frame_shape[0]), int(frame_shape[1])
+    return _height_range(SCENE_SPECS[scene], cal, int(frame_shape[0]), int(frame_shape[1]))
+
+
+def _height_range(spec: SceneSpec, cal, h: int, w: int) -> tuple[float, float]:
     s = h / REF_ROWS
     # room for the ragged top (< RAGGED_UP_PX up, < RAGGED_DOWN_PX down), the shake
     # and the roll at the frame edge
@@ -314,21 +471,31 @@ def _lerp_rgb(a, b, t: np.ndarray) -> np.ndarray:
 class _SideRenderer:
     """Session plan + static textures; renders any frame range."""
 
-    def __init__(self, scene: str, plot_index: np.ndarray, plot_height_m: np.ndarray, *,
+    def __init__(self, scene, plot_index: np.ndarray, plot_height_m: np.ndarray, *,
                  seed: int, frame_shape=(540, 960)):
-        self.spec = spec = _check_scene(scene)
-        self.scene = scene
+        if isinstance(scene, PassSpec):
+            ps = scene
+            self.spec = spec = ps.scene_spec()
+            self.scene = _BACKGROUND_SCENE[ps.background]
+            frame_shape = ps.frame_shape
+            cal = ps.calibration()
+            self.pass_spec = ps
+        else:
+            self.spec = spec = _check_scene(scene)
+            self.scene = scene
+            cal = scene_calibration(scene, _check_shape(frame_shape))
+            self.pass_spec = None
         self.H, self.W = H, W = _check_shape(frame_shape)
         self.seed = int(seed)
         self.s = s = H / REF_ROWS
-        cal = scene_calibration(scene, (H, W))
         self.mm_per_px = cal["mm_per_px"]
         self.ground_row_px = cal["ground_row_px"]
         self.plot_index = np.asarray(plot_index)
         self.heights = frame_heights_m(self.plot_index, plot_height_m)
         self.n = n = self.heights.size
         if n:
-            lo, hi = height_range_m(scene, (H, W))
+            lo, hi = (height_range_m(scene, (H, W)) if self.pass_spec is None
+                      else self.pass_spec.height_range_m())
             bad = (self.heights < lo - 1e-9) | (self.heights > hi + 1e-9)
             if bad.any():
                 raise ValueError(
@@ -450,6 +617,9 @@ class _SideRenderer:
         horizon = max(crop_top_min, 0.2 * Hc)
         t = np.clip(yy / horizon, 0, 1) ** 1.3 * np.ones((1, P), np.float32)
         top_c, hor_c = _SKY[scene]
+        ps = self.pass_spec
+        trees = (_TREE_DARK, _TREE_MID, _TREE_LIGHT) if ps is None or ps.tree_rgb is None \
+            else ps.tree_rgb
         bg = _lerp_rgb(top_c, hor_c, t)
         cloud = _smooth_noise(rng, Hc, P, 50 * s, 140 * s) + 0.4 * _smooth_noise(rng, Hc, P, 12 * s, 30 * s)
         c = np.clip((cloud - 0.3) * 0.9, 0, 1) * np.clip(1.2 - yy / horizon, 0, 1)
@@ -465,8 +635,8 @@ class _SideRenderer:
             leaf = _smooth_noise(rng, Hc, P, 4 * s, 4 * s) + 0.6 * _smooth_noise(rng, Hc, P, 20 * s, 25 * s)
             light = np.clip(0.5 + 0.35 * leaf, 0, 1)
             col = np.where(light[..., None] < 0.5,
-                           _lerp_rgb(_TREE_DARK, _TREE_MID, light * 2),
-                           _lerp_rgb(_TREE_MID, _TREE_LIGHT, light * 2 - 1))
+                           _lerp_rgb(trees[0], trees[1], light * 2),
+                           _lerp_rgb(trees[1], trees[2], light * 2 - 1))
             # haze: far trees a bit lighter near their top
             col = col * (0.9 + 0.1 * np.clip((yy - tree_top[None, :]) / (60 * s), 0, 1))[..., None]
             inside = yy >= tree_top[None, :]
@@ -474,6 +644,10 @@ class _SideRenderer:
 
         if scene == "cluttered":
             bg = self._cluttered_background(rng, bg, crop_top_min, yy, xx)
+        elif self.spec.soil_below:   # a random pass with its ground row in the frame
+            fore = np.asarray(_FORE_SOIL, np.float32) * (
+                1 + 0.1 * _smooth_noise(rng, Hc, P, 3 * s, 3 * s))[..., None]
+            bg = np.where((yy >= self.ground_canvas[:P][None, :] - 3 * s)[..., None], fore, bg)
 
         bg = np.clip(bg, 0, 255)
         bg8 = np.rint(bg).astype(np.uint8)
@@ -667,7 +841,7 @@ class _SideRenderer:
         return out, col_top, lab
 
 
-def render_side_frames(scene: str, plot_index: np.ndarray, plot_height_m: np.ndarray, *,
+def render_side_frames(scene: "str | PassSpec", plot_index: np.ndarray, plot_height_m: np.ndarray, *,
                        seed: int, frame_shape=(540, 960), start: int = 0,
                        stop: int | None = None, clean: bool = False,
                        return_mask: bool = False) -> SideFrames:
@@ -677,7 +851,8 @@ def render_side_frames(scene: str, plot_index: np.ndarray, plot_height_m: np.nda
     same arguments.
 
     Args:
-      scene: one of :data:`SCENES`.
+      scene: one of :data:`SCENES`, or a random pass (:class:`PassSpec`, whose
+        frame shape and calibration then replace ``frame_shape`` and the scene's).
       plot_index: (N,) int, the whole session's plot row per frame (``-1``: headland).
       plot_height_m: (P,) float, crop height per plot row.
       seed: random seed.
@@ -696,7 +871,7 @@ def render_side_frames(scene: str, plot_index: np.ndarray, plot_height_m: np.nda
     return r.render(start, stop, clean=clean, return_mask=return_mask)
 
 
-def write_side_session(f: h5py.File, name: str, *, scene: str, plot_index: np.ndarray,
+def write_side_session(f: h5py.File, name: str, *, scene: "str | PassSpec", plot_index: np.ndarray,
                        plot_height_m: np.ndarray, seed: int, date: str,
                        frame_shape=(540, 960), compression: str | None = "lzf") -> None:
     """Renders and writes ``/sessions/<name>`` (side_rgb) with truth, in chunks.
@@ -732,3 +907,23 @@ def write_side_session(f: h5py.File, name: str, *, scene: str, plot_index: np.nd
         top[a:b] = out.top_row_px
         height[a:b] = out.height_m
     write_truth(f, name, {"top_row_px": top, "height_m": height})
+
+
+def pass_plot_index(n_plots: int, frames_per_plot: int, headland: int = 2) -> np.ndarray:
+    """Plot of each frame of a random pass: headland (-1), the plots in order, headland."""
+    return np.concatenate([np.full(headland, -1), np.repeat(np.arange(n_plots), frames_per_plot),
+                           np.full(headland, -1)]).astype(np.int32)
+
+
+def render_pass(spec: PassSpec, *, seed: int, frames_per_plot: int = 24,
+                headland: int = 2) -> tuple[SideFrames, np.ndarray]:
+    """All frames of a random pass: ``(frames, plot_index (N,) int32)``.
+
+    Args:
+      spec: from :func:`random_pass`.
+      seed: seed of the rendering (textures, motion, noise).
+      frames_per_plot: frames of each plot.
+      headland: frames of no plot (-1) before and after the plots.
+    """
+    pi = pass_plot_index(len(spec.plot_height_m), frames_per_plot, headland)
+    return render_side_frames(spec, pi, np.asarray(spec.plot_height_m), seed=seed), pi
