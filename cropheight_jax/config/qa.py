@@ -30,6 +30,28 @@ class QAConfig:
     """methods_disagree: |frames - registered| over their mean above this."""
     depth_min_plants: int = 5
     """few_plants: fewer plants seen on a plot by the registered method than this."""
+    # ---- side_rgb ----
+    side_max_background_in_band: float = 0.25
+    """band_overlaps_background: fraction of the background pixels right above the line
+    (sampled frames of the plot) that the band accepts, above this."""
+    side_min_texture_ratio: float = 0.6
+    """band_overlaps_background: texture anisotropy right below the line over the crop
+    body's (sampled frames of the plot), below this."""
+    side_max_above_in_band: float = 0.3
+    """band_overlaps_background: median over the plot's frames of the band occupancy one
+    mean-filter window above the line, above this."""
+    side_max_reacquired_frac: float = 0.2
+    """line_unstable: fraction of the plot's frames (after its first two) whose line was
+    re-acquired on the whole frame, above this."""
+    side_max_line_jump_frac: float = 0.02
+    """line_unstable: 75th percentile of the frame-to-frame line change within the plot,
+    fraction of the frame height, above this."""
+    side_edge_margin_frac: float = 0.03
+    """height_implausible: median line row closer to the frame's top edge than this
+    fraction of the frame height."""
+    side_max_height_ratio: float = 2.5
+    """height_implausible: plot median height more than this times (or less than its
+    inverse) the session's median height."""
 
     def __post_init__(self):
         if self.min_frames < 0:
@@ -40,3 +62,12 @@ class QAConfig:
         for k in ("depth_row_moved_m", "depth_camera_margin_m", "depth_disagree_frac"):
             if not getattr(self, k) >= 0:
                 raise ValueError(f"{k} must be >= 0")
+        # ---- side_rgb ----
+        for k in ("side_max_background_in_band", "side_max_above_in_band",
+                  "side_max_reacquired_frac", "side_max_line_jump_frac", "side_edge_margin_frac"):
+            if not 0.0 <= getattr(self, k) <= 1.0:
+                raise ValueError(f"{k} must be in [0, 1]")
+        if not self.side_min_texture_ratio >= 0:
+            raise ValueError("side_min_texture_ratio must be >= 0")
+        if not self.side_max_height_ratio >= 1:
+            raise ValueError("side_max_height_ratio must be >= 1")

@@ -49,6 +49,11 @@ class SideConfig:
         probability 1/2), never inside the crop's own 5-95 % range; and
         estimate the binarisation level from the crop and background
         acceptance rates. Default True.
+      band_body_loss: how much of the crop body (the rows just above the ground
+        row) a saturation or value lower bound may reject to shut out a
+        background of the crop's hue that is less saturated or darker than the
+        crop next to the boundary (the mean filter and the closing fill what
+        is lost inside the crop). Default 0.25.
       interframe_window: number of consecutive valid frames summed (paper:
         frames n-2, n-1, n, i.e. 3); 1 turns the inter-frame sum off.
         Default 1, not the paper's 3: a causal sum lags the boundary by about
@@ -74,6 +79,13 @@ class SideConfig:
         ``roi_half_height`` of the previous frame's line (paper). Default True.
       roi_half_height: half height of ROI2 as a fraction of the frame height.
         Default 0.08.
+      roi_reacquire_frac: the line is found again on the whole frame (not in
+        ROI2) when at least this fraction of the columns has the canopy
+        outside ROI2 (crop filling it: the canopy rose above it; no crop in
+        it: the canopy fell below it), so a height step between plots is
+        followed at once instead of creeping. Default 0.15.
+      roi_reacquire_on_plot_change: also re-acquire on the first frame of a new
+        ``plot_index``. Default True.
       boundary_rule: how a column's boundary is chosen among the horizontal
         edges of the closed image. ``"large_transition"`` (default): the lowest
         edge with at least ``min_run_frac`` of the frame height of crop below
@@ -104,6 +116,7 @@ class SideConfig:
     scan_min_saturation: int = 40
     scan_min_value: int = 30
     band_refine: bool = True
+    band_body_loss: float = 0.25
     interframe_window: int = 1
     binarize_on: Literal["mask", "gray"] = "mask"
     gray_reference: float = 128.0
@@ -112,6 +125,8 @@ class SideConfig:
     morphology_size: int = 5
     roi_tracking: bool = True
     roi_half_height: float = 0.08
+    roi_reacquire_frac: float = 0.15
+    roi_reacquire_on_plot_change: bool = True
     boundary_rule: Literal["large_transition", "first_edge"] = "large_transition"
     min_run_frac: float = 0.1
     min_valid_columns: float = 0.3
@@ -143,6 +158,8 @@ class SideConfig:
             raise ValueError("hue_tolerance must be in [0, 30]")
         if not (0 <= self.scan_min_saturation <= 255 and 0 <= self.scan_min_value <= 255):
             raise ValueError("scan_min_saturation and scan_min_value must be in [0, 255]")
+        if not 0.0 <= self.band_body_loss <= 0.5:
+            raise ValueError("band_body_loss must be in [0, 0.5]")
         if not 1 <= self.interframe_window <= 16:
             raise ValueError("interframe_window must be in [1, 16]")
         if self.binarize_on not in ("mask", "gray"):
@@ -158,6 +175,8 @@ class SideConfig:
                              "moves the boundary by one pixel)")
         if not 0 < self.roi_half_height < 0.5:
             raise ValueError("roi_half_height must lie in (0, 0.5)")
+        if not 0 < self.roi_reacquire_frac <= 1:
+            raise ValueError("roi_reacquire_frac must lie in (0, 1]")
         if self.boundary_rule not in ("large_transition", "first_edge"):
             raise ValueError("boundary_rule must be 'large_transition' or 'first_edge'")
         if not 0 < self.min_run_frac < 1:

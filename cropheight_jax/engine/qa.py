@@ -46,6 +46,24 @@ FLAGS: dict[str, QAFlag] = {f.name: f for f in (
     QAFlag("few_plants", "depth",
            "few plants were resolved on the plot: its mean carries large sampling error",
            "fewer than qa.depth_min_plants plants seen by the method"),
+    # ---- side_rgb (pipelines/side_qa.py) ----
+    QAFlag("band_overlaps_background", "side_rgb",
+           "the colour band admits what lies above the canopy (a background of the crop's "
+           "colour): the line may sit on the background",
+           "on the plot's sampled frames more than qa.side_max_background_in_band of the "
+           "pixels right above the line in the band, or the texture right below the line "
+           "below qa.side_min_texture_ratio of the crop body's; or the median band "
+           "occupancy one filter window above the line > qa.side_max_above_in_band"),
+    QAFlag("line_unstable", "side_rgb",
+           "the height line kept leaving its tracking window or jumped between frames",
+           "more than qa.side_max_reacquired_frac of the plot's frames (after its first two) "
+           "re-acquired on the whole frame, or the 75th percentile of the frame-to-frame "
+           "line change > qa.side_max_line_jump_frac of the frame height"),
+    QAFlag("height_implausible", "side_rgb",
+           "the plot's height is outside what the session makes plausible",
+           "median line row within qa.side_edge_margin_frac of the frame height from the "
+           "top edge, a height <= 0, or the plot's median height more than "
+           "qa.side_max_height_ratio times (or less than its inverse) the session's median"),
 )}
 
 

@@ -83,6 +83,8 @@ class SideRunner:
         self.qa = config.qa
         self.band = None
         self.band_note = None
+        #: the band's verification (side_band.BandEstimate), None when resumed or given
+        self.band_check = None
         #: batch placement over several local devices (None: one device, nothing placed)
         self.sharding = frame_sharding(config.engine.devices)
 
@@ -92,23 +94,38 @@ class SideRunner:
         if saved is not None:
             fields = self.pipe.HueBand._fields
             self.band = self.pipe.HueBand(**{k: np.asarray(saved[f"band__{k}"]) for k in fields})
+            if "bandcheck__plot" in saved:       # the band's verification, for the QA flags
+                from cropheight_jax.pipelines import side_band
+                self.band_check = side_band.BandEstimate.from_saved(self.band, saved)
         else:
             idx = sample_indices(self.session.n_frames, self.engine_cfg.band_sample_frames)
             # sampled frames decode in parallel (one chunk per frame)
             frames = self.session.read_frames(idx) if idx.size \
                 else np.zeros((0,) + self.session.frame_shape, np.uint8)
+            from cropheight_jax.pipelines import side_band
             try:
-                self.band = self.pipe.estimate_hue_band(frames, cfg=self.cfg)
+                est = side_band.estimate_band(
+                    frames, cfg=self.cfg, ground_row_px=self.session.calibration["ground_row_px"],
+                    plot_index=self.session.plot_index[idx] if idx.size else None)
+                self.band, self.band_check = est.band, est
             except ValueError as e:
                 # No crop colour in the sampled frames (grey, black, all sky): a band
                 # that admits no pixel, so every frame gives NaN, never a made-up line.
                 self.band_note = f"no crop colour band: {e}"
                 self.band = self.pipe.HueBand.make(0, 179, 256, 255, 255, 255, 0.5)
-        return {f"band__{k}": np.asarray(v) for k, v in self.band._asdict().items()}
+        out = {f"band__{k}": np.asarray(v) for k, v in self.band._asdict().items()}
+        if self.band_check is not None:
+            out.update(self.band_check.to_saved())
+        return out
 
     def describe(self) -> dict:
         d = {"hue_band": {k: np.asarray(v).tolist() for k, v in self.band._asdict().items()},
              "segmentation": getattr(self.cfg, "segmentation", "hue")}
+        if self.band_check is not None:
+            bc = self.band_check
+            d["hue_band_check"] = {"source": bc.source, "line_rise_px": bc.line_rise_px,
+                                   "background_in_band": bc.background_in_band,
+                                   "texture_ratio": bc.texture_ratio}
         if self.band_note:
             d["hue_band_note"] = self.band_note
         return d
@@ -118,21 +135,25 @@ class SideRunner:
         return self.pipe.init_state(self.session.frame_shape, cfg=self.cfg)
 
     def step(self, state, batch):
-        frames, valid, band = batch.frames, batch.valid, self.band
+        arrays, band = (batch.frames, batch.valid, batch.plot_index), self.band
         if self.sharding is not None:  # frames split over the devices, state/band replicated
-            state, (frames, valid), band = self.sharding.place_step(state, (frames, valid), band)
+            state, arrays, band = self.sharding.place_step(state, arrays, band)
         # sharded: stages 1-4 vmapped over the batch, so the partitioner splits them
         fmap = "map" if self.sharding is None else "vmap"
-        state, top = self.pipe.process_batch(state, frames, valid, band, cfg=self.cfg,
-                                             frame_map=fmap)
-        top = np.asarray(top, np.float32)[:batch.count]
+        state, fr = self.pipe.process_batch(state, arrays[0], arrays[1], band, arrays[2],
+                                            cfg=self.cfg, frame_map=fmap, diagnostics=True)
+        n = batch.count
+        top = np.asarray(fr.top_row_px, np.float32)[:n]
         c = self.session.calibration
         h = np.asarray(self.pipe.height_m_from_top_row(
             top, mm_per_px=c["mm_per_px"], ground_row_px=c["ground_row_px"]), np.float32)
-        return state, {"top_row_px": top, "height_m": h}
+        return state, {"top_row_px": top, "height_m": h,
+                       "line_source": np.asarray(fr.line_source, np.int8)[:n],
+                       "above_in_band": np.asarray(fr.above_in_band, np.float32)[:n]}
 
     def frame_layout(self) -> dict[str, tuple[tuple[int, ...], type]]:
-        return {"top_row_px": ((), np.float32), "height_m": ((), np.float32)}
+        return {"top_row_px": ((), np.float32), "height_m": ((), np.float32),
+                "line_source": ((), np.int8), "above_in_band": ((), np.float32)}
 
     @staticmethod
     def missing(arrays: dict) -> np.ndarray:
@@ -140,14 +161,18 @@ class SideRunner:
 
     # ---- aggregation ----------------------------------------------------------
     def plot_samples(self, parts: Iterator[dict], plot_index: np.ndarray) -> list[PlotSamples]:
-        h = np.concatenate([p["height_m"] for p in parts] or [np.zeros(0, np.float32)])
-        out = []
-        for plot in np.unique(plot_index[plot_index >= 0]):
-            hp = h[plot_index == plot]
-            flags = ("few_frames",) if qa.few_frames(int(np.isfinite(hp).sum()), hp.size,
-                                                     self.qa) else ()
-            out.append(PlotSamples(int(plot), "color", hp, None, qa_flags=flags))
-        return out
+        from cropheight_jax.pipelines import side_qa
+        keys = ("height_m", "top_row_px", "line_source", "above_in_band")
+        parts = list(parts)
+        arr = {k: np.concatenate([p[k] for p in parts]) if parts and all(k in p for p in parts)
+               else None for k in keys}
+        h = arr["height_m"] if arr["height_m"] is not None else np.zeros(0, np.float32)
+        flags = side_qa.plot_flags(arr, plot_index, band_check=self.band_check,
+                                   frame_rows=self.session.frame_shape[0],
+                                   calibration=self.session.calibration, qa=self.qa)
+        return [PlotSamples(int(plot), "color", h[plot_index == plot], None,
+                            qa_flags=flags.get(int(plot), ()))
+                for plot in np.unique(plot_index[plot_index >= 0])]
 
     def truth_means(self, plot_index: np.ndarray) -> dict[int, float]:
         t = self.session.truth("height_m")

@@ -130,20 +130,6 @@ MIN_V_LO = 8
 #: A frame of an inter-frame sum counts only if at least this fraction of its
 #: pixels is in the band (a dropout frame does not dilute the others).
 MIN_FRAME_OCCUPANCY = 0.01
-#: Rows below the boundary that the band refinement skips (mixed pixels), working level.
-REFINE_GAP_ROWS = 2
-#: Hue search half width (hue units) around the scanned mode.
-HUE_SEARCH = 15
-#: Percentiles (%) of the crop sample that bound the first-pass band.
-SCAN_PERCENTILES = (1.0, 99.0)
-#: Fraction of the background sample that must compete on a bound (pass the
-#: other bounds, lie on the bound's side of the crop) for the bound to move.
-MIN_COMPETING = 0.02
-#: A background value is outside the crop's range on a channel beyond this
-#: percentile of the crop sample (and 100 minus it for upper bounds).
-CROP_RANGE_PERCENTILE = 5.0
-#: Clip of the estimated binarisation level.
-LEVEL_RANGE = (0.2, 0.8)
 
 
 class HueBand(NamedTuple):
@@ -191,10 +177,38 @@ class SideState(NamedTuple):
       ring_count: int32, how many of the ring's newest slots hold frames.
       line: float32 line row of the previous valid frame at the working
         level, NaN if none (ROI2 then spans the whole frame).
+      plot: int32 plot index of the previous valid frame (:data:`NO_PLOT` before
+        the first); a change re-acquires the line on the whole frame.
     """
     ring: jax.Array
     ring_count: jax.Array
     line: jax.Array
+    plot: jax.Array
+
+
+class SideFrames(NamedTuple):
+    """Per-frame outputs of :func:`process_batch` (each ``(B,)``).
+
+    Attributes:
+      top_row_px: float32 boundary row at full resolution, NaN where no line was
+        found and for padding.
+      line_source: int8, :data:`SOURCE_NONE` (no line), :data:`SOURCE_ROI` (inside
+        ROI2) or :data:`SOURCE_WHOLE` (whole frame: first frame, line lost, plot
+        change, or the canopy left ROI2 in ``cfg.roi_reacquire_frac`` of the
+        columns).
+      above_in_band: float32 mean over the line's columns of the mean-filtered
+        band occupancy one filter window above the line (0: clear background above
+        it; near the level: the band admits what lies above the canopy), NaN
+        without a line.
+    """
+    top_row_px: jax.Array
+    line_source: jax.Array
+    above_in_band: jax.Array
+
+
+#: :class:`SideState.plot` before the first frame.
+NO_PLOT = -2
+SOURCE_NONE, SOURCE_ROI, SOURCE_WHOLE = 0, 1, 2
 
 
 def working_shape(frame_shape, *, cfg: SideConfig) -> tuple[int, int]:
@@ -229,7 +243,8 @@ def init_state(frame_shape, *, cfg: SideConfig) -> SideState:
     h, w = working_shape(frame_shape, cfg=cfg)
     return SideState(ring=jnp.zeros((cfg.interframe_window - 1, h, w), jnp.uint8),
                      ring_count=jnp.zeros((), jnp.int32),
-                     line=jnp.full((), jnp.nan, jnp.float32))
+                     line=jnp.full((), jnp.nan, jnp.float32),
+                     plot=jnp.full((), NO_PLOT, jnp.int32))
 
 
 def height_m_from_top_row(top_row_px, *, mm_per_px, ground_row_px):
@@ -384,22 +399,24 @@ def _roi_columns(closed, edges, prev_line, rows, *, cfg: SideConfig):
     if cfg.boundary_rule == "first_edge":
         # the first horizontal edge from the top of ROI2
         t = jnp.where(edges & (rows > a) & (rows <= b), rows, h).min(axis=0)
-        return t, t <= b
+        return t, t <= b, t > b
     # the top of the crop run connected to ROI2's bottom edge
     m = (closed & (rows >= a)) | (rows > b)
     t = jnp.where(~m, rows, -1).max(axis=0) + 1
     at_edge = _column_values(edges, rows, t) > 0
-    return t, (t > a) & (t <= b) & at_edge
+    # the canopy left ROI2: crop fills it (rose above its top) or is absent (fell below)
+    return t, (t > a) & (t <= b) & at_edge, (t <= a) | (t > b)
 
 
 def _frame_step(carry, xs, *, band: HueBand, cfg: SideConfig, segmented: bool = False):
-    """All stages for one frame; ``carry = (ring, ring_count, previous line)``.
+    """All stages for one frame; ``carry = (ring, ring_count, previous line, previous plot)``.
 
-    ``xs = (frame, valid)``: the ``(H, W, 3)`` frame, or with ``segmented``
-    its ``(h, w)`` segmented gray (stages 1-4 already run over the batch).
+    ``xs = (frame, valid, plot)``: the ``(H, W, 3)`` frame, or with ``segmented``
+    its ``(h, w)`` segmented gray (stages 1-4 already run over the batch), and its
+    plot index. Returns the new carry and ``(line, line_source, above_in_band)``.
     """
-    ring, count, prev_line = carry
-    frame, valid = xs
+    ring, count, prev_line, prev_plot = carry
+    frame, valid, plot = xs
     seg = frame if segmented else _segment(frame[None], band, cfg=cfg)[0]  # stages 1-4
     h, w = seg.shape
     occ, ring_new, count_new = _window_occupancy(ring, count, seg, cfg=cfg)  # stage 5
@@ -416,22 +433,37 @@ def _frame_step(carry, xs, *, band: HueBand, cfg: SideConfig, segmented: bool = 
         return t, (t > 0) & (t < h)
 
     if cfg.roi_tracking:                                                    # stage 9
-        t_roi, ok_roi = _roi_columns(closed, edges, prev_line, rows, cfg=cfg)
+        t_roi, ok_roi, left = _roi_columns(closed, edges, prev_line, rows, cfg=cfg)
         min_cols = max(1, int(math.ceil(cfg.min_valid_columns * w)))
-        use_roi = jnp.isfinite(prev_line) & (ok_roi.sum() >= min_cols)
+        # re-acquire at once on a plot change or when the canopy leaves ROI2
+        reacquire = left.sum() >= max(1, int(math.ceil(cfg.roi_reacquire_frac * w)))
+        if cfg.roi_reacquire_on_plot_change:
+            reacquire |= (plot != prev_plot) & (prev_plot != NO_PLOT)
+        use_roi = jnp.isfinite(prev_line) & (ok_roi.sum() >= min_cols) & ~reacquire
         t, ok = lax.cond(use_roi, lambda: (t_roi, ok_roi), whole_frame)
     else:
+        use_roi = jnp.bool_(False)
         t, ok = whole_frame()
-    pos = _subpixel(bfield, jnp.clip(t, 0, h - 1), level, rows, cfg=cfg)
+    tc = jnp.clip(t, 0, h - 1)
+    pos = _subpixel(bfield, tc, level, rows, cfg=cfg)
     line = jnp.where(valid, _line_from_columns(pos, ok, cfg=cfg, width=w), jnp.nan)
+    found = jnp.isfinite(line)
+    source = jnp.where(found, jnp.where(use_roi, SOURCE_ROI, SOURCE_WHOLE),
+                       SOURCE_NONE).astype(jnp.int8)
+    # band occupancy one filter window above each line column
+    up = jnp.clip(tc - cfg.mean_filter_size, 0, h - 1)
+    above = _column_values(bfield, rows, up)
+    n_ok = ok.sum()
+    above_mean = jnp.where(found & (n_ok > 0),
+                           jnp.where(ok, above, 0.0).sum() / jnp.maximum(n_ok, 1), jnp.nan)
     carry = (jnp.where(valid, ring_new, ring), jnp.where(valid, count_new, count),
-             jnp.where(valid, line, prev_line))
-    return carry, line
+             jnp.where(valid, line, prev_line), jnp.where(valid, plot, prev_plot))
+    return carry, (line, source, above_mean.astype(jnp.float32))
 
 
-@functools.partial(jax.jit, static_argnames=("cfg", "frame_map"))
-def process_batch(state: SideState, frames, valid, band: HueBand, *, cfg: SideConfig,
-                  frame_map: str = "map"):
+@functools.partial(jax.jit, static_argnames=("cfg", "frame_map", "diagnostics"))
+def process_batch(state: SideState, frames, valid, band: HueBand, plot_index=None, *,
+                  cfg: SideConfig, frame_map: str = "map", diagnostics: bool = False):
     """One batch of the side-view colour method (all stages, one jitted function).
 
     The frames are processed in order by one ``lax.scan`` (each step runs
@@ -445,328 +477,38 @@ def process_batch(state: SideState, frames, valid, band: HueBand, *, cfg: SideCo
       frames: ``(B, H, W, 3)`` uint8 RGB frames.
       valid: ``(B,)`` bool, False for padding frames (they leave the state unchanged).
       band: :class:`HueBand` of the session (traced).
+      plot_index: ``(B,)`` int32 plot of each frame (a change re-acquires the
+        line on the whole frame); None: all ``-1``.
       cfg: :class:`~cropheight_jax.config.side.SideConfig` (static).
       frame_map: one of :data:`~cropheight_jax.pipelines.frame_map.FRAME_MAPS`
         (static), ``"map"`` by default.
+      diagnostics: (static) return :class:`SideFrames` instead of ``top_row_px`` alone.
 
     Returns:
       ``(state, top_row_px)``: the new state and ``(B,)`` float32 boundary
-      rows at full resolution, NaN where no line was found and for padding.
+      rows at full resolution, NaN where no line was found and for padding;
+      with ``diagnostics`` ``(state, SideFrames)``.
     """
     check_frame_map(frame_map)
     valid = jnp.asarray(valid, bool)
+    plots = (jnp.full(valid.shape, -1, jnp.int32) if plot_index is None
+             else jnp.asarray(plot_index, jnp.int32))
     segmented = frame_map == "vmap"
     xs = _segment(frames, band, cfg=cfg) if segmented else frames             # stages 1-4
     step = functools.partial(_frame_step, band=band, cfg=cfg, segmented=segmented)
-    (ring, count, line), lines = lax.scan(step, (state.ring, state.ring_count, state.line),
-                                          (xs, valid))
+    (ring, count, line, plot), (lines, source, above) = lax.scan(
+        step, (state.ring, state.ring_count, state.line, state.plot), (xs, valid, plots))
     top = jnp.where(valid, pyramid.rows_to_full(lines, levels=cfg.pyramid_levels), jnp.nan)
-    return SideState(ring=ring, ring_count=count, line=line), top.astype(jnp.float32)
+    new = SideState(ring=ring, ring_count=count, line=line, plot=plot)
+    top = top.astype(jnp.float32)
+    if not diagnostics:
+        return new, top
+    return new, SideFrames(top, source, jnp.where(valid, above, jnp.nan))
 
 
 # --------------------------------------------------------------------------- band estimation
 
-@functools.partial(jax.jit, static_argnames=("cfg",))
-def _hsv_working(frames, *, cfg: SideConfig):
-    """(S, H, W, 3) uint8 -> (S, 6, h, w) uint8: H, S, V, R, G, B at the working level."""
-    r, g, b = _planes(frames, cfg=cfg)
-    return jnp.stack(color.rgb_to_hsv_planes(r, g, b) + (r, g, b), axis=1)
-
-
-@jax.jit
-def _rgb_to_hsv_jit(rgb):
-    return color.rgb_to_hsv(rgb)
-
-
-def _rgb_to_hsv_np(rgb: np.ndarray) -> np.ndarray:
-    """``(N, 3)`` uint8 RGB -> ``(N, 3)`` uint8 HSV, N padded to a power of two (few compiles)."""
-    n = rgb.shape[0]
-    size = max(1024, 1 << max(n - 1, 1).bit_length())
-    buf = np.zeros((size, 1, 3), np.uint8)
-    buf[:n, 0] = rgb
-    return np.asarray(_rgb_to_hsv_jit(buf))[:n, 0]
-
-
-@functools.partial(jax.jit, static_argnames=("cfg",))
-def _single_frame_columns(hsv, band: HueBand, *, cfg: SideConfig):
-    """Per-column boundary rows (working level, int32, -1 = none) of each frame on its own
-    (hue segmentation, no ROI, no inter-frame sum).
-
-    The band scan's own rule for locating the boundary roughly: the occupancy is the
-    band mask and the threshold ``band.level``, whatever ``cfg.binarize_on`` and
-    ``cfg.binarize_level`` say (with ``"mask"`` and no fixed level it equals the
-    pipeline's first-frame columns: tests/pipelines/test_side_band_columns.py).
-
-    Args:
-      hsv: ``(S, 3+, h, w)`` uint8 H, S, V planes at the working level (from
-        :func:`_hsv_working`; the segmented gray is >= 1 exactly on the band
-        mask, so the mask alone gives the occupancy).
-    """
-    lo, hi = band.bounds()
-    mask = color.hue_band_mask(hsv[:, 0], hsv[:, 1], hsv[:, 2], lo, hi)
-    occ = mask.astype(jnp.float32)
-    bfield = filters.box_mean(occ, size=cfg.mean_filter_size)
-    closed = bfield >= band.level
-    if cfg.morphology_size > 1:
-        closed = morphology.close(closed, size=cfg.morphology_size)
-    h = hsv.shape[-2]
-    edges = contours.rising_edges(closed) & (filters.sobel_dy(closed) > 0)
-    t = _large_transition_top(closed, edges, cfg=cfg)
-    return jnp.where((t > 0) & (t < h), t, -1)
-
-
-def _chunked(fn, frames, *args, cfg: SideConfig):
-    """``fn(frames[a:a + 1], *args, cfg=cfg)`` frame by frame (one compile), concatenated.
-
-    One frame per call is the fastest on a CPU (1080p intermediates stay in cache;
-    measured 2.5x less time per frame than chunks of 8) and compiles no slower.
-    """
-    out = None
-    for a in range(len(frames)):
-        res = np.asarray(fn(frames[a:a + 1], *args, cfg=cfg))
-        if out is None:
-            out = np.empty((len(frames),) + res.shape[1:], res.dtype)
-        out[a] = res[0]
-    return out
-
-
-def _circ(h, h0):
-    """Signed hue difference h - h0 in [-90, 90) (int32)."""
-    return (np.asarray(h, np.int32) - np.int32(h0) + 90) % 180 - 90
-
-
-def _circ_lut(h0: int) -> np.ndarray:
-    """``_circ(v, h0)`` for every uint8 v, as an int16 table (index it with hue planes)."""
-    return _circ(np.arange(256), h0).astype(np.int16)
-
-
-def _percentile_from_counts(counts: np.ndarray, lo: int, q):
-    """``np.percentile(x, q)`` (method "linear") of integer data given as a histogram.
-
-    ``counts[k]`` is how many samples equal ``lo + k``. Same float64 arithmetic
-    as NumPy (virtual index ``(n - 1) q / 100``, its ``_lerp``), so the result is
-    identical without materialising or partitioning the samples.
-
-    Args:
-      counts: (K,) int counts, sum >= 1.
-      lo: value of bin 0.
-      q: percentile (float) or sequence of them.
-
-    Returns:
-      float, or (len(q),) float64 array for a sequence.
-    """
-    cum = np.cumsum(counts)
-    n = int(cum[-1])
-    if n == 0:
-        raise ValueError("percentile of an empty sample")
-
-    def order_stat(i: int) -> int:      # sorted(x)[i]
-        return lo + int(np.searchsorted(cum, i, side="right"))
-
-    def one(qq: float) -> float:
-        qf = float(np.true_divide(qq, 100))
-        virtual = (n - 1) * qf
-        if virtual >= n - 1:
-            return float(order_stat(n - 1))
-        if virtual < 0:
-            return float(order_stat(0))
-        prev = math.floor(virtual)
-        a, b = order_stat(prev), order_stat(prev + 1)
-        t = virtual - prev
-        d = b - a
-        return float(b - d * (1 - t)) if t >= 0.5 else float(a + d * t)
-
-    if np.ndim(q) == 0:
-        return one(q)
-    return np.array([one(x) for x in q], np.float64)
-
-
-def _mixture_bound(crop_vals, bg_vals, mix_vals, crop_pass, mix_pass, kind, current, min_count,
-                   body_edge):
-    """Bound at the median of the 50/50 crop/background mixtures that it decides.
-
-    A boundary pixel half covered by crop should be accepted with probability
-    1/2 (then the boundary is unbiased). The pairs (crop pixel, background
-    pixel) that this bound decides are those whose 50/50 mixture passes every
-    other bound (``mix_pass``) and whose background value lies outside the
-    crop's range on this channel (beyond its 5th / 95th percentile); the bound
-    is the median of their mixtures' values, but never inside that crop range
-    (the band keeps >= 95 % of the crop on each channel). With fewer than
-    ``min_count`` such pairs the bound decides nothing at the boundary and
-    ``current`` is kept.
-
-    Args:
-      crop_vals, bg_vals, mix_vals: (N,) int values of one channel of the
-        paired crop, background and mixture samples.
-      crop_pass, mix_pass: (N,) bool, the crop / mixture samples passing the
-        other bounds.
-      kind: "lo" (keep values >= bound) or "hi" (keep values <= bound).
-      current: the bound so far.
-      min_count: minimum number of deciding pairs.
-      body_edge: the same percentile of the crop body (the scan's sample
-        rows); the bound never cuts into it either.
-
-    Returns:
-      int bound.
-    """
-    c = crop_vals[crop_pass]
-    if c.size == 0:
-        return current
-    edge = float(np.percentile(c, CROP_RANGE_PERCENTILE if kind == "lo"
-                               else 100 - CROP_RANGE_PERCENTILE))
-    sel = mix_pass & ((bg_vals < edge) if kind == "lo" else (bg_vals > edge))
-    if sel.sum() < min_count:
-        return current
-    m = float(np.median(mix_vals[sel]))
-    # fault tolerance: a bound never rejects more than the crop's outer percentiles,
-    # next to the boundary or in the body of the crop
-    if kind == "lo":
-        return int(np.floor(min(m, edge, body_edge)))
-    return int(np.ceil(max(m, edge, body_edge)))
-
-
-def estimate_hue_band(frames: np.ndarray, *, cfg: SideConfig) -> HueBand:
-    """Global scan with fault tolerance: the crop's colour band from many frames.
-
-    1. At the working pyramid level, the chromatic pixels (S >= 
-       ``cfg.scan_min_saturation``, V >= ``cfg.scan_min_value``) of the rows
-       ``cfg.band_sample_rows`` of every sample frame vote in a hue histogram;
-       its (circularly smoothed) mode is the crop hue. The band is the 1-99 %
-       range of hue within +-15 of the mode, widened by ``cfg.hue_tolerance``
-       (the fault tolerance), and the 1 % S and V percentiles as lower bounds.
-    2. With ``cfg.band_refine``: the boundary of every sample frame is found
-       with that band (single-frame rule); pixels 2 .. ``mean_filter_size``
-       rows below it are crop, as many rows above it background. Each lower /
-       upper bound is re-placed, in turn (two rounds), at the minimum of the
-       balanced error (missed crop fraction + accepted background fraction),
-       the middle of a tied range; then the binarisation level is the
-       midpoint of the crop and background acceptance rates (unbiased edge,
-       see the module docstring).
-
-    Args:
-      frames: ``(S, H, W, 3)`` uint8 RGB, sampled evenly over the session
-        (32-64 frames is plenty; 8 already work on the synthetic scenes).
-      cfg: the method config; ``cfg.hue_band`` (if set) is returned as is.
-
-    Returns:
-      :class:`HueBand`.
-
-    Raises:
-      ValueError: no frames, or no chromatic pixel in the sample rows.
-    """
-    if cfg.hue_band is not None:
-        b = tuple(cfg.hue_band)
-        level = b[6] if len(b) == 7 else (cfg.binarize_level or 0.5)
-        return HueBand.make(*b[:6], level=level)
-    frames = np.asarray(frames)
-    if frames.ndim != 4 or frames.shape[0] == 0 or frames.shape[-1] != 3 or frames.dtype != np.uint8:
-        raise ValueError(f"estimate_hue_band needs (S, H, W, 3) uint8 frames with S >= 1, "
-                         f"got {frames.dtype} {frames.shape}")
-    hsv = _chunked(_hsv_working, frames, cfg=cfg)                           # (S, 6, h, w) uint8
-    _, _, h, w = hsv.shape
-    r0, r1 = (int(round(f * h)) for f in cfg.band_sample_rows)
-    rows = slice(r0, max(r1, r0 + 1))
-    hs, ss, vs = hsv[:, 0, rows], hsv[:, 1, rows], hsv[:, 2, rows]
-    chrom = (ss >= cfg.scan_min_saturation) & (vs >= cfg.scan_min_value)
-    hc = hs[chrom]
-    if hc.size == 0:
-        raise ValueError("no chromatic pixel in the band sample rows: cannot scan the crop hue")
-    hist = np.bincount(hc, minlength=color.HUE_RANGE).astype(np.float64)
-    k = np.array([1, 2, 3, 2, 1], np.float64)
-    smooth = sum(k[i] * np.roll(hist, i - 2) for i in range(5))
-    h0 = int(np.argmax(smooth))
-    dh_all = _circ_lut(h0)[hc]
-    near = np.abs(dh_all) <= HUE_SEARCH
-    # histograms of the crop sample (hue offset, S, V): exact percentiles in O(pixels)
-    dh_counts = np.bincount(dh_all[near] + HUE_SEARCH, minlength=2 * HUE_SEARCH + 1)
-    s_counts = np.bincount(ss[chrom][near], minlength=256)
-    v_counts = np.bincount(vs[chrom][near], minlength=256)
-    pct_dh = functools.partial(_percentile_from_counts, dh_counts, -HUE_SEARCH)
-    pct_s = functools.partial(_percentile_from_counts, s_counts, 0)
-    p_lo, p_hi = SCAN_PERCENTILES
-    tol = cfg.hue_tolerance
-    band = [(h0 + int(np.floor(pct_dh(p_lo))) - tol) % 180,
-            (h0 + int(np.ceil(pct_dh(p_hi))) + tol) % 180,
-            int(pct_s(p_lo)), 255,
-            max(int(_percentile_from_counts(v_counts, 0, p_lo)), MIN_V_LO), 255]
-    level = 0.5
-    if cfg.band_refine:
-        q = (CROP_RANGE_PERCENTILE, 100 - CROP_RANGE_PERCENTILE)
-        body = {"h": pct_dh(q), "s": pct_s(q)}
-        band, level = _refine_band(hsv, band, h0, body, cfg=cfg)
-    if cfg.binarize_level is not None:
-        level = cfg.binarize_level
-    return HueBand.make(*band, level=level)
-
-
-def _refine_band(hsv, band, h0, body, *, cfg: SideConfig):
-    """Step 2 of :func:`estimate_hue_band`: bounds placed for unbiased boundary pixels.
-
-    Args:
-      hsv: (S, 6, h, w) uint8 HSV + RGB of the sample frames at the working level.
-      band: first-pass ``[h_lo, h_hi, s_lo, s_hi, v_lo, v_hi]``.
-      h0: crop hue mode.
-      body: ``{"h": (p5, p95) hue offsets from h0, "s": (p5, p95) saturation}``
-        of the crop body (the scan's sample rows).
-
-    Returns:
-      ``(band, level)``.
-    """
-    _, _, h, w = hsv.shape
-    coarse = HueBand.make(*band, level=0.5)
-    hue_cfg = dataclasses.replace(cfg, segmentation="hue")
-    tops = _chunked(_single_frame_columns, hsv[:, :3], coarse, cfg=hue_cfg)  # (S, w)
-    depth = max(cfg.mean_filter_size, 4)
-    # the binarised mean filter cannot follow features narrower than its window
-    # (ears, dips), so crop may reach ~half a window above the found boundary
-    gap_bg = max(REFINE_GAP_ROWS, cfg.mean_filter_size // 2 + 1)
-    fi, ci = np.nonzero(tops >= 0)
-    t = tops[fi, ci]
-    crop_rows = t[:, None] + np.arange(REFINE_GAP_ROWS, REFINE_GAP_ROWS + depth)[None, :]
-    bg_rows = t[:, None] - np.arange(gap_bg, gap_bg + depth)[None, :]     # pairs: same frame, column
-    ok = (crop_rows < h) & (bg_rows >= 0)
-    ff = np.broadcast_to(fi[:, None], crop_rows.shape)[ok]
-    cc = np.broadcast_to(ci[:, None], crop_rows.shape)[ok]
-    if ff.size < 100:
-        return band, 0.5
-    step = max(1, ff.size // 200000)  # deterministic subsample for speed
-    ff, cc = ff[::step], cc[::step]
-    crop = hsv[ff, :, crop_rows[ok][::step], cc].astype(np.int32)          # (N, 6)
-    bg = hsv[ff, :, bg_rows[ok][::step], cc].astype(np.int32)
-    mix_rgb = ((crop[:, 3:] + bg[:, 3:] + 1) // 2).astype(np.uint8)
-    mix = _rgb_to_hsv_np(mix_rgb).astype(np.int32)
-    b = list(band)
-    # hue bounds are handled as offsets from the mode (no wrap-around)
-    off = [int(_circ(b[0], h0)), int(_circ(b[1], h0))]
-    lim = HUE_SEARCH + cfg.hue_tolerance
-    d = {"crop": _circ(crop[:, 0], h0), "bg": _circ(bg[:, 0], h0), "mix": _circ(mix[:, 0], h0)}
-    sv = {"crop": crop[:, 1:3], "bg": bg[:, 1:3], "mix": mix[:, 1:3]}
-
-    def passes(key, skip=-1):
-        x_dh, x_sv = d[key], sv[key]
-        ok = np.abs(x_dh) <= lim
-        if skip != 0:
-            ok &= x_dh >= off[0]
-        if skip != 1:
-            ok &= x_dh <= off[1]
-        if skip != 2:
-            ok &= x_sv[:, 0] >= b[2]
-        if skip != 3:
-            ok &= x_sv[:, 1] >= b[4]
-        return ok
-
-    min_count = max(1, int(MIN_COMPETING * bg.shape[0]))
-    for _ in range(2):
-        for j in range(3):  # h_lo, h_hi, s_lo; v_lo stays the scan's darkness floor
-            cp, mp = passes("crop", j), passes("mix", j)
-            if j in (0, 1):
-                off[j] = _mixture_bound(d["crop"], d["bg"], d["mix"], cp, mp, ("lo", "hi")[j],
-                                        off[j], min_count, body["h"][j])
-            else:
-                b[2] = _mixture_bound(sv["crop"][:, 0], sv["bg"][:, 0], sv["mix"][:, 0], cp, mp,
-                                      "lo", b[2], min_count, body["s"][0])
-    b[0], b[1] = (h0 + off[0]) % 180, (h0 + off[1]) % 180
-    p_c = passes("crop").mean()
-    p_b = passes("bg").mean()
-    level = float(np.clip(0.5 * (p_c + p_b), *LEVEL_RANGE))
-    return b, level
+def estimate_hue_band(frames, *, cfg: SideConfig, **kw) -> HueBand:
+    """:func:`cropheight_jax.pipelines.side_band.estimate_hue_band` (band estimation lives there)."""
+    from cropheight_jax.pipelines import side_band
+    return side_band.estimate_hue_band(frames, cfg=cfg, **kw)

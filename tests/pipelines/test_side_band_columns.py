@@ -1,4 +1,4 @@
-"""The band scan's per-frame fast path ``side_rgb._single_frame_columns`` vs
+"""The band scan's per-frame fast path ``side_band._single_frame_columns`` vs
 the general per-frame path (``_segment`` inside ``_frame_step``), on fresh
 random frames and bands and on structured crop-like frames (hand-made and
 ``synth.side_rgb`` scenes).
@@ -36,6 +36,7 @@ import numpy as np
 import pytest
 
 from cropheight_jax.config.side import SideConfig
+from cropheight_jax.pipelines import side_band as sb
 from cropheight_jax.pipelines import side_rgb as sp
 from cropheight_jax.synth.field import SIDE_SCENE_HEIGHT_M
 from cropheight_jax.synth.side_rgb import SCENES, height_range_m, render_side_frames
@@ -53,8 +54,8 @@ CFGS = {
 
 # ---- the two paths ----------------------------------------------------------------------------
 def fast_columns(frames, band, cfg, planes=3):
-    hsv = sp._hsv_working(frames, cfg=cfg)
-    return np.asarray(sp._single_frame_columns(hsv[:, :planes], band, cfg=cfg))
+    hsv = sb._hsv_working(frames, cfg=cfg)
+    return np.asarray(sb._single_frame_columns(hsv[:, :planes], band, cfg=cfg))
 
 
 def general_cfg(cfg: SideConfig) -> SideConfig:
@@ -228,6 +229,6 @@ def test_fast_path_batch_equals_frame_by_frame_and_reads_only_hsv():
     one_by_one = np.concatenate([fast_columns(frames[i:i + 1], band, cfg) for i in range(N)])
     np.testing.assert_array_equal(batch, one_by_one)
     np.testing.assert_array_equal(fast_columns(frames, band, cfg, planes=6), batch)
-    chunked = sp._chunked(sp._single_frame_columns,
-                          sp._chunked(sp._hsv_working, frames, cfg=cfg)[:, :3], band, cfg=cfg)
+    chunked = sb._chunked(sb._single_frame_columns,
+                          sb._chunked(sb._hsv_working, frames, cfg=cfg)[:, :3], band, cfg=cfg)
     np.testing.assert_array_equal(chunked, batch)

@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 from cropheight_jax.kernels import color
+from cropheight_jax.pipelines import side_band as sb
 from cropheight_jax.pipelines import side_rgb as sp
 
 QS = [0.0, 1.0, 5.0, 12.5, 50.0, 95.0, 99.0, 100.0, 33.3]
@@ -18,22 +19,22 @@ def test_percentile_from_counts_equals_numpy(n, lo, hi):
     x = rng.integers(lo, hi, n).astype(np.int32)
     counts = np.bincount(x - lo, minlength=hi - lo)
     for q in QS:
-        assert sp._percentile_from_counts(counts, lo, q) == np.percentile(x, q)
-    got = sp._percentile_from_counts(counts, lo, (5.0, 95.0))
+        assert sb._percentile_from_counts(counts, lo, q) == np.percentile(x, q)
+    got = sb._percentile_from_counts(counts, lo, (5.0, 95.0))
     np.testing.assert_array_equal(got, np.percentile(x, (5.0, 95.0)))
 
 
 def test_percentile_from_counts_refuses_an_empty_sample():
     with pytest.raises(ValueError):
-        sp._percentile_from_counts(np.zeros(5, np.int64), 0, 50.0)
+        sb._percentile_from_counts(np.zeros(5, np.int64), 0, 50.0)
 
 
 @pytest.mark.parametrize("h0", [0, 1, 35, 89, 90, 91, 179])
 def test_circ_lut_equals_circular_difference(h0):
     h = np.arange(color.HUE_RANGE)
     ref = (h.astype(np.int64) - h0 + 90) % 180 - 90
-    np.testing.assert_array_equal(sp._circ_lut(h0)[h], ref)
-    np.testing.assert_array_equal(sp._circ(h, h0), ref)
+    np.testing.assert_array_equal(sb._circ_lut(h0)[h], ref)
+    np.testing.assert_array_equal(sb._circ(h, h0), ref)
 
 
 @pytest.mark.parametrize("n", [1, 1000, 1025])
@@ -41,4 +42,4 @@ def test_padded_mixture_hsv_equals_kernel(n):
     rng = np.random.default_rng()
     rgb = rng.integers(0, 256, (n, 3), dtype=np.uint8)
     ref = np.asarray(color.rgb_to_hsv(rgb[:, None, :]))[:, 0]
-    np.testing.assert_array_equal(sp._rgb_to_hsv_np(rgb), ref)
+    np.testing.assert_array_equal(sb._rgb_to_hsv_np(rgb), ref)
