@@ -44,8 +44,8 @@ class QAConfig:
     """line_unstable: fraction of the plot's frames (after its first two) whose line was
     re-acquired on the whole frame, above this."""
     side_max_line_jump_frac: float = 0.02
-    """line_unstable: 75th percentile of the frame-to-frame line change within the plot,
-    fraction of the frame height, above this."""
+    """line_unstable: median of the line's second difference between frames within the
+    plot (first and last two frames left out), fraction of the frame height, above this."""
     side_edge_margin_frac: float = 0.03
     """height_implausible: median line row closer to the frame's top edge than this
     fraction of the frame height."""

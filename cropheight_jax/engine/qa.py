@@ -57,8 +57,9 @@ FLAGS: dict[str, QAFlag] = {f.name: f for f in (
     QAFlag("line_unstable", "side_rgb",
            "the height line kept leaving its tracking window or jumped between frames",
            "more than qa.side_max_reacquired_frac of the plot's frames (after its first two) "
-           "re-acquired on the whole frame, or the 75th percentile of the frame-to-frame "
-           "line change > qa.side_max_line_jump_frac of the frame height"),
+           "re-acquired on the whole frame, or the median of the line's second difference "
+           "between frames (its jerk; the plot's first and last two frames left out) > "
+           "qa.side_max_line_jump_frac of the frame height"),
     QAFlag("height_implausible", "side_rgb",
            "the plot's height is outside what the session makes plausible",
            "median line row within qa.side_edge_margin_frac of the frame height from the "

@@ -57,6 +57,9 @@ LEVEL_RANGE = (0.2, 0.8)
 #: Crop body rows: from ``BODY_ROWS[0]`` to ``BODY_ROWS[1]`` of the frame height above
 #: the ground row (or the frame's bottom edge, whichever is higher).
 BODY_ROWS = (0.08, 0.02)
+#: Depth below the line (fraction of the frame height) of the crop whose saturation and
+#: value the band's lower bounds must keep (all but ``SideConfig.band_body_loss`` of it).
+NEAR_DEPTH = 0.14
 
 
 class BandEstimate(NamedTuple):
@@ -114,6 +117,14 @@ class BandEstimate(NamedTuple):
 def _hsv_working(frames, *, cfg: SideConfig):
     """(S, H, W, 3) uint8 -> (S, 6, h, w) uint8: H, S, V, R, G, B at the working level."""
     r, g, b = _planes(frames, cfg=cfg)
+    return jnp.stack(color.rgb_to_hsv_planes(r, g, b) + (r, g, b), axis=1)
+
+
+@functools.partial(jax.jit, static_argnames=("cfg",))
+def _hsv_coarse(frames, *, cfg: SideConfig):
+    """(S, H, W, 3) uint8 -> (S, 6, h2, w2) uint8: H, S, V, R, G, B of every second row and
+    column of the working level (the band's coarse level)."""
+    r, g, b = (p[:, ::2, ::2] for p in _planes(frames, cfg=cfg))
     return jnp.stack(color.rgb_to_hsv_planes(r, g, b) + (r, g, b), axis=1)
 
 
@@ -409,9 +420,41 @@ def _level(crop, bg, band, h0) -> float:
 
 
 def _columns(hsv, band, level, cfg):
+    """Single-frame boundary columns (S, w) of the (small, coarse) sample planes at once."""
     coarse = HueBand.make(*band, level=level)
     hue_cfg = dataclasses.replace(cfg, segmentation="hue")
-    return _chunked(_single_frame_columns, hsv[:, :3], coarse, cfg=hue_cfg)    # (S, w)
+    return np.asarray(_single_frame_columns(hsv[:, :3], coarse, cfg=hue_cfg))
+
+
+def _coarse_cfg(cfg: SideConfig) -> SideConfig:
+    """The method's windows at the band's coarse level (half the working level)."""
+    half = lambda k: k if k <= 1 else max(1, (k // 2) | 1)
+    return dataclasses.replace(cfg, segmentation="hue", mean_filter_size=half(cfg.mean_filter_size),
+                               morphology_size=half(cfg.morphology_size),
+                               pyramid_levels=min(cfg.pyramid_levels + 1, 4))
+
+
+def _near_floors(hsv, tops, wide, h0, cfg: SideConfig):
+    """Saturation and value at ``cfg.band_body_loss`` of the crop right below the line.
+
+    The crop pixels from :data:`REFINE_GAP_ROWS` to :data:`NEAR_DEPTH` of the frame height
+    below each column's line, inside the wide band's hue range: the crop the line's rules
+    need (the whole-frame rule wants ``min_run_frac`` of the height of crop below an edge,
+    ROI2 its lower half). Returns ``(s_floor, v_floor)`` or None with too few pixels.
+    """
+    _, _, h, w = hsv.shape
+    r = np.arange(h)[None, :, None]
+    t = tops[:, None, :]
+    sel = (t >= 0) & (r >= t + REFINE_GAP_ROWS) & (r < t + max(3, int(NEAR_DEPTH * h)))
+    hh, ss, vv = hsv[:, 0][sel], hsv[:, 1][sel], hsv[:, 2][sel]
+    d = _circ_lut(h0)[hh]
+    lo, hi = int(_circ(wide[0], h0)), int(_circ(wide[1], h0))
+    ok = (d >= lo) & (d <= hi) & (ss >= cfg.scan_min_saturation) & (vv >= cfg.scan_min_value)
+    if ok.sum() < 100:
+        return None
+    q = 100 * cfg.band_body_loss
+    return (_percentile_from_counts(np.bincount(ss[ok], minlength=256), 0, q),
+            _percentile_from_counts(np.bincount(vv[ok], minlength=256), 0, q))
 
 
 def _line_rise(t_core, t_fit):
@@ -472,32 +515,36 @@ def estimate_band(frames: np.ndarray, *, cfg: SideConfig, ground_row_px: float |
     if frames.ndim != 4 or frames.shape[0] == 0 or frames.shape[-1] != 3 or frames.dtype != np.uint8:
         raise ValueError(f"estimate_hue_band needs (S, H, W, 3) uint8 frames with S >= 1, "
                          f"got {frames.dtype} {frames.shape}")
-    hsv = _chunked(_hsv_working, frames, cfg=cfg)                           # (S, 6, h, w) uint8
+    # colour statistics of the working level, every second row and column of it
+    # (pixels as the step sees them, a quarter of them), the line at that coarse level
+    hsv = _chunked(_hsv_coarse, frames, cfg=cfg)
+    user_cfg, cfg = cfg, _coarse_cfg(cfg)
     _, _, h, w = hsv.shape
     g = None if ground_row_px is None else (float(ground_row_px) + 0.5) / 2 ** cfg.pyramid_levels - 0.5
     rows = _body_rows(h, g, cfg)
     h0, wide, core, body = _scan(hsv, rows, cfg)
     pidx = np.full(len(frames), -1) if plot_index is None else np.asarray(plot_index)
+    rise = 0.0
     if not cfg.band_refine:
         band, level, source = wide, 0.5, "fitted"
         tops = _columns(hsv, band, level, cfg)
     else:
-        t_core = _columns(hsv, core, 0.5, cfg)
-        pr = _pairs(hsv, t_core, cfg)
-        if pr is None:
-            band, level, source, tops = wide, 0.5, "fitted", t_core
-        else:
-            fit, level = _refine(pr[0], pr[1], wide, h0, body, cfg=cfg)
-            tops = _columns(hsv, fit, level, cfg)
-            rise = _line_rise(t_core, tops)
-            band, source = fit, "fitted"
-            if rise > max(2.0, cfg.mean_filter_size / 4):
-                band, source, tops = core, "core", t_core
-                level = _level(pr[0], pr[1], core, h0)
-    rise = _line_rise(t_core, tops) if cfg.band_refine and source == "fitted" and pr is not None \
-        else (0.0 if source != "core" else rise)
-    if cfg.binarize_level is not None:
-        level = cfg.binarize_level
+        band, level, source = core, 0.5, "core"
+        tops = _columns(hsv, core, 0.5, cfg)
+        pr = _pairs(hsv, tops, cfg)
+        if pr is not None:
+            floors = _near_floors(hsv, tops, wide, h0, cfg)
+            if floors is not None:
+                body = dict(body, s_loss=floors[0], v_loss=floors[1])
+            fit, fit_level = _refine(pr[0], pr[1], wide, h0, body, cfg=cfg)
+            level = _level(pr[0], pr[1], core, h0)
+            # verification on every second sample frame: the fitted band's line must not
+            # sit above the core band's (it would have taken in the background above)
+            rise = _line_rise(tops[::2], _columns(hsv[::2], fit, fit_level, cfg))
+            if rise <= max(2.0, cfg.mean_filter_size / 4):
+                band, level, source = fit, fit_level, "fitted"
+    if user_cfg.binarize_level is not None:
+        level = user_cfg.binarize_level
     # verification against the final line
     pr = _pairs(hsv, tops, cfg)
     depth = max(cfg.mean_filter_size, 4)

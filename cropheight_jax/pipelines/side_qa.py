@@ -72,11 +72,14 @@ def plot_flags(frames: Mapping[str, np.ndarray | None], plot_index: np.ndarray, 
             if s.size and float(np.mean(s == SOURCE_WHOLE)) > qa.side_max_reacquired_frac:
                 flags.append("line_unstable")
         if top is not None and "line_unstable" not in flags:
-            t = np.asarray(top, np.float64)[m]
+            # the line's frame-to-frame jerk (second difference) inside the plot: a canopy
+            # that moves smoothly (a height step, roll) is not unstable, a line that
+            # hops between the canopy and something else is
+            t = np.asarray(top, np.float64)[m][2:-2]
             t = t[np.isfinite(t)]
             if t.size > 3:
-                jump = np.abs(np.diff(t))
-                if float(np.percentile(jump, 75)) > qa.side_max_line_jump_frac * frame_rows:
+                jerk = np.abs(np.diff(t, 2))
+                if float(np.median(jerk)) > qa.side_max_line_jump_frac * frame_rows:
                     flags.append("line_unstable")
         # height_implausible: the line at the frame's top edge (canopy cut off), or the
         # plot far from the session's other plots
