@@ -176,8 +176,12 @@ def cmd_synth(argv: Sequence[str], prog: str = "cropheight synth") -> int:
     p.add_argument("--plots", type=_positive_int, default=7)
     p.add_argument("--frames-per-plot", type=_positive_int, default=30)
     p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--side-shape", type=_positive_int, nargs=2, default=(540, 960),
-                   metavar=("H", "W"))
+    p.add_argument("--side-shape", type=_positive_int, nargs=2, default=None,
+                   metavar=("H", "W"), help="side frames (default 540 960; 720 1280 with "
+                   "--random-passes)")
+    p.add_argument("--random-passes", type=int, default=0, metavar="N",
+                   help="side sessions: N random passes (crop, background, scale, ground row, "
+                   "camera, 4 plots with height steps; from --seed) instead of the 3 scenes")
     p.add_argument("--depth-shape", type=_positive_int, nargs=2, default=(480, 640),
                    metavar=("H", "W"))
     p.add_argument("--compression", choices=("none", "lzf", "gzip", "blosc"), default="lzf")
@@ -191,8 +195,9 @@ def cmd_synth(argv: Sequence[str], prog: str = "cropheight synth") -> int:
             raise CropHeightError("output directory does not exist", file=d)
         make_synthetic_field(args.out, modality=args.modality, n_plots=args.plots,
                              frames_per_plot=args.frames_per_plot, seed=args.seed,
-                             side_shape=tuple(args.side_shape),
-                             depth_shape=tuple(args.depth_shape), compression=args.compression)
+                             side_shape=tuple(args.side_shape) if args.side_shape else None,
+                             depth_shape=tuple(args.depth_shape), compression=args.compression,
+                             random_passes=args.random_passes)
         print(args.out)
         return EXIT_OK
     return _guard(args, run)
@@ -277,6 +282,80 @@ def cmd_accuracy(argv: Sequence[str], prog: str = "cropheight accuracy") -> int:
             res = jsonable(res)                          # no height for a plot: null
             with open(args.json, "w") as fh:
                 json.dump(res, fh, indent=1, allow_nan=False)
+        return EXIT_OK
+    return _guard(args, run)
+
+
+def cmd_side_accuracy(argv: Sequence[str], prog: str = "cropheight side-accuracy") -> int:
+    from cropheight_jax.bench import side_accuracy as sa
+    p = argparse.ArgumentParser(
+        prog=prog, description="Side-view colour method accuracy on random synthetic passes "
+        "of known truth (cropheight_jax.synth.side_rgb.random_pass): per pass, mean and worst "
+        "per-frame height error, frames without a line, plots more than 10 %% off and whether "
+        "they are flagged, false alarms, for the hue method and the K-means baseline; band "
+        "estimation and step CPU times.")
+    p.add_argument("--config", help="TOML file overriding any config field")
+    p.add_argument("--set", dest="settings", type=_setting, action="append", default=[],
+                   metavar="SECTION.KEY=VALUE", help="override one field, e.g. "
+                   "side_rgb.roi_half_height=0.1 (repeatable; after --config)")
+    p.add_argument("--seeds", type=int, nargs="+", metavar="SEED",
+                   help=f"one pass per seed (default the report seeds "
+                   f"{sa.REPORT_SEEDS[0]}..{sa.REPORT_SEEDS[-1]}; the defaults were chosen on "
+                   f"{sa.TUNE_SEEDS[0]}..{sa.TUNE_SEEDS[-1]}, --tune-seeds)")
+    p.add_argument("--tune-seeds", action="store_true", help="run the seeds the defaults "
+                   "were chosen on instead")
+    p.add_argument("--frames-per-plot", type=_positive_int, default=sa.FRAMES_PER_PLOT)
+    p.add_argument("--plots", type=_positive_int, default=sa.N_PLOTS)
+    p.add_argument("--shape", type=_positive_int, nargs=2, metavar=("H", "W"),
+                   help="frame size (default 720 1280)")
+    p.add_argument("--methods", nargs="+", choices=sa.METHODS, default=list(sa.METHODS))
+    p.add_argument("--json", metavar="OUT.json", help="write every number here")
+    p.add_argument("--quiet", action="store_true", help="print the summary lines only")
+    _add_common(p)
+    args = p.parse_args(argv)
+
+    def run():
+        import json
+
+        from cropheight_jax.bench.harness import jsonable
+        from cropheight_jax.config import RunConfig
+        cfg = RunConfig.from_toml(args.config) if args.config else RunConfig()
+        for section, key, value in args.settings:
+            cfg = cfg.override({section: {key: value}}, source="--set")
+        if args.json and not os.path.isdir(os.path.dirname(os.path.abspath(args.json))):
+            raise CropHeightError("output directory does not exist", file=args.json)
+        from cropheight_jax.engine import devices
+        devices.request_cpu_threads()
+        threads = devices.limit_cpu_threads(devices.run_cpu_threads(cfg.engine.xla_cpu_threads))
+        seeds = sa.TUNE_SEEDS if args.tune_seeds else (args.seeds or sa.REPORT_SEEDS)
+
+        def show(r):
+            if args.quiet:
+                return
+            cells = []
+            for m in args.methods:
+                e = r[m]
+                worst = max(e["plot_pct"])
+                cells.append(f"{m} {e['frame_pct']:6.2f} % (no line {e['no_line_pct']:4.1f} %, "
+                             f"worst plot {worst:6.2f} %, flagged {sum(bool(f) for f in e['plot_flags'])}"
+                             f"/{len(e['plot_flags'])})")
+            print(f"seed {r['seed']:5d} {r['pass']:48s} " + "  ".join(cells), flush=True)
+        res = sa.side_accuracy(cfg, seeds=seeds, n_plots=args.plots,
+                               frames_per_plot=args.frames_per_plot, frame_shape=args.shape,
+                               methods=args.methods, progress=show)
+        for m, s in res["summary"].items():
+            print(f"SUMMARY {m}: {s['passes']} passes, per-frame error mean {s['frame_pct_mean']:.2f} %"
+                  f" worst pass {s['frame_pct_worst']:.2f} %; frames without a line "
+                  f"{s['no_line_pct_mean']:.2f} % (worst {s['no_line_pct_worst']:.2f} %); plots "
+                  f"> {100 * sa.OFF_FRAC:.0f} % off {s['plots_off']}/{s['plots']}, flagged "
+                  f"{s['plots_off_flagged']}; false alarms {s['false_alarms']} "
+                  f"({s['false_alarm_pct']:.1f} %); band {s['band_s_median']:.2f} s/pass "
+                  f"(worst {s['band_s_worst']:.2f}); step {s['step_ms_median']:.2f} CPU-ms/frame")
+        if args.json:
+            res["seeds"] = list(seeds)
+            res["xla_cpu_threads"] = threads
+            with open(args.json, "w") as fh:
+                json.dump(jsonable(res), fh, indent=1, allow_nan=False)
         return EXIT_OK
     return _guard(args, run)
 
@@ -442,7 +521,7 @@ def cmd_ingest(argv: Sequence[str]) -> int:
 
 COMMANDS = {"process": cmd_process, "validate": cmd_validate, "synth": cmd_synth,
             "ingest": cmd_ingest, "calibrate": cmd_calibrate, "report": cmd_report,
-            "accuracy": cmd_accuracy}
+            "accuracy": cmd_accuracy, "side-accuracy": cmd_side_accuracy}
 
 
 def enable_compile_cache() -> None:

@@ -13,7 +13,8 @@
   the fraction of plot frames without a line, per plot the error of the plot's mean height
   and its ``qa_flags``; the summary gives the mean and the worst pass, plots more than
   :data:`OFF_FRAC` off and whether each is flagged, flagged plots that are not off (false
-  alarms), the CPU time of the band estimation per pass and of the step per frame.
+  alarms), the CPU time of the band estimation per pass (median over the passes: the first
+  one compiles) and of the step per frame (median after each pass's first, compiling call).
 
 Seeds: :data:`TUNE_SEEDS` were used to choose the method's and the QA flags' defaults;
 :data:`REPORT_SEEDS` (the default) were never looked at while choosing them.
@@ -186,7 +187,7 @@ def summarize(rows: Sequence[dict], methods: Sequence[str] = METHODS) -> dict:
                   "plots_off_flagged": int((off & flagged).sum()),
                   "false_alarms": int((flagged & ~off).sum()),
                   "false_alarm_pct": 100 * float((flagged & ~off).sum()) / max(pp.size, 1),
-                  "band_s_mean": float(np.mean([r[m]["band_s"] for r in rows])),
+                  "band_s_median": float(np.median([r[m]["band_s"] for r in rows])),
                   "band_s_worst": float(np.max([r[m]["band_s"] for r in rows])),
                   "step_ms_median": float(np.median([r[m]["step_ms"] for r in rows]))}
     return out

@@ -42,8 +42,8 @@ def side_plot_index(n_plots: int, frames_per_plot: int, headland: int = 2) -> np
 def make_synthetic_field(path: str | os.PathLike, *, modality: str = "both", n_plots: int = 7,
                          frames_per_plot: int = 30, seed: int = 0,
                          side_scenes=("wheat", "rice", "cluttered"), depth_setups=("A", "B"),
-                         side_shape=(540, 960), depth_shape=(480, 640),
-                         compression: str = "lzf") -> str:
+                         side_shape=None, depth_shape=(480, 640),
+                         compression: str = "lzf", random_passes: int = 0) -> str:
     """Writes a synthetic season file with truth (atomically) and returns its path.
 
     Args:
@@ -52,15 +52,23 @@ def make_synthetic_field(path: str | os.PathLike, *, modality: str = "both", n_p
       n_plots: plots in the field (P).
       frames_per_plot: side frames per plot; depth frames per plot (~5 cm travel each).
       seed: random seed (the file is a deterministic function of the arguments).
-      side_shape, depth_shape: (H, W) of the frames.
+      side_shape, depth_shape: (H, W) of the frames (side default: 540x960 for the
+        scenes, 720x1280 for random passes).
+      random_passes: 0 (default): one side session per scene of ``side_scenes``; N > 0:
+        N random side passes instead (:func:`cropheight_jax.synth.side_rgb.random_pass`
+        of seed ``seed * 100 + i``, sessions ``pass_<i>``), each over the first
+        ``min(n_plots, 4)`` plots with its own heights.
     """
     from cropheight_jax.synth.depth import write_depth_session
-    from cropheight_jax.synth.side_rgb import write_side_session
+    from cropheight_jax.synth.side_rgb import (PASS_SHAPE, pass_plot_index, random_pass,
+                                               write_side_session)
 
     if modality not in ("side_rgb", "depth", "both"):
         raise ValueError(f"modality must be side_rgb, depth or both, got {modality!r}")
     if n_plots < 1 or frames_per_plot < 1:
         raise ValueError("n_plots and frames_per_plot must be >= 1")
+    if random_passes < 0:
+        raise ValueError("random_passes must be >= 0")
     path = os.fspath(path)
     rng = np.random.default_rng(seed)
     plot_ids = [f"P{i + 1:03d}" for i in range(n_plots)]
@@ -74,7 +82,18 @@ def make_synthetic_field(path: str | os.PathLike, *, modality: str = "both", n_p
             write_root(f, plot_ids, genotypes, field=f"synthetic field (seed {seed})",
                        extra={"block": np.arange(n_plots, dtype=np.int32) % 2 + 1})
             k = 0
-            if modality in ("side_rgb", "both"):
+            if modality in ("side_rgb", "both") and random_passes > 0:
+                shape = tuple(side_shape) if side_shape is not None else PASS_SHAPE
+                for i in range(random_passes):
+                    spec = random_pass(seed * 100 + i, n_plots=min(n_plots, 4), frame_shape=shape)
+                    write_side_session(
+                        f, f"pass_{i}", scene=spec,
+                        plot_index=pass_plot_index(len(spec.plot_height_m), frames_per_plot),
+                        plot_height_m=np.asarray(spec.plot_height_m), seed=seed * 100 + i,
+                        date=f"2026-07-{1 + i % 28:02d}", compression=compression)
+                    k += 1
+            elif modality in ("side_rgb", "both"):
+                side_shape = (540, 960) if side_shape is None else side_shape
                 pidx = side_plot_index(n_plots, frames_per_plot)
                 for j, scene in enumerate(side_scenes):
                     write_side_session(
