@@ -314,6 +314,7 @@ def reference_side(path: str, session: str, band: tuple, *, cfg, limit: int | No
         ds = g["rgb"]
         n = ds.shape[0] if limit is None else min(limit, ds.shape[0])
         ref = SideReference(band, ds.shape[1:], cfg=cfg)
+        plots = np.asarray(g["plot_index"])
         tops = np.full(n, np.nan, np.float32)
         t_read = t_comp = 0.0
         c0 = time.process_time()
@@ -321,7 +322,7 @@ def reference_side(path: str, session: str, band: tuple, *, cfg, limit: int | No
             t0 = time.perf_counter()
             frame = ds[i]
             t1 = time.perf_counter()
-            tops[i] = ref.process(frame)
+            tops[i] = ref.process(frame, int(plots[i]))
             t_read += t1 - t0
             t_comp += time.perf_counter() - t1
         cpu = time.process_time() - c0

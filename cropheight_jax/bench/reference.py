@@ -111,6 +111,7 @@ class SideReference:
         self.ring = deque([np.zeros((h, w), np.uint8) for _ in range(r)], maxlen=max(r, 1))
         self.ring_count = 0
         self.prev_line = F32(np.nan)
+        self.prev_plot = None
         self.kernel = np.ones((cfg.morphology_size, cfg.morphology_size), np.uint8) \
             if cfg.morphology_size > 1 else None
         self.min_cols = max(1, int(math.ceil(cfg.min_valid_columns * w)))
@@ -188,6 +189,7 @@ class SideReference:
             e[:a + 1] = False
             e[b + 1:] = False
             t = np.where(e.any(axis=0), np.argmax(e, axis=0), h)
+            self.left_roi = int((t > b).sum())
             return t, t <= b
         m = closed.copy()
         m[:a] = False
@@ -195,6 +197,8 @@ class SideReference:
         bg = ~m
         t = np.where(bg.any(axis=0), h - 1 - np.argmax(bg[::-1], axis=0), -1) + 1
         at_edge = edges[np.minimum(t, h - 1), cols] & (t < h)
+        left = (t <= a) | (t > b)        # the canopy left ROI2 in this column
+        self.left_roi = int(left.sum())
         return t, (t > a) & (t <= b) & at_edge
 
     def _subpixel(self, bfield, t):
@@ -220,8 +224,9 @@ class SideReference:
         return F32(kept.sum(dtype=F32) / F32(kept.size))
 
     # ---- one frame ----------------------------------------------------------------------
-    def process(self, frame: np.ndarray) -> float:
-        """One (H, W, 3) uint8 RGB frame -> its full-resolution ``top_row_px`` (NaN if none)."""
+    def process(self, frame: np.ndarray, plot: int = -1) -> float:
+        """One (H, W, 3) uint8 RGB frame of plot ``plot`` -> its full-resolution
+        ``top_row_px`` (NaN if none); a plot change re-acquires the line on the whole frame."""
         cv2 = _cv2()
         cfg = self.cfg
         seg = self._segment(frame)
@@ -238,9 +243,13 @@ class SideReference:
         above[1:] = cb[:-1]
         edges = cb & ~above & (sobel > 0)
         t = ok = None
+        changed = self.prev_plot is not None and plot != self.prev_plot \
+            and cfg.roi_reacquire_on_plot_change
+        self.prev_plot = plot
         if cfg.roi_tracking and np.isfinite(self.prev_line):
             t, ok = self._roi(cb, edges, self.prev_line)
-            if ok.sum() < self.min_cols:
+            need = max(1, int(math.ceil(cfg.roi_reacquire_frac * self.w)))
+            if ok.sum() < self.min_cols or changed or self.left_roi >= need:
                 t = None
         if t is None:
             t, ok = self._whole_frame(cb, edges)

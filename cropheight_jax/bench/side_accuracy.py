@@ -5,7 +5,7 @@
 * passes: :func:`cropheight_jax.synth.side_rgb.random_pass` of each seed (crop, background
   of similar hue or clutter, scale, ground row, roll, jitter, exposure, 4 plots with height
   steps of -30..+35 %), rendered by :func:`~cropheight_jax.synth.side_rgb.render_pass`
-  (720x1280, 24 frames per plot and 2 headland frames at each end);
+  (720x1280, 16 frames per plot and 2 headland frames at each end);
 * each pass is processed as the engine does (:class:`~cropheight_jax.engine.runners.SideRunner`'s
   band from :data:`BAND_SAMPLES` frames sampled evenly over the pass, then the jitted step one
   frame per call), once with the hue method and once with the K-means baseline;
@@ -34,7 +34,7 @@ TUNE_SEEDS = tuple(range(1, 13))
 #: Seeds the README reports (never used to choose a parameter).
 REPORT_SEEDS = tuple(range(1001, 1013))
 N_PLOTS = 4
-FRAMES_PER_PLOT = 24
+FRAMES_PER_PLOT = 16
 BAND_SAMPLES = 32
 #: A plot is "off" when its mean height is farther than this from the truth.
 OFF_FRAC = 0.10

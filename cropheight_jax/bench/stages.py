@@ -118,12 +118,14 @@ def side_stages(frames: np.ndarray, band, *, cfg, batch_size: int = 8,
     def whole_step():
         st = sp.init_state(frames.shape[1:], cfg=cfg)
         fn = jax.jit(lambda c, x: sp._frame_step(c, x, band=band, cfg=cfg))
-        return fn, ((st.ring, st.ring_count, jnp.float32(jnp.nan)), (f0, jnp.bool_(True)))
+        return fn, ((st.ring, st.ring_count, jnp.float32(jnp.nan), st.plot),
+                    (f0, jnp.bool_(True), jnp.int32(-1)))
 
     def roi_step():
         st = sp.init_state(frames.shape[1:], cfg=cfg)
         fn = jax.jit(lambda c, x: sp._frame_step(c, x, band=band, cfg=cfg))
-        return fn, ((st.ring, st.ring_count, prev), (f0, jnp.bool_(True)))
+        return fn, ((st.ring, st.ring_count, prev, jnp.int32(-1)),
+                    (f0, jnp.bool_(True), jnp.int32(-1)))
 
     B = min(batch_size, len(frames))
     fb = jnp.asarray(np.ascontiguousarray(frames[:B]))

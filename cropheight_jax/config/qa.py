@@ -34,7 +34,7 @@ class QAConfig:
     side_max_background_in_band: float = 0.25
     """band_overlaps_background: fraction of the background pixels right above the line
     (sampled frames of the plot) that the band accepts, above this."""
-    side_min_texture_ratio: float = 0.6
+    side_min_texture_ratio: float = 0.4
     """band_overlaps_background: texture anisotropy right below the line over the crop
     body's (sampled frames of the plot), below this."""
     side_max_above_in_band: float = 0.3

@@ -224,7 +224,8 @@ def _hsv_scaled(rgb, s_fac: float, v_fac: float, dh: float = 0.0):
 
 
 def random_pass(seed: int, *, n_plots: int = 4, frame_shape=PASS_SHAPE, crop: str | None = None,
-                background: str | None = None, tree_mode: str | None = None) -> PassSpec:
+                background: str | None = None, tree_mode: str | None = None,
+                variant: int | None = None) -> PassSpec:
     """Draws one random side-view pass from ``seed`` (deterministic).
 
     Crop and colour variant (:data:`CROP_COLOURS`), background kind (sky, a tree
@@ -239,6 +240,8 @@ def random_pass(seed: int, *, n_plots: int = 4, frame_shape=PASS_SHAPE, crop: st
       n_plots: plots of the pass.
       frame_shape: (H, W) of the frames.
       crop, background, tree_mode: fix these instead of drawing them.
+      variant: index of the crop's colour variant in :data:`CROP_COLOURS` (rice: 0
+        green, 1 golden) instead of drawing it.
 
     Returns:
       :class:`PassSpec`.
@@ -248,7 +251,8 @@ def random_pass(seed: int, *, n_plots: int = 4, frame_shape=PASS_SHAPE, crop: st
     k = H / PASS_SHAPE[0]
     crop = crop or CROPS[int(rng.integers(len(CROPS)))]
     variants = CROP_COLOURS[crop]
-    crop_rgb = variants[int(rng.integers(len(variants)))]
+    drawn = int(rng.integers(len(variants)))
+    crop_rgb = variants[drawn if variant is None else variant]
     background = background or BACKGROUNDS[int(rng.integers(len(BACKGROUNDS)))]
     mode = tree_mode or ("dark", "pale")[int(rng.integers(2))]
     tree = None

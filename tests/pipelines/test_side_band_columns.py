@@ -81,8 +81,8 @@ def general_columns(frames, band, cfg):
 
         def one(frame, band):
             st = sp.init_state(frame.shape, cfg=cfg)
-            _, line = sp._frame_step((st.ring, st.ring_count, st.line), (frame, jnp.bool_(True)),
-                                     band=band, cfg=cfg)
+            sp._frame_step((st.ring, st.ring_count, st.line, st.plot),
+                           (frame, jnp.bool_(True), jnp.int32(-1)), band=band, cfg=cfg)
             pos, ok = captured["pos"], captured["ok"]
             t = pos.astype(jnp.int32)
             return jnp.where(ok, t, -1), ok, t.astype(jnp.float32) == pos
