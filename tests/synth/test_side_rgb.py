@@ -269,3 +269,32 @@ def test_bad_arguments_raise():
         S.render_side_frames("wheat", PLOT_INDEX, np.array([np.nan]), seed=0, frame_shape=SHAPE)
     with pytest.raises(ValueError, match="frame_shape"):
         S.render_side_frames("wheat", PLOT_INDEX, ph, seed=0, frame_shape=(32, 32))
+
+
+def test_random_passes_are_deterministic_and_within_their_ranges():
+    from cropheight_jax.synth import side_rgb as ss
+    specs = [ss.random_pass(s) for s in range(40)]
+    assert ss.random_pass(7) == specs[7]
+    assert {p.crop for p in specs} == set(ss.CROPS)
+    assert {p.background for p in specs} == set(ss.BACKGROUNDS)
+    for p in specs:
+        assert ss.PASS_MM_PER_PX[0] <= p.mm_per_px <= ss.PASS_MM_PER_PX[1]
+        assert ss.PASS_GROUND_ROW[0] <= p.ground_row_px <= ss.PASS_GROUND_ROW[1]
+        lo, hi = p.height_range_m()
+        h = np.asarray(p.plot_height_m)
+        assert len(h) == 4 and np.all((h >= lo) & (h <= hi))
+        step = h[1:] / h[:-1] - 1
+        assert np.all((step >= ss.PASS_STEP[0] - 1e-9) & (step <= ss.PASS_STEP[1] + 1e-9))
+        assert np.all(np.abs(step) >= 0.08 - 1e-9) or np.any(np.isclose(h, lo) | np.isclose(h, hi))
+
+
+def test_random_pass_renders_its_geometry():
+    from cropheight_jax.synth import side_rgb as ss
+    spec = ss.random_pass(3, n_plots=2, frame_shape=(180, 320), background="treeline",
+                          tree_mode="pale")
+    sf, pi = ss.render_pass(spec, seed=3, frames_per_plot=3)
+    assert sf.rgb.shape == (len(pi), 180, 320, 3) and sf.mm_per_px == spec.mm_per_px
+    assert np.allclose(sf.height_m, (spec.ground_row_px - sf.top_row_px) * spec.mm_per_px / 1000,
+                       atol=1e-5)
+    again, _ = ss.render_pass(spec, seed=3, frames_per_plot=3)
+    np.testing.assert_array_equal(sf.rgb, again.rgb)
