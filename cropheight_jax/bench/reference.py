@@ -249,7 +249,9 @@ class SideReference:
         if cfg.roi_tracking and np.isfinite(self.prev_line):
             t, ok = self._roi(cb, edges, self.prev_line)
             need = max(1, int(math.ceil(cfg.roi_reacquire_frac * self.w)))
-            if ok.sum() < self.min_cols or changed or self.left_roi >= need:
+            roi_line = F32(np.where(ok, t, 0).sum()) / F32(max(int(ok.sum()), 1))
+            moved = abs(roi_line - self.prev_line) >= F32(0.5) * F32(cfg.roi_half_height * self.h)
+            if ok.sum() < self.min_cols or (moved and (changed or self.left_roi >= need)):
                 t = None
         if t is None:
             t, ok = self._whole_frame(cb, edges)

@@ -80,12 +80,15 @@ class SideConfig:
       roi_half_height: half height of ROI2 as a fraction of the frame height.
         Default 0.08.
       roi_reacquire_frac: the line is found again on the whole frame (not in
-        ROI2) when at least this fraction of the columns has the canopy
-        outside ROI2 (crop filling it: the canopy rose above it; no crop in
-        it: the canopy fell below it), so a height step between plots is
-        followed at once instead of creeping. Default 0.15.
-      roi_reacquire_on_plot_change: also re-acquire on the first frame of a new
-        ``plot_index``. Default True.
+        ROI2) when the line of the columns found in ROI2 moved by half of ROI2's
+        half height or more and at least this fraction of the columns has the
+        canopy outside ROI2 (crop filling it: the canopy rose above it; no crop
+        in it: the canopy fell below it), so a height step between plots is
+        followed at once instead of creeping. Crop-coloured clutter joined to
+        the crop leaves ROI2 in its own columns without moving the others'
+        line, and does not re-acquire. Default 0.15.
+      roi_reacquire_on_plot_change: on the first frame of a new ``plot_index``
+        a move of the line alone re-acquires it. Default True.
       boundary_rule: how a column's boundary is chosen among the horizontal
         edges of the closed image. ``"large_transition"`` (default): the lowest
         edge with at least ``min_run_frac`` of the frame height of crop below

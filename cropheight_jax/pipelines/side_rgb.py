@@ -435,10 +435,16 @@ def _frame_step(carry, xs, *, band: HueBand, cfg: SideConfig, segmented: bool = 
     if cfg.roi_tracking:                                                    # stage 9
         t_roi, ok_roi, left = _roi_columns(closed, edges, prev_line, rows, cfg=cfg)
         min_cols = max(1, int(math.ceil(cfg.min_valid_columns * w)))
-        # re-acquire at once on a plot change or when the canopy leaves ROI2
-        reacquire = left.sum() >= max(1, int(math.ceil(cfg.roi_reacquire_frac * w)))
+        # re-acquire at once when the canopy moved towards ROI2's edge and left it in
+        # part of the columns, or moved on a plot change (crop-coloured clutter joined
+        # to the crop leaves ROI2 in its columns but does not move the others' line)
+        n_ok = jnp.maximum(ok_roi.sum(), 1)
+        roi_line = jnp.where(ok_roi, t_roi, 0).sum().astype(jnp.float32) / n_ok
+        moved = jnp.abs(roi_line - prev_line) >= 0.5 * cfg.roi_half_height * h
+        trigger = left.sum() >= max(1, int(math.ceil(cfg.roi_reacquire_frac * w)))
         if cfg.roi_reacquire_on_plot_change:
-            reacquire |= (plot != prev_plot) & (prev_plot != NO_PLOT)
+            trigger |= (plot != prev_plot) & (prev_plot != NO_PLOT)
+        reacquire = moved & trigger
         use_roi = jnp.isfinite(prev_line) & (ok_roi.sum() >= min_cols) & ~reacquire
         t, ok = lax.cond(use_roi, lambda: (t_roi, ok_roi), whole_frame)
     else:
