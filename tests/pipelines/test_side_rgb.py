@@ -50,7 +50,9 @@ def scenes():
 @pytest.fixture(scope="module")
 def bands(scenes):
     cfg = SideConfig()
-    return {s: sp.estimate_hue_band(f.rgb[::3], cfg=cfg) for s, f in scenes.items()}
+    # as the engine's side runner: the crop body above the session's ground row
+    return {s: sp.estimate_hue_band(f.rgb[::3], cfg=cfg, ground_row_px=f.ground_row_px)
+            for s, f in scenes.items()}
 
 
 def run(frames, band, cfg, batch=BATCH, state=None):
