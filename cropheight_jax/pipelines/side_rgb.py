@@ -110,7 +110,6 @@ was found and for padding frames.
 """
 from __future__ import annotations
 
-import dataclasses
 import functools
 import math
 from typing import NamedTuple

@@ -7,7 +7,6 @@ import pytest
 
 from cropheight_jax.kernels import color
 from cropheight_jax.pipelines import side_band as sb
-from cropheight_jax.pipelines import side_rgb as sp
 
 QS = [0.0, 1.0, 5.0, 12.5, 50.0, 95.0, 99.0, 100.0, 33.3]
 
