@@ -16,7 +16,7 @@ import numpy as np
 from cropheight_jax.config import RunConfig
 from cropheight_jax.engine import qa
 from cropheight_jax.engine.devices import frame_sharding
-from cropheight_jax.io.errors import SeasonFormatError
+from cropheight_jax.io.errors import CropHeightError, SeasonFormatError
 from cropheight_jax.io.season import Session
 
 
@@ -212,10 +212,25 @@ class DepthRunner:
         if saved is not None and "row__z_m" in saved:
             self.row = depth_row.SessionRow.from_arrays(saved)
         else:
-            self.row = depth_row.session_row(self.session.read_frames, self.session.n_frames,
+            self.row = depth_row.session_row(self._read_samples, self.session.n_frames,
                                              self.calib, cfg=self.cfg,
                                              prior_m=self.session.row_distance_m)
         return self.row.to_arrays()
+
+    def _read_samples(self, idx: np.ndarray) -> np.ndarray:
+        """The sampled frames for the row estimate; a damaged one counts as a frame without
+        measurement here (all 0), and the main pass reports it where it stands, after the
+        checkpoints before it."""
+        try:
+            return self.session.read_frames(idx)
+        except CropHeightError:
+            out = np.zeros((len(idx),) + tuple(self.session.frame_shape), np.uint16)
+            for j, i in enumerate(idx):
+                try:
+                    out[j] = self.session.read_frames(np.array([i]))[0]
+                except CropHeightError:
+                    pass
+            return out
 
     def describe(self) -> dict:
         d = {"calibration": dict(self.session.calibration)}
