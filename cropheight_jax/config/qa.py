@@ -9,7 +9,7 @@ class QAConfig:
     """When a plot row is flagged as possibly wrong (each flag's meaning: ``engine.qa.FLAGS``).
 
     The defaults were chosen on the training seeds of the random rigs, never on the
-    seeds that are reported (``docs/accuracy.md``).
+    seeds that are reported (``docs/measurements.md``, ``docs/side_method.md``).
     """
     min_frames: int = 5
     """few_frames: fewer frames of a plot with a result than this."""

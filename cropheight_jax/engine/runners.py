@@ -14,7 +14,6 @@ from typing import Iterator, NamedTuple
 import numpy as np
 
 from cropheight_jax.config import RunConfig
-from cropheight_jax.engine import qa
 from cropheight_jax.engine.devices import frame_sharding
 from cropheight_jax.io.errors import CropHeightError, SeasonFormatError
 from cropheight_jax.io.season import Session

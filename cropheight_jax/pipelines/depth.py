@@ -41,7 +41,7 @@ import numpy as np
 
 from cropheight_jax.config.depth import DepthConfig
 from cropheight_jax.io.errors import CropHeightError
-from cropheight_jax.kernels import censored, contours, geometry, peaks, registration, signal1d
+from cropheight_jax.kernels import contours, geometry, peaks, registration, signal1d
 from cropheight_jax.pipelines.frame_map import FRAME_MAPS, check_frame_map  # noqa: F401
 
 

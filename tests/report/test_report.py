@@ -116,10 +116,13 @@ def test_figures_are_valid_pngs(report):
     for f in files:
         _check_png(os.path.join(folder, f))
     kinds = ["growth", "hist-wheat_side", "hist-rice_side", "hist-depth_A",
-             "side-frames-wheat_side", "side-trend-rice_side", "depth-frame-depth_A",
-             "depth-registered-depth_A"]
+             "side-frames-wheat_side", "side-trend-rice_side", "depth-registered-depth_A"]
     for k in kinds:
         assert any(f"-{k}" in f for f in files), (k, sorted(files))
+    # depth frames: sampled, or drawn first as a flagged plot's (this tiny field's plots
+    # hold too few plants: few_plants), and then not drawn again
+    assert any("-depth-frame-depth_A" in f or "-qa-flagged-depth_A-" in f for f in files), \
+        sorted(files)
 
 
 def test_plot_table_has_every_row(results, report):
