@@ -7,6 +7,7 @@ means spread over 0.6-2.4 m, ordered so short plots stand next to tall ones.
 """
 from __future__ import annotations
 
+import contextlib
 import os
 import tempfile
 
@@ -77,55 +78,46 @@ def make_synthetic_field(path: str | os.PathLike, *, modality: str = "both", n_p
     plot_ids = [f"P{i + 1:03d}" for i in range(n_plots)]
     genotypes = [f"G{i + 1:02d}" for i in range(n_plots)]
     side_factor = 1.0 + SIDE_GENOTYPE_SPREAD * rng.uniform(-1, 1, n_plots)
-    d = os.path.dirname(os.path.abspath(path))
-    fd, tmp = tempfile.mkstemp(prefix=".synth.", suffix=".h5.tmp", dir=d)
-    os.close(fd)
-    try:
-        with h5py.File(tmp, "w") as f:
-            write_root(f, plot_ids, genotypes, field=f"synthetic field (seed {seed})",
-                       extra={"block": np.arange(n_plots, dtype=np.int32) % 2 + 1})
-            k = 0
-            if modality in ("side_rgb", "both") and random_passes > 0:
-                shape = tuple(side_shape) if side_shape is not None else PASS_SHAPE
-                for i in range(random_passes):
-                    spec = random_pass(seed * 100 + i, n_plots=min(n_plots, 4), frame_shape=shape)
-                    write_side_session(
-                        f, f"pass_{i}", scene=spec,
-                        plot_index=pass_plot_index(len(spec.plot_height_m), frames_per_plot),
-                        plot_height_m=np.asarray(spec.plot_height_m), seed=seed * 100 + i,
-                        date=f"2026-07-{1 + i % 28:02d}", compression=compression)
-                    k += 1
-            elif modality in ("side_rgb", "both"):
-                side_shape = (540, 960) if side_shape is None else side_shape
-                pidx = side_plot_index(n_plots, frames_per_plot)
-                for j, scene in enumerate(side_scenes):
-                    write_side_session(
-                        f, f"{scene}_side", scene=scene, plot_index=pidx,
-                        plot_height_m=SIDE_SCENE_HEIGHT_M[scene] * side_factor,
-                        seed=seed * 1000 + k, date=f"2026-07-{1 + 7 * j:02d}",
-                        frame_shape=tuple(side_shape), compression=compression)
-                    k += 1
-            if modality in ("depth", "both"):
-                heights = depth_plot_heights(n_plots)
-                for j, setup in enumerate(depth_setups):
-                    write_depth_session(
-                        f, f"depth_{setup}", plot_order=list(range(n_plots)),
-                        plot_height_m=heights, setup=setup, seed=seed * 1000 + k,
-                        date=f"2026-08-{1 + 14 * j:02d}", frames_per_plot=frames_per_plot,
-                        frame_shape=tuple(depth_shape), compression=compression)
-                    k += 1
-            if geo:
-                from cropheight_jax.synth import depth as _depth
-                from cropheight_jax.synth.geo import add_geo
-                add_geo(f, path, plot_ids=plot_ids, genotypes=genotypes,
-                        extra={"block": np.arange(n_plots) % 2 + 1}, seed=seed,
-                        view_right_m={f"depth_{s}": _depth.SETUPS[s]["row_distance_m"]
-                                      for s in depth_setups})
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.remove(tmp)
-        raise
+    with _atomic_h5(path) as f:
+        write_root(f, plot_ids, genotypes, field=f"synthetic field (seed {seed})",
+                   extra={"block": np.arange(n_plots, dtype=np.int32) % 2 + 1})
+        k = 0
+        if modality in ("side_rgb", "both") and random_passes > 0:
+            shape = tuple(side_shape) if side_shape is not None else PASS_SHAPE
+            for i in range(random_passes):
+                spec = random_pass(seed * 100 + i, n_plots=min(n_plots, 4), frame_shape=shape)
+                write_side_session(
+                    f, f"pass_{i}", scene=spec,
+                    plot_index=pass_plot_index(len(spec.plot_height_m), frames_per_plot),
+                    plot_height_m=np.asarray(spec.plot_height_m), seed=seed * 100 + i,
+                    date=f"2026-07-{1 + i % 28:02d}", compression=compression)
+                k += 1
+        elif modality in ("side_rgb", "both"):
+            side_shape = (540, 960) if side_shape is None else side_shape
+            pidx = side_plot_index(n_plots, frames_per_plot)
+            for j, scene in enumerate(side_scenes):
+                write_side_session(
+                    f, f"{scene}_side", scene=scene, plot_index=pidx,
+                    plot_height_m=SIDE_SCENE_HEIGHT_M[scene] * side_factor,
+                    seed=seed * 1000 + k, date=f"2026-07-{1 + 7 * j:02d}",
+                    frame_shape=tuple(side_shape), compression=compression)
+                k += 1
+        if modality in ("depth", "both"):
+            heights = depth_plot_heights(n_plots)
+            for j, setup in enumerate(depth_setups):
+                write_depth_session(
+                    f, f"depth_{setup}", plot_order=list(range(n_plots)),
+                    plot_height_m=heights, setup=setup, seed=seed * 1000 + k,
+                    date=f"2026-08-{1 + 14 * j:02d}", frames_per_plot=frames_per_plot,
+                    frame_shape=tuple(depth_shape), compression=compression)
+                k += 1
+        if geo:
+            from cropheight_jax.synth import depth as _depth
+            from cropheight_jax.synth.geo import add_geo
+            add_geo(f, path, plot_ids=plot_ids, genotypes=genotypes,
+                    extra={"block": np.arange(n_plots) % 2 + 1}, seed=seed,
+                    view_right_m={f"depth_{s}": _depth.SETUPS[s]["row_distance_m"]
+                                  for s in depth_setups})
     return path
 
 
@@ -150,27 +142,34 @@ def make_random_depth_field(path: str | os.PathLike, *, seeds, n_plots: int = 4,
         raise ValueError("seeds must be distinct and at least one")
     path = os.fspath(path)
     plot_ids = [f"R{s}-P{k + 1}" for s in seeds for k in range(n_plots)]
+    with _atomic_h5(path) as f:
+        write_root(f, plot_ids, None, field=f"random depth rigs (seeds {seeds})")
+        for j, s in enumerate(seeds):
+            rs = sd.random_session(s, n_plots=n_plots, frame_shape=tuple(depth_shape))
+            name = f"rig_{s}"
+            sd.write_depth_session(
+                f, name, plot_order=list(range(j * n_plots, (j + 1) * n_plots)),
+                plot_height_m=np.concatenate([np.full(j * n_plots, 1.0), rs.plot_height_m]),
+                setup=rs.rig, seed=s, date="2026-08-01", frames_per_plot=frames_per_plot,
+                frame_shape=tuple(depth_shape), compression=compression,
+                back_height_m=rs.back_height_m, gap_m=rs.gap_m,
+                missing_plant_p=rs.missing_plant_p,
+                write_row_distance=rs.write_row_distance)
+            f["sessions"][name].attrs["synthetic_rig"] = json.dumps(rs.describe())
+    return path
+
+
+@contextlib.contextmanager
+def _atomic_h5(path: str):
+    """An h5py file written beside ``path`` and renamed onto it when complete."""
     d = os.path.dirname(os.path.abspath(path))
     fd, tmp = tempfile.mkstemp(prefix=".synth.", suffix=".h5.tmp", dir=d)
     os.close(fd)
     try:
         with h5py.File(tmp, "w") as f:
-            write_root(f, plot_ids, None, field=f"random depth rigs (seeds {seeds})")
-            for j, s in enumerate(seeds):
-                rs = sd.random_session(s, n_plots=n_plots, frame_shape=tuple(depth_shape))
-                name = f"rig_{s}"
-                sd.write_depth_session(
-                    f, name, plot_order=list(range(j * n_plots, (j + 1) * n_plots)),
-                    plot_height_m=np.concatenate([np.full(j * n_plots, 1.0), rs.plot_height_m]),
-                    setup=rs.rig, seed=s, date="2026-08-01", frames_per_plot=frames_per_plot,
-                    frame_shape=tuple(depth_shape), compression=compression,
-                    back_height_m=rs.back_height_m, gap_m=rs.gap_m,
-                    missing_plant_p=rs.missing_plant_p,
-                    write_row_distance=rs.write_row_distance)
-                f["sessions"][name].attrs["synthetic_rig"] = json.dumps(rs.describe())
+            yield f
         os.replace(tmp, path)
     except BaseException:
         if os.path.exists(tmp):
             os.remove(tmp)
         raise
-    return path
