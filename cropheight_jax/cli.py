@@ -248,6 +248,21 @@ def _setting(text: str) -> tuple[str, str, object]:
     return section, key.strip(), parsed
 
 
+def _accuracy_setup(args):
+    """The accuracy commands' config (``--config`` then each ``--set``), their ``--json``
+    directory checked, and the XLA pool sized as process_season.py sizes it (for the
+    CPU times they print): ``(RunConfig, what limit_cpu_threads applied)``."""
+    from cropheight_jax.config import RunConfig
+    from cropheight_jax.engine import devices
+    cfg = RunConfig.from_toml(args.config) if args.config else RunConfig()
+    for section, key, value in args.settings:
+        cfg = cfg.override({section: {key: value}}, source="--set")
+    if args.json and not os.path.isdir(os.path.dirname(os.path.abspath(args.json))):
+        raise CropHeightError("output directory does not exist", file=args.json)
+    devices.request_cpu_threads()
+    return cfg, devices.limit_cpu_threads(devices.run_cpu_threads(cfg.engine.xla_cpu_threads))
+
+
 def cmd_accuracy(argv: Sequence[str], prog: str = "cropheight accuracy") -> int:
     p = argparse.ArgumentParser(
         prog=prog, description="Depth method accuracy on synthetic sessions of known truth: "
@@ -285,15 +300,7 @@ def cmd_accuracy(argv: Sequence[str], prog: str = "cropheight accuracy") -> int:
 
         from cropheight_jax.bench import accuracy
         from cropheight_jax.bench.harness import jsonable
-        from cropheight_jax.config import RunConfig
-        cfg = RunConfig.from_toml(args.config) if args.config else RunConfig()
-        for section, key, value in args.settings:
-            cfg = cfg.override({section: {key: value}}, source="--set")
-        if args.json and not os.path.isdir(os.path.dirname(os.path.abspath(args.json))):
-            raise CropHeightError("output directory does not exist", file=args.json)
-        from cropheight_jax.engine import devices
-        devices.request_cpu_threads()     # the XLA pool as process_season.py sizes it
-        threads = devices.limit_cpu_threads(devices.run_cpu_threads(cfg.engine.xla_cpu_threads))
+        cfg, threads = _accuracy_setup(args)
 
         def show(r):
             if not args.quiet:
@@ -390,15 +397,7 @@ def cmd_side_accuracy(argv: Sequence[str], prog: str = "cropheight side-accuracy
         import json
 
         from cropheight_jax.bench.harness import jsonable
-        from cropheight_jax.config import RunConfig
-        cfg = RunConfig.from_toml(args.config) if args.config else RunConfig()
-        for section, key, value in args.settings:
-            cfg = cfg.override({section: {key: value}}, source="--set")
-        if args.json and not os.path.isdir(os.path.dirname(os.path.abspath(args.json))):
-            raise CropHeightError("output directory does not exist", file=args.json)
-        from cropheight_jax.engine import devices
-        devices.request_cpu_threads()
-        threads = devices.limit_cpu_threads(devices.run_cpu_threads(cfg.engine.xla_cpu_threads))
+        cfg, threads = _accuracy_setup(args)
         seeds = sa.TUNE_SEEDS if args.tune_seeds else (args.seeds or sa.REPORT_SEEDS)
 
         def show(r):
