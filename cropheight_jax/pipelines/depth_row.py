@@ -171,11 +171,13 @@ def estimate_session_row(hists, frames, *, cfg: DepthConfig,
     bins = (np.arange(h.shape[1]) + 0.5) * cfg.mode_bin_m
     inside = np.abs(bins - z) <= cfg.row_track_m
     local = np.full(frames.size, np.nan)
-    for s in np.flatnonzero(use & (h[:, inside].sum(axis=1) > 0)):
-        hs = np.asarray(signal1d.triangle_smooth(jnp.asarray(h[s], jnp.float32),
+    ok = np.flatnonzero(use & (h[:, inside].sum(axis=1) > 0))
+    if ok.size:    # every sampled frame's highest smoothed bin in the window, at once
+        hs = np.asarray(signal1d.triangle_smooth(jnp.asarray(h[ok], jnp.float32),
                                                  half=cfg.mode_smooth_bins))
-        i = int(np.argmax(np.where(inside, hs, -1.0)))
-        local[s] = np.clip(_centroid(h[s], i, cfg=cfg), z - cfg.row_track_m, z + cfg.row_track_m)
+        best = np.argmax(np.where(inside[None, :], hs, -1.0), axis=1)
+        local[ok] = [np.clip(_centroid(h[s], int(i), cfg=cfg), z - cfg.row_track_m,
+                             z + cfg.row_track_m) for s, i in zip(ok, best)]
     track = _running_nanmedian(local, TRACK_MEDIAN_FRAMES)
     track = np.where(np.isfinite(track), track, z)
     return SessionRow(z, spacing, source, frames, track)
