@@ -7,7 +7,7 @@ __version__ = "0.1.0"
 from cropheight_jax.api import run_method, session_rows, session_table, to_table
 from cropheight_jax.config import DepthConfig, EngineConfig, RunConfig, SideConfig
 from cropheight_jax.engine.run import RunResult, process_season
-from cropheight_jax.io.errors import ConfigError, CropHeightError, OutputError, SeasonFormatError
+from cropheight_jax.errors import ConfigError, CropHeightError, OutputError, SeasonFormatError
 from cropheight_jax.io.season import SeasonFile, Session, open_season
 from cropheight_jax.synth.field import make_synthetic_field
 

@@ -12,7 +12,8 @@ import sys
 import tempfile
 from typing import Sequence
 
-from cropheight_jax.io.errors import ConfigError, CropHeightError, run_reporting_errors
+from cropheight_jax.errors import ConfigError, CropHeightError
+from cropheight_jax.io.errors import run_reporting_errors
 
 EXIT_OK, EXIT_USER = 0, 2
 

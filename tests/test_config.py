@@ -4,7 +4,7 @@ import dataclasses
 import pytest
 
 from cropheight_jax.config import RunConfig
-from cropheight_jax.io.errors import ConfigError
+from cropheight_jax.errors import ConfigError
 
 
 def test_configs_hashable_and_frozen():

@@ -18,7 +18,7 @@ from cropheight_jax.config.depth import DepthConfig
 from cropheight_jax.config.engine import EngineConfig
 from cropheight_jax.config.qa import QAConfig
 from cropheight_jax.config.side import SideConfig
-from cropheight_jax.io.errors import ConfigError
+from cropheight_jax.errors import ConfigError
 
 SECTIONS = {"side_rgb": SideConfig, "depth": DepthConfig, "engine": EngineConfig,
             "qa": QAConfig, "brapi": BrAPIConfig}

@@ -12,7 +12,7 @@ import tomllib
 import typing
 from typing import Any, Mapping
 
-from cropheight_jax.io.errors import ConfigError
+from cropheight_jax.errors import ConfigError
 
 
 def _coerce(value: Any, ftype: Any, key: str, source: str | None):

@@ -42,7 +42,7 @@ from cropheight_jax.engine import devices as _devices
 from cropheight_jax.engine import run as _run
 from cropheight_jax.engine.runners import RUNNERS
 from cropheight_jax.io import results
-from cropheight_jax.io.errors import ConfigError
+from cropheight_jax.errors import ConfigError
 from cropheight_jax.io.season import SeasonFile
 
 try:

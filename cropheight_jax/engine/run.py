@@ -56,7 +56,7 @@ from cropheight_jax.engine import qa
 from cropheight_jax.engine.runners import (RUNNERS, check_frame_shape, state_from_arrays,
                                            state_to_arrays)
 from cropheight_jax.io import results
-from cropheight_jax.io.errors import ConfigError, CropHeightError, OutputError, SeasonFormatError
+from cropheight_jax.errors import ConfigError, CropHeightError, OutputError, SeasonFormatError
 from cropheight_jax.io.season import SeasonFile, Session
 
 OUTPUT_FILES = ("plot_heights.csv", "plot_heights.parquet", "plot_histograms.csv", "frames.h5",

@@ -15,7 +15,7 @@ import numpy as np
 
 from cropheight_jax.config import RunConfig
 from cropheight_jax.engine.devices import frame_sharding
-from cropheight_jax.io.errors import CropHeightError, SeasonFormatError
+from cropheight_jax.errors import CropHeightError, SeasonFormatError
 from cropheight_jax.io.season import Session
 
 

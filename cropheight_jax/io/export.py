@@ -30,7 +30,7 @@ from typing import Mapping, Sequence
 
 import numpy as np
 
-from cropheight_jax.io.errors import ConfigError, CropHeightError
+from cropheight_jax.errors import ConfigError, CropHeightError
 
 #: The plot_heights columns that are not plot attributes.
 _ROW_ONLY = {"session", "date", "modality", "method", "n", "mean_m", "std_m", "median_m",

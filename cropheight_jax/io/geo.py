@@ -30,7 +30,7 @@ Which plot a frame shows follows from where the camera was and where it looked:
   ``min_fix`` (``rtk`` fixed by default; then ``float``, ``dgps``, ``gps``) are
   marked (``poor_fix``) and, with ``drop_poor_fix``, left out (``-1``).
 
-Every bad input raises :class:`~cropheight_jax.io.errors.ConfigError` (one
+Every bad input raises :class:`~cropheight_jax.errors.ConfigError` (one
 line naming the file and what was expected); nothing here writes files.
 """
 from __future__ import annotations
@@ -45,7 +45,7 @@ from typing import Sequence
 import h5py
 import numpy as np
 
-from cropheight_jax.io.errors import ConfigError, CropHeightError
+from cropheight_jax.errors import ConfigError, CropHeightError
 
 GIS_EXTRA = "pip install 'cropheight-jax[gis]'"
 #: Distance (m) along the track either side of a frame over which the heading is taken.

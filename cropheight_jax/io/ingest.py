@@ -56,8 +56,8 @@ from typing import Callable, Iterator, Mapping, Sequence
 import h5py
 import numpy as np
 
-from cropheight_jax.io.errors import (ConfigError, CropHeightError, SeasonFormatError,
-                                      run_reporting_errors)
+from cropheight_jax.errors import ConfigError, CropHeightError, SeasonFormatError
+from cropheight_jax.io.errors import run_reporting_errors
 from cropheight_jax.io.season import (CALIBRATION_ATTRS, FRAME_DATASET, OPTIONAL_ATTRS,
                                       SeasonFile, read_str_array)
 from cropheight_jax.io.season_writer import STR, compression_kwargs, write_root

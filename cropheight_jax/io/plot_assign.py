@@ -25,7 +25,7 @@ import h5py
 import numpy as np
 
 from cropheight_jax.io import geo
-from cropheight_jax.io.errors import ConfigError, CropHeightError
+from cropheight_jax.errors import ConfigError, CropHeightError
 
 
 def parse_lever_arm(text: str | Sequence[float] | None) -> tuple[float, float, float]:

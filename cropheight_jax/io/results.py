@@ -17,7 +17,7 @@ from typing import Iterable, Mapping, Sequence
 
 import numpy as np
 
-from cropheight_jax.io.errors import OutputError
+from cropheight_jax.errors import OutputError
 
 PLOT_HEIGHT_COLUMNS = ("session", "date", "modality", "method", "plot_id", "genotype", "n",
                        "mean_m", "std_m", "median_m", "p05_m", "p95_m", "plant_count",

@@ -30,7 +30,7 @@ from typing import Any, NamedTuple
 import h5py
 import numpy as np
 
-from cropheight_jax.io.errors import CropHeightError
+from cropheight_jax.errors import CropHeightError
 from cropheight_jax.io.season import decode_str, hdf5plugin  # hdf5plugin registers filters
 
 SCHEMA_FILE = "season_v1.json"
@@ -894,7 +894,7 @@ def validate_path_only(p: str) -> list[Problem] | None:
 
 def _preflight_child(spec_json: str) -> int:
     """The child of :func:`preflight`: prints ``{"problems": [[h5path, message], ...]}``."""
-    from cropheight_jax.io.errors import SeasonFormatError
+    from cropheight_jax.errors import SeasonFormatError
     from cropheight_jax.io.season import SeasonFile
 
     spec = json.loads(spec_json)

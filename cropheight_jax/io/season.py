@@ -7,7 +7,7 @@ batch with :meth:`Session.iter_batches`, always in arrays of one fixed shape
 pipeline compiles once per session shape.
 
 The file is always opened read-only. Structural problems raise
-:class:`~cropheight_jax.io.errors.SeasonFormatError` naming the file and HDF5
+:class:`~cropheight_jax.errors.SeasonFormatError` naming the file and HDF5
 path; :func:`cropheight_jax.io.schema.validate` lists every problem at once.
 """
 from __future__ import annotations
@@ -22,7 +22,7 @@ from typing import Any, Iterator, NamedTuple
 import h5py
 import numpy as np
 
-from cropheight_jax.io.errors import SeasonFormatError
+from cropheight_jax.errors import SeasonFormatError
 
 FORMAT_NAME = "cropheight-season"
 FORMAT_VERSION = 1

@@ -40,7 +40,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from cropheight_jax.config.depth import DepthConfig
-from cropheight_jax.io.errors import CropHeightError
+from cropheight_jax.errors import CropHeightError
 from cropheight_jax.kernels import contours, geometry, peaks, registration, signal1d
 from cropheight_jax.pipelines.frame_map import FRAME_MAPS, check_frame_map  # noqa: F401
 

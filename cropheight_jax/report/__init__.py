@@ -52,7 +52,7 @@ def build_parser(prog: str = "cropheight report") -> argparse.ArgumentParser:
 
 def report_main(argv: Sequence[str] | None = None, prog: str = "cropheight report") -> int:
     """``cropheight report RESULTS_DIR ...``: 0 on success, 2 on a user error."""
-    from cropheight_jax.io.errors import CropHeightError
+    from cropheight_jax.errors import CropHeightError
     args = build_parser(prog).parse_args(list(sys.argv[1:] if argv is None else argv))
     log = (lambda s: None) if args.quiet else (lambda s: print(s, file=sys.stderr))
     try:

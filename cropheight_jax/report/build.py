@@ -26,7 +26,7 @@ import time
 
 import numpy as np
 
-from cropheight_jax.io.errors import OutputError
+from cropheight_jax.errors import OutputError
 from cropheight_jax.report import data as D
 from cropheight_jax.report import figures as F
 from cropheight_jax.report import html as H

@@ -17,7 +17,7 @@ import numpy as np
 
 from cropheight_jax.config import RunConfig
 from cropheight_jax.engine import qa as QA
-from cropheight_jax.io.errors import CropHeightError
+from cropheight_jax.errors import CropHeightError
 
 #: Columns of ``plot_heights.csv`` that are always numbers.
 NUMERIC_COLUMNS = ("n", "mean_m", "std_m", "median_m", "p05_m", "p95_m", "plant_count",

@@ -6,7 +6,7 @@ Agg canvas, so building a report never touches the caller's pyplot backend
 figures are palette-quantised to stay small.
 
 matplotlib is the optional ``[report]`` extra: :func:`require_matplotlib`
-turns its absence into one :class:`~cropheight_jax.io.errors.CropHeightError`.
+turns its absence into one :class:`~cropheight_jax.errors.CropHeightError`.
 """
 from __future__ import annotations
 
@@ -15,7 +15,7 @@ import math
 
 import numpy as np
 
-from cropheight_jax.io.errors import CropHeightError
+from cropheight_jax.errors import CropHeightError
 
 #: Colour and legend label of each method.
 METHOD_STYLE = {

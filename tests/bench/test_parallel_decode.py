@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from cropheight_jax.io import chunks
-from cropheight_jax.io.errors import SeasonFormatError
+from cropheight_jax.errors import SeasonFormatError
 from cropheight_jax.io.season import SeasonFile
 from cropheight_jax.io.season_writer import create_session, write_root
 

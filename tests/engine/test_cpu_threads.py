@@ -16,7 +16,7 @@ import pytest
 
 from cropheight_jax.config import RunConfig
 from cropheight_jax.engine import devices
-from cropheight_jax.io.errors import ConfigError
+from cropheight_jax.errors import ConfigError
 from tests.conftest import REPO, script
 
 N_CPU = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else 1

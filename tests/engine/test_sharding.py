@@ -21,7 +21,7 @@ import pytest
 
 from cropheight_jax.config import EngineConfig, RunConfig
 from cropheight_jax.engine import devices
-from cropheight_jax.io.errors import ConfigError
+from cropheight_jax.errors import ConfigError
 from tests.conftest import REPO, script
 
 #: Side batch asked for: odd, so on two devices it is rounded up to SIDE_ROUNDED.

@@ -25,7 +25,7 @@ import numpy as np
 import pytest
 
 from cropheight_jax.io import ingest as ing
-from cropheight_jax.io.errors import CropHeightError
+from cropheight_jax.errors import CropHeightError
 from cropheight_jax.io.season import SeasonFile
 from cropheight_jax.io.season_writer import STR
 

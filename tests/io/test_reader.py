@@ -7,7 +7,7 @@ import h5py
 import numpy as np
 import pytest
 
-from cropheight_jax.io.errors import CropHeightError, SeasonFormatError
+from cropheight_jax.errors import CropHeightError, SeasonFormatError
 from cropheight_jax.io.season import SeasonFile, prefetched
 from tests.io import bad_files as B
 

@@ -15,9 +15,9 @@ import numpy as np
 import pytest
 
 from cropheight_jax.io import schema as S
-from cropheight_jax.io.errors import CropHeightError
+from cropheight_jax.errors import CropHeightError
 from cropheight_jax.io.schema import Problem, validate
-from cropheight_jax.io.errors import SeasonFormatError
+from cropheight_jax.errors import SeasonFormatError
 from cropheight_jax.io.season import (CALIBRATION_ATTRS, FORMAT_NAME, FORMAT_VERSION,
                                       FRAME_DATASET, MODALITIES, OPTIONAL_ATTRS, SeasonFile)
 from tests.io import bad_files as B

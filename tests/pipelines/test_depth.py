@@ -86,7 +86,7 @@ from cropheight_jax.bench.accuracy import (FRAMES_PER_PLOT, N_PLOTS, plot_errors
                                            run_depth_session, synthetic_session)
 from cropheight_jax.config import QAConfig, RunConfig
 from cropheight_jax.config.depth import DepthConfig
-from cropheight_jax.io.errors import ConfigError, CropHeightError
+from cropheight_jax.errors import ConfigError, CropHeightError
 from cropheight_jax.pipelines import depth as P
 from cropheight_jax.pipelines import depth_plots as DP  # _drop_outliers: the unit under test
 from cropheight_jax.synth import depth as sd

@@ -19,7 +19,7 @@ from pathlib import Path
 import h5py
 import numpy as np
 
-from cropheight_jax.io.errors import SeasonFormatError
+from cropheight_jax.errors import SeasonFormatError
 from cropheight_jax.io.schema import Problem, preflight, validate
 from cropheight_jax.io.season import SeasonFile
 from tests.io import bad_files as B
