@@ -505,7 +505,7 @@ def _calibrate(args) -> int:
 
     import numpy as np
 
-    from cropheight_jax.api import run_method
+    from cropheight_jax.api import run_frames
     from cropheight_jax.io.season import SeasonFile
     with SeasonFile(args.field) as season:
         if args.session not in season.sessions:
@@ -549,7 +549,7 @@ def _calibrate(args) -> int:
                     raise ConfigError(f"frame numbers must lie in 0..{sess.n_frames - 1}",
                                       file=args.heights)
                 lo, hi = min(fr), max(fr) + 1
-                top = run_method(sess, start=lo, stop=hi)["top_row_px"]
+                top = run_frames(sess, start=lo, stop=hi)["top_row_px"]
                 rows = top[np.asarray(fr) - lo]
                 try:
                     cal = sc.calibrate_from_heights(rows, hs)
@@ -560,7 +560,7 @@ def _calibrate(args) -> int:
                     top = np.array([args.target_top_row_px])
                 else:
                     a, b = args.frames or (0, sess.n_frames)
-                    top = run_method(sess, start=a, stop=b)["top_row_px"]
+                    top = run_frames(sess, start=a, stop=b)["top_row_px"]
                 try:
                     cal = sc.calibrate_from_target(np.nanmedian(top), args.target_height_m,
                                                    args.ground_row_px)

@@ -271,23 +271,24 @@ def engine_run(path: str, *, config=None, sessions=None, profile_dir: str | None
 
 
 def engine_loop(path: str, session: str, *, config) -> dict:
-    """The engine's inner loop alone (reader + jitted steps, as run_session drives them,
-    without checkpoints): wall frames/s and CPU ms per frame (all threads). Run after
-    :func:`engine_run` so that nothing compiles here."""
-    from cropheight_jax.engine.runners import RUNNERS
+    """The engine's inner loop alone (reader + jitted steps, :func:`iter_steps` as the
+    season run drives it, without checkpoints): wall frames/s and CPU ms per frame (all
+    threads). Run after :func:`engine_run` so that nothing compiles here."""
+    from cropheight_jax.engine.method import iter_steps
+    from cropheight_jax.engine.runners import make_method
     from cropheight_jax.io.season import SeasonFile
     with SeasonFile(path) as s:
         sess = s.sessions[session]
-        runner = RUNNERS[sess.modality](sess, config)
+        method = make_method(sess, config)
         t = time.perf_counter()
-        runner.prepare(None)     # session parameters (the side hue band scan); compiled before
+        method.prepare(None)     # session parameters (the side hue band scan); compiled before
         prepare_s = time.perf_counter() - t
-        state = runner.init_state()
+        state = method.init_state()
         c = time.process_time()
         t = time.perf_counter()
-        for batch in sess.iter_batches(config.engine.batch_for(sess.modality),
-                                       prefetch=config.engine.prefetch):
-            state, _ = runner.step(state, batch)
+        for _ in iter_steps(sess, method, state, batch_size=config.engine.batch_for(sess.modality),
+                            prefetch=config.engine.prefetch):
+            pass
         wall, cpu = time.perf_counter() - t, time.process_time() - c
     return {"fps": sess.n_frames / wall, "cpu_ms_per_frame": 1e3 * cpu / sess.n_frames,
             "prepare_seconds": prepare_s}

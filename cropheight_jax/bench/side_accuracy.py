@@ -76,7 +76,7 @@ def run_pass(frames: np.ndarray, plot_index: np.ndarray, calib: dict, cfg: RunCo
         cpu.append(time.process_time() - c)
         outs.append(o)
     res = {k: np.concatenate([o[k] for o in outs]) for k in outs[0]}
-    plots = runner.plot_samples(iter([res]), plot_index)
+    plots = runner.plot_results(iter([res]), plot_index).samples
     return {"height_m": res["height_m"], "frames": res, "plots": plots, "band_s": band_s,
             "step_ms": 1e3 * float(np.median(cpu[1:] or cpu)), "runner": runner}
 

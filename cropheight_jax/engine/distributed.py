@@ -29,7 +29,6 @@ already started reports the XLA size as not applied).
 from __future__ import annotations
 
 import asyncio
-import glob
 import json
 import os
 import time
@@ -40,7 +39,9 @@ import numpy as np
 from cropheight_jax.config import RunConfig
 from cropheight_jax.engine import devices as _devices
 from cropheight_jax.engine import run as _run
-from cropheight_jax.engine.runners import RUNNERS
+from cropheight_jax.engine.method import StepTimes, concat_arrays, iter_steps
+from cropheight_jax.engine.runners import make_method
+from cropheight_jax.engine.workdir import SessionWork
 from cropheight_jax.io import results
 from cropheight_jax.errors import ConfigError
 from cropheight_jax.io.season import SeasonFile
@@ -137,41 +138,32 @@ def run_unit(path: str, allow_external: bool, session_name: str, config_dict: di
     the unit's counts and timings.
     """
     config = RunConfig().override(config_dict)
+    work = SessionWork(workdir)
     with SeasonFile(path, allow_external=allow_external) as season:
         session = season.sessions[session_name]
-        runner = RUNNERS[session.modality](session, config)
-        runner.prepare(prep or None)
-        state = runner.init_state()
-        w0 = max(0, start - warmup)
-        pending, pending_start, nb = {}, start, 0
-        compile_s, steady_s, steady_n, first = 0.0, 0.0, 0, True
-        for batch in session.iter_batches(batch_size, start=w0, stop=stop, prefetch=2):
-            t = time.perf_counter()
-            state, arrays = runner.step(state, batch)
-            dt = time.perf_counter() - t
-            if first:
-                compile_s, first = dt, False
-            else:
-                steady_s, steady_n = steady_s + dt, steady_n + batch.count
-            lo = max(start - batch.start, 0)  # drop warm-up frames
-            if lo < batch.count:
-                for k, v in arrays.items():
-                    pending.setdefault(k, []).append(v[lo:])
+        method = make_method(session, config)
+        method.prepare(prep or None)
+        times = StepTimes()
+        pending, pending_start, nb = [], start, 0
+        for step in iter_steps(session, method, method.init_state(), batch_size=batch_size,
+                               start=max(0, start - warmup), stop=stop, prefetch=2):
+            times.add(step)
+            lo = max(start - step.batch.start, 0)  # drop warm-up frames
+            if lo < step.batch.count:
+                pending.append({k: v[lo:] for k, v in step.arrays.items()})
             nb += 1
-            end = batch.start + batch.count
+            end = step.batch.start + step.batch.count
             if pending and (nb % checkpoint_every == 0 or end >= stop):
-                part = {k: np.concatenate(v) for k, v in pending.items()}
-                _run._save_npz_atomic(os.path.join(workdir, f"part_{pending_start:09d}.npz"), part)
-                pending_start = end
-                pending = {}
-    results.write_json(os.path.join(workdir, f"unit_{start:09d}.done"),
-                       {"start": start, "stop": stop, "compile_s": compile_s,
-                        "steady_s": steady_s, "steady_n": steady_n})
+                work.save_part(pending_start, concat_arrays(pending))
+                pending, pending_start = [], end
+    results.write_json(work.unit_path(start),
+                       {"start": start, "stop": stop, "compile_s": times.compile_s,
+                        "steady_s": times.steady_s, "steady_n": times.steady_frames})
     return {"start": start, "stop": stop}
 
 
 class DaskExecutor:
-    """Runs each session as Dask tasks (same signature as :func:`run.run_session`)."""
+    """Runs each session as Dask tasks (an :class:`cropheight_jax.engine.run.Executor`)."""
 
     def __init__(self, client, path: str, *, config: RunConfig, allow_external: bool):
         #: added to run.json["devices"] by process_season
@@ -181,39 +173,33 @@ class DaskExecutor:
         self.config = config
         self.allow_external = allow_external
 
-    def __call__(self, session, runner, workdir, *, batch_size, prefetch, checkpoint_every,
-                 resume, progress, on_checkpoint=None):
+    def __call__(self, session, method, work: SessionWork, *, batch_size, prefetch,
+                 checkpoint_every, resume, progress, on_checkpoint=None):
         from dask.distributed import as_completed
         from tqdm.auto import tqdm
 
-        _run._makedirs(workdir)
-        done_path = os.path.join(workdir, "done.json")
-        ckpt_path = os.path.join(workdir, "ckpt.npz")
-        if resume and os.path.exists(done_path):
-            with open(done_path) as fh:
-                d = json.load(fh)
-            runner.prepare(_run._load_npz(ckpt_path))
-            return _run.SessionSummary(**d)
-        if resume and os.path.exists(ckpt_path):
-            prep = runner.prepare(_run._load_npz(ckpt_path))
+        work = SessionWork(work) if isinstance(work, str) else work
+        work.create()
+        if resume and (done := work.done()) is not None:
+            method.prepare(work.load_checkpoint())
+            return _run.SessionSummary(**done)
+        saved = work.load_checkpoint() if resume else None
+        if saved is not None:
+            prep = method.prepare(saved)
         else:
-            for p in glob.glob(os.path.join(workdir, "*")):
-                os.remove(p)
-            prep = runner.prepare(None)
-            _run._save_npz_atomic(ckpt_path, dict(prep, position=np.int64(0)))
+            work.clear()
+            prep = method.prepare(None)
+            work.save_checkpoint(None, prep, 0)
         t0 = time.perf_counter()
         eng = self.config.engine
         units = plan_units(session.n_frames, unit_frames=eng.dask_unit_frames,
                            batch_size=batch_size)
-        todo = [u for u in units
-                if not os.path.exists(os.path.join(workdir, f"unit_{u[0]:09d}.done"))]
+        todo = [u for u in units if not os.path.exists(work.unit_path(u[0]))]
         for a, b in todo:  # parts of unfinished units are recomputed
-            for p in glob.glob(os.path.join(workdir, "part_*.npz")):
-                if a <= int(os.path.basename(p)[5:14]) < b:
-                    os.remove(p)
+            work.drop_parts(a, b)
         futures = [self.client.submit(
             run_unit, self.path, self.allow_external, session.name, self.config.to_dict(),
-            prep, a, b, eng.dask_warmup_frames, workdir, batch_size, checkpoint_every,
+            prep, a, b, eng.dask_warmup_frames, work.path, batch_size, checkpoint_every,
             pure=False) for a, b in todo]
         bar = tqdm(total=len(units), initial=len(units) - len(todo), unit="unit",
                    desc=f"{session.name} (dask)", disable=None if progress else True)
@@ -225,20 +211,17 @@ class DaskExecutor:
                     on_checkpoint(session.name, r["stop"])
         finally:
             bar.close()
-        stats = []
-        for p in sorted(glob.glob(os.path.join(workdir, "unit_*.done"))):
-            with open(p) as fh:
-                stats.append(json.load(fh))
+        stats = work.unit_records()
         steady_s = sum(s["steady_s"] for s in stats)
         steady_n = sum(s["steady_n"] for s in stats)
-        missing = sum(int(runner.missing(part).sum()) for part in _run._session_parts(workdir))
+        missing = sum(int(method.missing(part).sum()) for part in work.iter_parts())
         summ = _run.SessionSummary(
             name=session.name, modality=session.modality, frames=session.n_frames,
             plots=int(len(np.unique(session.plot_index[session.plot_index >= 0]))),
             missing_frames=missing, seconds=time.perf_counter() - t0,
             compile_seconds=max([s["compile_s"] for s in stats] or [0.0]),
             steady_fps=steady_n / steady_s if steady_s > 0 else float("nan"))
-        results.write_json(done_path, dict(summ.__dict__))
+        work.mark_done(dict(summ.__dict__))
         return summ
 
 

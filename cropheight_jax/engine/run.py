@@ -1,13 +1,9 @@
 """The season engine: streams every session through its pipeline in fixed-shape
 batches, checkpoints as it goes, and writes the plot-level tables.
 
-Work layout inside the output directory::
-
-    OUT/.lock                 held (flock) while a run is active
-    OUT/.work/manifest.json   input fingerprint + config hash of the run in progress
-    OUT/.work/sNNN/ckpt.npz   pipeline state + position after the last checkpoint
-    OUT/.work/sNNN/part_*.npz per-frame results, one file per checkpoint interval
-    OUT/.work/sNNN/done.json  the session's timings once it is complete
+The output directory holds ``.lock`` (flock) while a run is active and the run's
+work area ``.work`` (manifest, checkpoints, per-frame parts: :mod:`cropheight_jax.engine.workdir`).
+Each session's method (:mod:`cropheight_jax.engine.method`) is driven by one batch loop.
 
 Every file is written to a temporary name and renamed, so a kill at any
 moment leaves either the old or the new version. Final outputs are staged
@@ -34,9 +30,7 @@ the devices and each session's batch.
 from __future__ import annotations
 
 import fcntl
-import glob
 import hashlib
-import json
 import math
 import os
 import shutil
@@ -44,7 +38,7 @@ import sys
 import time
 import warnings
 from dataclasses import dataclass, field
-from typing import Callable, Sequence
+from typing import Callable, Protocol, Sequence
 
 import numpy as np
 
@@ -53,10 +47,12 @@ from cropheight_jax.config import RunConfig
 from cropheight_jax.engine import devices as _devices
 from cropheight_jax.engine.aggregate import histogram, summarize
 from cropheight_jax.engine import qa
-from cropheight_jax.engine.runners import (RUNNERS, check_frame_shape, state_from_arrays,
-                                           state_to_arrays)
-from cropheight_jax.io import results
+from cropheight_jax.engine.method import Method, StepTimes, concat_arrays, iter_steps
+from cropheight_jax.engine.runners import check_frame_shape, make_method
+from cropheight_jax.engine.workdir import (RunWork, SessionWork, delete, load_npz, makedirs,
+                                           remove_tree, state_from_arrays)
 from cropheight_jax.errors import ConfigError, CropHeightError, OutputError, SeasonFormatError
+from cropheight_jax.io import results
 from cropheight_jax.io.season import SeasonFile, Session
 
 OUTPUT_FILES = ("plot_heights.csv", "plot_heights.parquet", "plot_histograms.csv", "frames.h5",
@@ -133,152 +129,98 @@ def input_fingerprint(path: str) -> dict:
             "mtime": time.strftime("%Y-%m-%dT%H:%M:%S", time.localtime(st.st_mtime))}
 
 
-def _save_npz_atomic(path: str, arrays: dict) -> None:
-    with results.atomic_path(path, suffix=".npz") as tmp:
-        with open(tmp, "wb") as fh:
-            np.savez(fh, **arrays)
-
-
-def _load_npz(path: str) -> dict:
-    with np.load(path, allow_pickle=False) as z:
-        return {k: z[k] for k in z.files}
-
-
-def _session_key(i: int) -> str:
-    return f"s{i:03d}"
-
-
-def _makedirs(path: str) -> None:
-    try:
-        os.makedirs(path, exist_ok=True)
-    except OSError as e:
-        raise OutputError(f"cannot create directory: {e.strerror}", file=path) from None
-    if not os.access(path, os.W_OK | os.X_OK):
-        raise OutputError("output directory is not writable", file=path)
-
-
 # ----------------------------------------------------------------------------- sessions
-def _iter_parts(workdir: str) -> list[str]:
-    return sorted(glob.glob(os.path.join(workdir, "part_*.npz")))
-
-
-def run_session(session: Session, runner, workdir: str, *, batch_size: int, prefetch: int,
-                checkpoint_every: int, resume: bool, progress: bool,
+def run_session(session: Session, method: Method, work: SessionWork | str, *, batch_size: int,
+                prefetch: int, checkpoint_every: int, resume: bool, progress: bool,
                 on_checkpoint: Callable[[str, int], None] | None = None) -> SessionSummary:
-    """Runs one session's pipeline over all its frames, checkpointing to ``workdir``.
+    """Runs one session's method over all its frames, checkpointing to ``work``.
 
     Args:
       session: the session to process.
-      runner: its modality's runner (:mod:`cropheight_jax.engine.runners`).
-      workdir: the session's work directory (created).
+      method: its modality's method (:func:`cropheight_jax.engine.runners.make_method`).
+      work: the session's work directory (created; a path or :class:`SessionWork`).
       batch_size: frames per jitted call.
+      prefetch: batches the reader reads ahead.
       checkpoint_every: batches per checkpoint part.
-      resume: continue from ``workdir/ckpt.npz`` if present.
+      resume: continue from the work directory's checkpoint if there is one.
+      progress: show a tqdm bar.
       on_checkpoint: called with (session name, frames done) after each checkpoint.
+    Returns:
+      The session's :class:`SessionSummary` (also recorded in the work directory).
     """
     from tqdm.auto import tqdm
 
-    _makedirs(workdir)
-    ckpt_path = os.path.join(workdir, "ckpt.npz")
-    done_path = os.path.join(workdir, "done.json")
-    if resume and os.path.exists(done_path):
-        with open(done_path) as fh:
-            d = json.load(fh)
-        runner.prepare(_load_npz(ckpt_path) if os.path.exists(ckpt_path) else None)
-        return SessionSummary(**d)
+    work = SessionWork(work) if isinstance(work, str) else work
+    work.create()
+    saved = work.load_checkpoint() if resume else None
+    if resume and (done := work.done()) is not None:
+        method.prepare(saved)
+        return SessionSummary(**done)
+    params = method.prepare(saved)
+    state = method.init_state()
     position = 0
-    template = runner.init_state()
-    state = template
-    if resume and os.path.exists(ckpt_path):
-        saved = _load_npz(ckpt_path)
+    if saved is not None:
         position = int(saved["position"])
-        runner.prepare(saved)
-        state = state_from_arrays(template, saved)
-        # parts beyond the checkpoint (written before a kill) are recomputed
-        for p in _iter_parts(workdir):
-            if int(os.path.basename(p)[5:14]) >= position:
-                os.remove(p)
-        prep = {k: v for k, v in saved.items() if k.startswith(("band__", "row__"))}
-    else:
-        for p in _iter_parts(workdir):
-            os.remove(p)
-        prep = runner.prepare(None)
+        state = state_from_arrays(state, saved)
+    work.drop_parts(position)       # parts beyond the checkpoint (written before a kill)
     n = session.n_frames
     t0 = time.perf_counter()
-    compile_s = 0.0
-    steady_frames, steady_s = 0, 0.0
-    pending: dict[str, list] = {}
-    pending_start = position
-    nb = 0
-    sharding = getattr(runner, "sharding", None)
-    desc = session.name if sharding is None else \
-        f"{session.name} (sharded over {sharding.count} {sharding.platform} devices)"
+    times = StepTimes()
+    pending, pending_start, nb = [], position, 0
+    desc = session.name if method.sharding is None else \
+        f"{session.name} (sharded over {method.sharding.count} {method.sharding.platform} devices)"
     bar = tqdm(total=n, initial=position, unit="frame", desc=desc, leave=True,
                disable=None if progress else True, dynamic_ncols=True, file=sys.stderr)
     try:
-        first = True
-        for batch in session.iter_batches(batch_size, start=position, prefetch=prefetch):
-            tb = time.perf_counter()
-            state, arrays = runner.step(state, batch)
-            dt = time.perf_counter() - tb
-            if first:
-                compile_s, first = dt, False
-            else:
-                steady_frames += batch.count
-                steady_s += dt
-            for k, v in arrays.items():
-                pending.setdefault(k, []).append(v)
-            position = batch.start + batch.count
+        for step in iter_steps(session, method, state, batch_size=batch_size, start=position,
+                               prefetch=prefetch):
+            times.add(step)
+            pending.append(step.arrays)
+            position = step.batch.start + step.batch.count
             nb += 1
-            bar.update(batch.count)
+            bar.update(step.batch.count)
             if nb % checkpoint_every == 0 or position >= n:
-                part = {k: np.concatenate(v) for k, v in pending.items()}
-                _save_npz_atomic(os.path.join(workdir, f"part_{pending_start:09d}.npz"), part)
-                ck = dict(state_to_arrays(state), **prep, position=np.int64(position))
-                _save_npz_atomic(ckpt_path, ck)
-                pending, pending_start = {}, position
+                work.save_part(pending_start, concat_arrays(pending))
+                work.save_checkpoint(step.state, params, position)
+                pending, pending_start = [], position
                 if on_checkpoint is not None:
                     on_checkpoint(session.name, position)
     finally:
         bar.close()
     if n == 0:
-        _save_npz_atomic(ckpt_path, dict(state_to_arrays(state), **prep, position=np.int64(0)))
+        work.save_checkpoint(state, params, 0)
     seconds = time.perf_counter() - t0
-    missing = 0
-    for p in _iter_parts(workdir):
-        missing += int(runner.missing(_load_npz(p)).sum())
+    missing = sum(int(method.missing(part).sum()) for part in work.iter_parts())
     summ = SessionSummary(
         name=session.name, modality=session.modality, frames=n,
         plots=int(len(np.unique(session.plot_index[session.plot_index >= 0]))),
-        missing_frames=missing, seconds=seconds, compile_seconds=compile_s,
-        steady_fps=(steady_frames / steady_s) if steady_s > 0 else float("nan"))
-    with results.atomic_path(done_path) as tmp:
-        with open(tmp, "w") as fh:
-            json.dump({k: v for k, v in summ.__dict__.items()}, fh)
+        missing_frames=missing, seconds=seconds,
+        compile_seconds=times.compile_s, steady_fps=times.steady_fps)
+    work.mark_done(dict(summ.__dict__))
     return summ
 
 
-def _session_parts(workdir: str):
-    for p in _iter_parts(workdir):
-        yield _load_npz(p)
-
-
 # ----------------------------------------------------------------------------- tables
-def session_tables(season: SeasonFile, session: Session, runner, parts, *,
+def session_tables(season: SeasonFile, session: Session, method: Method, parts, *,
                    bin_m: float) -> tuple[list[dict], list[dict], dict]:
     """Plot-level rows and histogram rows of one finished session.
 
     Args:
+      season: the open season file (its ``/plots`` table).
+      session: the session.
+      method: its (prepared) method.
       parts: iterable of per-frame result dicts in frame order (covering the session).
+      bin_m: histogram bin width (m).
+    Returns:
+      (plot rows, histogram rows, the session's ``run.json`` details).
     """
     pidx = session.plot_index
-    samples = runner.plot_samples(iter(parts), pidx)
-    truth = runner.truth_means(pidx)
-    truth_counts = runner.truth_counts() if hasattr(runner, "truth_counts") else {}
+    res = method.plot_results(iter(parts), pidx)
+    truth = method.truth(pidx)
     plots = season.plots
     rows, hists = [], []
     empty = []
-    for s in samples:
+    for s in res.samples:
         pid = plots.plot_id[s.plot]
         row = {"session": session.name, "date": session.date, "modality": session.modality,
                "method": s.method, "plot_id": pid,
@@ -289,18 +231,18 @@ def session_tables(season: SeasonFile, session: Session, runner, parts, *,
         row["plant_count"] = s.plant_count
         row["qa_flags"] = qa.join_flags(s.qa_flags)
         row["n_frames"] = int((pidx == s.plot).sum())
-        row["truth_mean_m"] = truth.get(s.plot, math.nan)
-        row["truth_plant_count"] = truth_counts.get(s.plot) if s.plant_count is not None else None
+        row["truth_mean_m"] = truth.means.get(s.plot, math.nan)
+        row["truth_plant_count"] = truth.counts.get(s.plot) if s.plant_count is not None else None
         for k, v in plots.extra.items():
             val = v[s.plot]
-            row[extra_column_name(k)] = val.item() if hasattr(val, "item") else val
+            row[extra_column_name(k)] = val.item() if isinstance(val, np.generic) else val
         if row["n"] == 0:
             empty.append(f"{pid}/{s.method}")
         rows.append(row)
         for lo, hi, c in histogram(s.samples, bin_m=bin_m):
             hists.append({"session": session.name, "plot_id": pid, "method": s.method,
                           "bin_lo_m": lo, "bin_hi_m": hi, "count": c})
-    info = runner.describe()
+    info = {**method.describe(), **res.info}
     info["plots_without_result"] = empty
     info["qa"] = qa.count_flags(rows)
     return rows, hists, info
@@ -321,7 +263,7 @@ def extra_column_name(name: str) -> str:
     return out
 
 
-def write_frames_h5(path: str, sessions: list[tuple[Session, object, str]],
+def write_frames_h5(path: str, sessions: Sequence[tuple[Session, Method, SessionWork]],
                     compression: str) -> None:
     """Streams every session's per-frame results into ``frames.h5`` (atomically)."""
     from cropheight_jax.io.season_writer import compression_kwargs
@@ -330,13 +272,13 @@ def write_frames_h5(path: str, sessions: list[tuple[Session, object, str]],
             f.attrs["format"] = "cropheight-frames"
             f.attrs["format_version"] = 1
             f.attrs["cropheight_jax_version"] = cropheight_jax.__version__
-            for session, runner, workdir in sessions:
+            for session, method, work in sessions:
                 g = f.require_group("sessions").create_group(session.name)
                 n = session.n_frames
                 g.attrs["modality"] = session.modality
                 g.create_dataset("plot_index", data=session.plot_index)
                 dsets = {}
-                for k, (shape, dtype) in runner.frame_layout().items():
+                for k, (shape, dtype) in method.frame_layout().items():
                     full = (n,) + tuple(shape)
                     kw = compression_kwargs(compression) if n > 0 else {}
                     chunks = (max(1, min(n, 1024 if not shape else 64)),) + tuple(shape) if n else None
@@ -344,19 +286,20 @@ def write_frames_h5(path: str, sessions: list[tuple[Session, object, str]],
                                                 fillvalue=np.nan if np.dtype(dtype).kind == "f"
                                                 else 0, **kw)
                 pos = 0
-                for part in _session_parts(workdir):
+                for part in work.iter_parts():
                     m = next(iter(part.values())).shape[0]
                     for k, d in dsets.items():
                         d[pos:pos + m] = part[k]
                     pos += m
 
 
+# ----------------------------------------------------------------------------- the run
 def process_season(path: str, out_dir: str | None = None, *, config: RunConfig | None = None,
                    sessions: Sequence[str] | None = None, resume: bool = False,
                    progress: bool = True, allow_external: bool = False,
                    log: Callable[[str], None] | None = None,
                    on_checkpoint: Callable[[str, int], None] | None = None,
-                   executor: Callable | None = None) -> RunResult:
+                   executor: Executor | None = None) -> RunResult:
     """Processes a season file and writes the output tables (the main job).
 
     Args:
@@ -369,126 +312,188 @@ def process_season(path: str, out_dir: str | None = None, *, config: RunConfig |
       allow_external: accept external links / storage / virtual sources.
       log: called with human-readable status lines (warnings go through ``warnings``).
       on_checkpoint: called with (session, frames done) after every checkpoint.
-      executor: runs one session (same signature as :func:`run_session`); the
-        default runs it here, :mod:`cropheight_jax.engine.distributed` fans it
-        out over Dask workers. Its ``devices_info`` (a dict), if it has one, is
-        added to ``run.json["devices"]`` (e.g. the workers' XLA pools).
+      executor: runs one session (:class:`Executor`); the default,
+        :class:`LocalExecutor`, runs it here, and
+        :class:`cropheight_jax.engine.distributed.DaskExecutor` fans it out over Dask workers.
     Returns:
       RunResult with the table rows and the run.json content.
     """
-    from cropheight_jax.io.schema import preflight
-
     config = config or RunConfig()
     log = log or (lambda s: None)
+    executor = executor or LocalExecutor()
     path = os.fspath(path)
-    # validation, and every metadata read the run makes, in a child with a time
-    # limit: a damaged file can hang or crash the HDF5 library itself
+    preflight_season(path, allow_external=allow_external)
+    out_dir = output_dir(path, out_dir)
+    with OutputLock(out_dir), SeasonFile(path, allow_external=allow_external,
+                                         validate=False) as season:   # validated by preflight
+        names = select_sessions(season, sessions)
+        work = RunWork(out_dir)
+        resume = work.open(run_manifest(path, config, names), resume=resume)
+        devinfo = run_devices_info(config, executor, log)
+        methods = make_methods(season, names, config)
+        done, summaries, rows, hists = [], [], [], []
+        for i, name in enumerate(names):
+            session, method, swork = season.sessions[name], methods[name], work.session(i)
+            summ, r, h = run_one_session(season, session, method, swork, config=config,
+                                         devinfo=devinfo, executor=executor, resume=resume,
+                                         progress=progress, log=log, on_checkpoint=on_checkpoint)
+            summaries.append(summ)
+            done.append((session, method, swork))
+            rows += r
+            hists += h
+        run_json = make_run_json(path, config, devinfo, summaries)
+        write_outputs(out_dir, rows, hists, done, config, run_json, log)
+        work.remove()
+        return RunResult(out_dir, rows, hists, summaries, run_json)
+
+
+class Executor(Protocol):
+    """Runs one session's frames (the signature of :func:`run_session`).
+
+    Attributes:
+      devices_info: what the executor adds to ``run.json["devices"]`` (e.g. the
+        Dask workers' XLA pools); may be empty.
+    """
+    devices_info: dict
+
+    def __call__(self, session: Session, method: Method, work: SessionWork, *, batch_size: int,
+                 prefetch: int, checkpoint_every: int, resume: bool, progress: bool,
+                 on_checkpoint: Callable[[str, int], None] | None = None) -> SessionSummary:
+        ...
+
+
+class LocalExecutor:
+    """Runs each session in this process (:func:`run_session`)."""
+
+    devices_info: dict = {}
+
+    def __call__(self, session, method, work, **kw) -> SessionSummary:
+        return run_session(session, method, work, **kw)
+
+
+def preflight_season(path: str, *, allow_external: bool) -> None:
+    """Validates the file, and makes every metadata read the run makes, in a child
+    with a time limit (a damaged file can hang or crash the HDF5 library itself).
+
+    Raises:
+      SeasonFormatError: the first problem found (and how many more there are).
+    """
+    from cropheight_jax.io.schema import preflight
     problems = preflight(path, allow_external=allow_external, require_stored=True)
     if problems:
         p = problems[0]
         more = f" (and {len(problems) - 1} more problems; run validate_season.py to list them)" \
             if len(problems) > 1 else ""
         raise SeasonFormatError(p.message + more, file=path, h5path=p.h5path)
+
+
+def output_dir(path: str, out_dir: str | None) -> str:
+    """The run's output directory (created): ``out_dir``, or ``<stem>_results`` beside ``path``."""
     if out_dir is None:
         stem = os.path.splitext(os.path.basename(path))[0]
         out_dir = os.path.join(os.path.dirname(os.path.abspath(path)), f"{stem}_results")
     out_dir = os.path.abspath(out_dir)
-    _makedirs(out_dir)
-    # validated by the preflight above
-    with OutputLock(out_dir), SeasonFile(path, allow_external=allow_external,
-                                         validate=False) as season:
-        names = list(season.sessions)
-        if sessions:
-            unknown = [s for s in sessions if s not in season.sessions]
-            if unknown:
-                raise CropHeightError(f"no session named {unknown[0]!r}; sessions in the file: "
-                                      f"{', '.join(names)}", file=path, h5path="/sessions")
-            names = [s for s in names if s in set(sessions)]
-        work = os.path.join(out_dir, ".work")
-        fingerprint = input_fingerprint(path)
-        manifest = {"input": fingerprint, "config_sha256": hashlib.sha256(
-            config.to_toml().encode()).hexdigest(), "sessions": names,
-            "version": cropheight_jax.__version__}
-        manifest_path = os.path.join(work, "manifest.json")
-        if resume and os.path.exists(manifest_path):
-            with open(manifest_path) as fh:
-                old = json.load(fh)
-            if old != manifest:
-                raise OutputError("the interrupted run in this directory used another input, "
-                                  "config or session list; run without --resume to start over",
-                                  file=out_dir)
-        else:
-            resume = False
-            _remove_tree(work)
-            _makedirs(work)
-            results.write_json(manifest_path, manifest)
-        all_rows, all_hists, summaries, done = [], [], [], []
-        # a library call leaves the caller's JAX as it is unless a size is configured (the
-        # CLI asks for one for its own process); either way run.json says what is set
-        threads = _devices.limit_cpu_threads(
-            _devices.run_cpu_threads(config.engine.xla_cpu_threads))
-        devinfo = {**run_devices(config), "xla_cpu_threads": threads,
-                   **getattr(executor, "devices_info", {})}
-        if devinfo["sharded"]:
-            log(f"batches sharded over {devinfo['count']} {devinfo['platform']} devices")
-        runners = _make_runners(path, season, names, config)
-        for name in names:
-            session = season.sessions[name]
-            runner = runners[name]
-            wd = os.path.join(work, _session_key(names.index(name)))
-            if session.n_frames == 0:
-                warnings.warn(f"{path}: {session.frames_path}: session has no frames (N = 0); "
-                              f"it gives no rows", MissingDataWarning, stacklevel=2)
-                summaries.append(SessionSummary(name, session.modality, 0, 0, 0, 0.0, 0.0,
-                                                math.nan, {"note": "no frames"}))
-                done.append((session, runner, wd))
-                continue
-            batch = session_batch(config, session.modality, devinfo)
-            if batch["batch_size"] != batch["batch_size_requested"]:
-                log(f"{name}: {batch['batch_note']}")
-            try:
-                summ = (executor or run_session)(
-                    session, runner, wd, batch_size=batch["batch_size"],
-                    prefetch=config.engine.prefetch,
-                    checkpoint_every=config.engine.checkpoint_every, resume=resume,
-                    progress=progress, on_checkpoint=on_checkpoint)
-            except MemoryError:
-                b = batch["batch_size"]
-                gib = b * int(np.prod(session.frame_shape)) * session.dtype.itemsize / 2**30
-                raise CropHeightError(
-                    f"not enough memory for batches of {b} frames of "
-                    f"{' x '.join(map(str, session.frame_shape))} ({gib:.3g} GiB each); "
-                    f"try a smaller --batch", file=path, h5path=session.frames_path) from None
-            rows, hists, info = session_tables(season, session, runner, _session_parts(wd),
-                                               bin_m=config.engine.hist_bin_m)
-            summ.details = dict(info, **batch)
-            all_rows += rows
-            all_hists += hists
-            summaries.append(summ)
-            done.append((session, runner, wd))
-            if summ.missing_frames:
-                warnings.warn(f"{path}: /sessions/{name}: {summ.missing_frames} of {summ.frames} "
-                              f"frames gave no height (NaN)", MissingDataWarning, stacklevel=2)
-            if info["plots_without_result"]:
-                warnings.warn(f"{path}: /sessions/{name}: {len(info['plots_without_result'])} "
-                              f"plot/method rows have n = 0 (no height found)",
-                              MissingDataWarning, stacklevel=2)
-        run_json = {
-            "cropheight_jax_version": cropheight_jax.__version__,
-            "input": fingerprint,
-            "config": config.to_dict(),
-            "devices": devinfo,
-            "sessions": {s.name: {"modality": s.modality, "frames": s.frames, "plots": s.plots,
-                                  "missing_frames": s.missing_frames,
-                                  "seconds": round(s.seconds, 4),
-                                  "compile_seconds": round(s.compile_seconds, 4),
-                                  "frames_per_s": s.fps, "steady_frames_per_s": s.steady_fps,
-                                  **s.details} for s in summaries},
-            "outputs": {},
-        }
-        _write_outputs(out_dir, all_rows, all_hists, done, config, run_json, log)
-        _remove_tree(work)
-        return RunResult(out_dir, all_rows, all_hists, summaries, run_json)
+    makedirs(out_dir)
+    return out_dir
+
+
+def select_sessions(season: SeasonFile, sessions: Sequence[str] | None) -> list[str]:
+    """The names of the sessions to run, in file order (all when ``sessions`` is empty).
+
+    Raises:
+      CropHeightError: a name that is not a session of the file.
+    """
+    names = list(season.sessions)
+    if not sessions:
+        return names
+    unknown = [s for s in sessions if s not in season.sessions]
+    if unknown:
+        raise CropHeightError(f"no session named {unknown[0]!r}; sessions in the file: "
+                              f"{', '.join(names)}", file=season.path, h5path="/sessions")
+    return [s for s in names if s in set(sessions)]
+
+
+def run_manifest(path: str, config: RunConfig, names: Sequence[str]) -> dict:
+    """What a resumed run must share with the interrupted one: input, config, sessions."""
+    return {"input": input_fingerprint(path),
+            "config_sha256": hashlib.sha256(config.to_toml().encode()).hexdigest(),
+            "sessions": list(names), "version": cropheight_jax.__version__}
+
+
+def run_devices_info(config: RunConfig, executor: Executor, log: Callable[[str], None]) -> dict:
+    """``run.json["devices"]``: the devices, the XLA CPU pool applied and the executor's own.
+
+    A library call leaves the caller's JAX as it is unless a size is configured (the
+    CLI asks for one for its own process); either way run.json says what is set.
+    """
+    threads = _devices.limit_cpu_threads(_devices.run_cpu_threads(config.engine.xla_cpu_threads))
+    devinfo = {**run_devices(config), "xla_cpu_threads": threads, **executor.devices_info}
+    if devinfo["sharded"]:
+        log(f"batches sharded over {devinfo['count']} {devinfo['platform']} devices")
+    return devinfo
+
+
+def run_one_session(season: SeasonFile, session: Session, method: Method, work: SessionWork, *,
+                    config: RunConfig, devinfo: dict, executor: Executor, resume: bool,
+                    progress: bool, log: Callable[[str], None],
+                    on_checkpoint: Callable[[str, int], None] | None
+                    ) -> tuple[SessionSummary, list[dict], list[dict]]:
+    """Runs one session through ``executor`` and makes its tables; missing data
+    becomes a :class:`MissingDataWarning` with counts.
+
+    Returns:
+      (its summary, its plot rows, its histogram rows).
+    """
+    path, name = season.path, session.name
+    if session.n_frames == 0:
+        warnings.warn(f"{path}: {session.frames_path}: session has no frames (N = 0); "
+                      f"it gives no rows", MissingDataWarning, stacklevel=3)
+        return (SessionSummary(name, session.modality, 0, 0, 0, 0.0, 0.0, math.nan,
+                               {"note": "no frames"}), [], [])
+    batch = session_batch(config, session.modality, devinfo)
+    if batch["batch_size"] != batch["batch_size_requested"]:
+        log(f"{name}: {batch['batch_note']}")
+    try:
+        summ = executor(session, method, work, batch_size=batch["batch_size"],
+                        prefetch=config.engine.prefetch,
+                        checkpoint_every=config.engine.checkpoint_every, resume=resume,
+                        progress=progress, on_checkpoint=on_checkpoint)
+    except MemoryError:
+        b = batch["batch_size"]
+        gib = b * int(np.prod(session.frame_shape)) * session.dtype.itemsize / 2**30
+        raise CropHeightError(
+            f"not enough memory for batches of {b} frames of "
+            f"{' x '.join(map(str, session.frame_shape))} ({gib:.3g} GiB each); "
+            f"try a smaller --batch", file=path, h5path=session.frames_path) from None
+    rows, hists, info = session_tables(season, session, method, work.iter_parts(),
+                                       bin_m=config.engine.hist_bin_m)
+    summ.details = dict(info, **batch)
+    if summ.missing_frames:
+        warnings.warn(f"{path}: /sessions/{name}: {summ.missing_frames} of {summ.frames} "
+                      f"frames gave no height (NaN)", MissingDataWarning, stacklevel=3)
+    if info["plots_without_result"]:
+        warnings.warn(f"{path}: /sessions/{name}: {len(info['plots_without_result'])} "
+                      f"plot/method rows have n = 0 (no height found)",
+                      MissingDataWarning, stacklevel=3)
+    return summ, rows, hists
+
+
+def make_run_json(path: str, config: RunConfig, devinfo: dict,
+                  summaries: Sequence[SessionSummary]) -> dict:
+    """The run's record (``run.json``; its ``outputs`` are filled in as they are written)."""
+    return {
+        "cropheight_jax_version": cropheight_jax.__version__,
+        "input": input_fingerprint(path),
+        "config": config.to_dict(),
+        "devices": devinfo,
+        "sessions": {s.name: {"modality": s.modality, "frames": s.frames, "plots": s.plots,
+                              "missing_frames": s.missing_frames,
+                              "seconds": round(s.seconds, 4),
+                              "compile_seconds": round(s.compile_seconds, 4),
+                              "frames_per_s": s.fps, "steady_frames_per_s": s.steady_fps,
+                              **s.details} for s in summaries},
+        "outputs": {},
+    }
 
 
 def run_devices(config: RunConfig) -> dict:
@@ -521,50 +526,26 @@ def session_batch(config: RunConfig, modality: str, devinfo: dict) -> dict:
     return out
 
 
-def _make_runners(path: str, season: SeasonFile, names: list[str], config: RunConfig) -> dict:
-    """One runner per session, after checking every session's frames against its
+def make_methods(season: SeasonFile, names: Sequence[str], config: RunConfig) -> dict[str, Method]:
+    """One method per session, after checking every session's frames against its
     pipeline's smallest frame (before any work, so a bad session fails fast)."""
-    runners = {}
+    methods = {}
     for name in names:
         session = season.sessions[name]
-        runner = RUNNERS[session.modality](session, config)
+        method = make_method(session, config)
         if session.n_frames > 0:
-            check_frame_shape(session, runner.pipe, runner.cfg)
-        runners[name] = runner
-    return runners
+            check_frame_shape(method)
+        methods[name] = method
+    return methods
 
 
-def _remove_tree(path: str) -> None:
-    """Removes a work directory so that a kill half-way never leaves a partial
-    one that ``--resume`` would trust: renamed away first (atomic), then deleted."""
-    parent, base = os.path.split(path)
-    for old in glob.glob(os.path.join(parent, f".{base.lstrip('.')}.trash*")):
-        _delete(old)
-    if not os.path.lexists(path):
-        return
-    trash = os.path.join(parent, f".{base.lstrip('.')}.trash{os.getpid()}")
-    try:
-        os.replace(path, trash)
-    except OSError:
-        trash = path
-    _delete(trash)
-
-
-def _delete(path: str) -> None:
-    if os.path.isdir(path) and not os.path.islink(path):
-        shutil.rmtree(path, ignore_errors=True)
-    else:
-        try:
-            os.remove(path)
-        except OSError:
-            pass
-
-
-def _write_outputs(out_dir, rows, hists, done, config, run_json, log):
+def write_outputs(out_dir: str, rows: list[dict], hists: list[dict],
+                  done: Sequence[tuple[Session, Method, SessionWork]], config: RunConfig,
+                  run_json: dict, log: Callable[[str], None]) -> None:
     """Stages every output, then renames them into place, run.json last."""
     staging = os.path.join(out_dir, ".staging")
-    _remove_tree(staging)
-    _makedirs(staging)
+    remove_tree(staging)
+    makedirs(staging)
     cols = results.table_columns(rows, results.PLOT_HEIGHT_COLUMNS)
     results.write_csv(os.path.join(staging, "plot_heights.csv"), rows, cols)
     if not results.write_parquet(os.path.join(staging, "plot_heights.parquet"), rows, cols):
@@ -595,5 +576,5 @@ def _write_outputs(out_dir, rows, hists, done, config, run_json, log):
         if os.path.exists(p):
             os.replace(p, os.path.join(out_dir, name))
         elif name == "plot_heights.geojson":   # never leave an earlier run's map behind
-            _delete(os.path.join(out_dir, name))
+            delete(os.path.join(out_dir, name))
     shutil.rmtree(staging, ignore_errors=True)

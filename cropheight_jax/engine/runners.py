@@ -1,40 +1,27 @@
-"""Per-modality adapters between the season reader and the jitted pipelines.
+"""The two methods the engine runs: per-modality adapters between the season
+reader and the jitted pipelines (each a :class:`~cropheight_jax.engine.method.Method`).
 
 A runner knows, for one session: how to prepare session-level parameters
-(the hue band from sampled frames; the depth intrinsics), the pipeline's
-initial state, one jitted step per batch, which per-frame arrays it produces,
-and how per-frame results become per-plot height samples. The runners hold no
-season-sized data: per-frame results go to checkpoint parts on disk and are
-streamed back for aggregation.
+(the hue band from sampled frames; the depth session's measured row), the
+pipeline's initial state, one jitted step per batch, which per-frame arrays it
+produces, and how per-frame results become per-plot height samples. The
+runners hold no season-sized data: per-frame results go to checkpoint parts on
+disk and are streamed back for aggregation.
 """
 from __future__ import annotations
 
-from typing import Iterator, NamedTuple
+from typing import Iterable
 
 import numpy as np
 
 from cropheight_jax.config import RunConfig
 from cropheight_jax.engine.devices import frame_sharding
+from cropheight_jax.engine.method import Method, PlotResults, PlotSamples, Truth
 from cropheight_jax.errors import CropHeightError, SeasonFormatError
 from cropheight_jax.io.season import Session
 
-
-class PlotSamples(NamedTuple):
-    """Height samples of one plot and method (plant_count None if not counted).
-
-    ``mean_m`` is the method's own estimate of the plot mean where it is not
-    the samples' mean (the depth methods' censored means, which also account
-    for the plants hidden in the profile: ``DepthConfig.frames_mean`` and
-    ``registered_mean``); None = the mean of ``samples``. ``qa_flags``: the
-    names (:data:`cropheight_jax.engine.qa.FLAGS`) of the reasons why the row's
-    number may be wrong, empty when nothing is suspect.
-    """
-    plot: int
-    method: str
-    samples: np.ndarray
-    plant_count: int | None
-    mean_m: float | None = None
-    qa_flags: tuple[str, ...] = ()
+__all__ = ["DepthRunner", "RUNNERS", "SideRunner", "check_frame_shape", "make_method",
+           "sample_indices", "PlotSamples"]
 
 
 def sample_indices(n: int, k: int) -> np.ndarray:
@@ -44,21 +31,14 @@ def sample_indices(n: int, k: int) -> np.ndarray:
     return np.unique(np.linspace(0, n - 1, k).round().astype(np.int64))
 
 
-def state_to_arrays(state) -> dict[str, np.ndarray]:
-    return {f"state__{k}": np.asarray(v) for k, v in state._asdict().items()}
-
-
-def state_from_arrays(template, arrays) -> object:
-    return type(template)(**{k: np.asarray(arrays[f"state__{k}"]) for k in template._fields})
-
-
-def check_frame_shape(session: Session, pipe, cfg) -> None:
-    """Raises SeasonFormatError when the session's frames are smaller than the
-    pipeline's smallest frame under ``cfg`` (``pipe.min_frame_shape``, if it has one)."""
-    min_shape = getattr(pipe, "min_frame_shape", None)
+def check_frame_shape(method: Method) -> None:
+    """Raises SeasonFormatError when the method's session has frames smaller than
+    the pipeline's smallest frame (``method.min_frame_shape()``)."""
+    min_shape = method.min_frame_shape()
     if min_shape is None:
         return
-    hmin, wmin = min_shape(cfg)
+    session = method.session
+    hmin, wmin = min_shape
     h, w = session.frame_shape[:2]
     if h < hmin or w < wmin:
         raise SeasonFormatError(
@@ -86,6 +66,9 @@ class SideRunner:
         self.band_check = None
         #: batch placement over several local devices (None: one device, nothing placed)
         self.sharding = frame_sharding(config.engine.devices)
+
+    def min_frame_shape(self) -> tuple[int, int]:
+        return self.pipe.min_frame_shape(self.cfg)
 
     # ---- session parameters -------------------------------------------------
     def prepare(self, saved: dict | None = None) -> dict:
@@ -119,7 +102,7 @@ class SideRunner:
 
     def describe(self) -> dict:
         d = {"hue_band": {k: np.asarray(v).tolist() for k, v in self.band._asdict().items()},
-             "segmentation": getattr(self.cfg, "segmentation", "hue")}
+             "segmentation": self.cfg.segmentation}
         if self.band_check is not None:
             bc = self.band_check
             d["hue_band_check"] = {"source": bc.source, "line_rise_px": bc.line_rise_px,
@@ -130,7 +113,7 @@ class SideRunner:
         return d
 
     def init_state(self):
-        check_frame_shape(self.session, self.pipe, self.cfg)
+        check_frame_shape(self)
         return self.pipe.init_state(self.session.frame_shape, cfg=self.cfg)
 
     def step(self, state, batch):
@@ -159,7 +142,7 @@ class SideRunner:
         return ~np.isfinite(arrays["height_m"])
 
     # ---- aggregation ----------------------------------------------------------
-    def plot_samples(self, parts: Iterator[dict], plot_index: np.ndarray) -> list[PlotSamples]:
+    def plot_results(self, parts: Iterable[dict], plot_index: np.ndarray) -> PlotResults:
         from cropheight_jax.pipelines import side_qa
         keys = ("height_m", "top_row_px", "line_source", "above_in_band")
         parts = list(parts)
@@ -169,16 +152,16 @@ class SideRunner:
         flags = side_qa.plot_flags(arr, plot_index, band_check=self.band_check,
                                    frame_rows=self.session.frame_shape[0],
                                    calibration=self.session.calibration, qa=self.qa)
-        return [PlotSamples(int(plot), "color", h[plot_index == plot], None,
-                            qa_flags=flags.get(int(plot), ()))
-                for plot in np.unique(plot_index[plot_index >= 0])]
+        return PlotResults([PlotSamples(int(plot), "color", h[plot_index == plot], None,
+                                        qa_flags=flags.get(int(plot), ()))
+                            for plot in np.unique(plot_index[plot_index >= 0])], {})
 
-    def truth_means(self, plot_index: np.ndarray) -> dict[int, float]:
+    def truth(self, plot_index: np.ndarray) -> Truth:
         t = self.session.truth("height_m")
         if t is None or len(t) != len(plot_index):
-            return {}
-        return {int(p): float(np.nanmean(t[plot_index == p]))
-                for p in np.unique(plot_index[plot_index >= 0])}
+            return Truth({}, {})
+        return Truth({int(p): float(np.nanmean(t[plot_index == p]))
+                      for p in np.unique(plot_index[plot_index >= 0])}, {})
 
 
 class DepthRunner:
@@ -198,9 +181,11 @@ class DepthRunner:
         self.qa = config.qa
         self.calib = depth.DepthCalib.from_attrs(session.calibration)
         self._layout = None
-        self.estimator = None
         #: batch placement over several local devices (None: one device, nothing placed)
         self.sharding = frame_sharding(config.engine.devices)
+
+    def min_frame_shape(self) -> None:
+        return None     # any frame: the depth step has no window larger than a frame
 
     def prepare(self, saved: dict | None = None) -> dict:
         """Estimates the session's measured row (``front_row="session"``) from frames
@@ -235,8 +220,6 @@ class DepthRunner:
         d = {"calibration": dict(self.session.calibration)}
         if self.row is not None:
             d["measured_row"] = self.row.describe()
-        if self.estimator is not None:
-            d["registered_estimator"] = self.estimator
         d["frames_estimator"] = self.pipe.frames_estimator(self.cfg)
         return d
 
@@ -285,7 +268,7 @@ class DepthRunner:
         c = arrays["contour_m"]
         return ~np.isfinite(c).any(axis=tuple(range(1, c.ndim)))
 
-    def plot_samples(self, parts: Iterator[dict], plot_index: np.ndarray) -> list[PlotSamples]:
+    def plot_results(self, parts: Iterable[dict], plot_index: np.ndarray) -> PlotResults:
         peaks: dict[int, list[np.ndarray]] = {}
         plants: dict[int, list[np.ndarray]] = {}
         counts: dict[int, int] = {}
@@ -296,19 +279,20 @@ class DepthRunner:
         bounds: dict[str, dict[int, list[np.ndarray]]] = {"frames": {}, "registered": {}}
         keys = ("contour_m", "contour_x_m", "shift_m", "peak_height_m", "peak_x_m")
         run_plot, run = -1, {k: [] for k in keys}
+        estimator = []      # the registered estimator of the last run (run.json)
 
         def close_run():
             if run_plot < 0 or not run["contour_m"]:
                 return
-            cx = np.concatenate(run["contour_x_m"])
+            contour_x = np.concatenate(run["contour_x_m"])
             # the plot's means are fitted once from its pooled runs (plot_mean below)
-            res = self.pipe.register_plot(np.concatenate(run["contour_m"]), cx,
+            res = self.pipe.register_plot(np.concatenate(run["contour_m"]), contour_x,
                                           np.concatenate(run["shift_m"]), cfg=self.cfg,
                                           fit_mean=False)
-            self.estimator = res.estimator
+            estimator[:] = [res.estimator]
             fp = self.pipe.frames_plot(np.concatenate(run["peak_height_m"]),
                                        np.concatenate(run["peak_x_m"]),
-                                       np.concatenate(run["contour_m"]), cx,
+                                       np.concatenate(run["contour_m"]), contour_x,
                                        np.concatenate(run["shift_m"]), cfg=self.cfg,
                                        fit_mean=False)
             bounds["frames"].setdefault(run_plot, []).append(fp.hidden_bound_m)
@@ -386,21 +370,25 @@ class DepthRunner:
             flags = self.pipe.plot_qa(ev, qa=self.qa)
             out.append(PlotSamples(p, "frames", pk, None, m1, qa_flags=flags))
             out.append(PlotSamples(p, "registered", pl, counts.get(p, 0), m2, qa_flags=flags))
-        return out
+        return PlotResults(out, {"registered_estimator": estimator[0]} if estimator else {})
 
-    def truth_means(self, plot_index: np.ndarray) -> dict[int, float]:
+    def truth(self, plot_index: np.ndarray) -> Truth:
         h = self.session.truth("plant_height_m")
         pp = self.session.truth("plant_plot_index")
+        counts = {}
+        if pp is not None:
+            u, c = np.unique(pp, return_counts=True)
+            counts = {int(a): int(b) for a, b in zip(u, c)}
         if h is None or pp is None or len(h) != len(pp):
-            return {}
-        return {int(p): float(np.mean(h[pp == p])) for p in np.unique(pp) if np.any(pp == p)}
-
-    def truth_counts(self) -> dict[int, int]:
-        pp = self.session.truth("plant_plot_index")
-        if pp is None:
-            return {}
-        u, c = np.unique(pp, return_counts=True)
-        return {int(a): int(b) for a, b in zip(u, c)}
+            return Truth({}, counts)
+        return Truth({int(p): float(np.mean(h[pp == p])) for p in np.unique(pp)
+                      if np.any(pp == p)}, counts)
 
 
-RUNNERS = {"side_rgb": SideRunner, "depth": DepthRunner}
+#: the method of each session modality
+RUNNERS: dict[str, type] = {"side_rgb": SideRunner, "depth": DepthRunner}
+
+
+def make_method(session: Session, config: RunConfig) -> Method:
+    """The method that runs ``session`` (by its modality) under ``config``."""
+    return RUNNERS[session.modality](session, config)

@@ -555,12 +555,13 @@ def test_engine_pools_a_plots_runs_into_one_plot_mean():
             "shift_m": np.concatenate([sa, sb]), "peak_height_m": nan, "peak_x_m": nan}
     plot_index = np.zeros(2 * F, np.int32)
     plot_index[F - 1] = -1                               # an alley frame ends the first run
-    runner = DepthRunner.__new__(DepthRunner)             # only plot_samples is exercised
-    runner.pipe, runner.cfg, runner.estimator = P, cfg, None
+    runner = DepthRunner.__new__(DepthRunner)             # only plot_results is exercised
+    runner.pipe, runner.cfg = P, cfg
     runner.qa = QAConfig()
     runner.session = types.SimpleNamespace(calibration={       # QA reads the view geometry
         "mast_height_m": 3.2, "fy": 384.6, "cy": 237.7, "camera_pitch_deg": 45.0})
-    reg = [s for s in runner.plot_samples(iter([part]), plot_index) if s.method == "registered"]
+    reg = [s for s in runner.plot_results(iter([part]), plot_index).samples
+           if s.method == "registered"]
     runs = [P.register_plot(frames[a:b], grid, part["shift_m"][a:b], cfg=cfg)
             for a, b in ((0, F - 1), (F, 2 * F))]
     assert runs[0].hidden_x_m.size > 10 and runs[1].hidden_x_m.size == 0

@@ -301,8 +301,8 @@ def test_audit_catches_what_it_looks_for(tmp_path):
 
 def test_checkpoints_refuse_pickled_objects(tmp_path):
     """The engine's own checkpoints refuse object arrays (a doctored .npz)."""
-    from cropheight_jax.engine import run as R
+    from cropheight_jax.engine.workdir import load_npz
     p = tmp_path / "ckpt.npz"
     np.savez(p, position=np.array([object()], dtype=object))
     with pytest.raises(ValueError, match="allow_pickle"):
-        R._load_npz(str(p))
+        load_npz(str(p))

@@ -37,7 +37,7 @@ feature in harvesting robot*, SN Applied Sciences 2023): a side-view camera sees
 crop; the crop's upper boundary row in the image, through the calibration, gives the
 crop height. This notebook follows one frame through every stage with the package's
 public kernels (`cropheight_jax.kernels.*`) and pipeline functions, then runs the whole
-session with `cropheight_jax.run_method` and compares it with the truth.
+session with `cropheight_jax.run_frames` and compares it with the truth.
 
 """ + SETUP_NOTE))
     c.append(new_code_cell("""\
@@ -166,10 +166,14 @@ plt.show()"""))
     c.append(new_markdown_cell("""\
 ## 5. The whole session with the jitted pipeline
 
-`cropheight_jax.run_method` streams the session through `side_rgb.process_batch` in
-fixed-shape batches (ROI tracking and the inter-frame ring carried across batches)."""))
+`cropheight_jax.prepare_session` estimates the session's hue band once (from frames
+sampled over the whole session); `cropheight_jax.run_frames` then streams the session
+through `side_rgb.process_batch` in fixed-shape batches (ROI tracking and the
+inter-frame ring carried across batches)."""))
     c.append(new_code_cell("""\
-res = ch.run_method(session)
+prepared = ch.prepare_session(session)
+print("hue band of the session:", prepared.hue_band)
+res = ch.run_frames(prepared)
 err = res["height_m"] - truth_h
 print(f"frame {n} through the pipeline: row {res['top_row_px'][n]:.1f} (stage by stage above: {top_row:.1f})")
 print(f"per-frame error: mean {np.nanmean(err) * 100:+.2f} cm, mean |error| "
@@ -185,7 +189,7 @@ for p in np.unique(pidx[pidx >= 0]):
 ax.set_xlabel("frame"); ax.set_ylabel("crop height (m)"); ax.legend(); ax.grid(alpha=0.3)
 plt.show()"""))
     c.append(new_code_cell("""\
-rows = ch.session_table(season, session.name).to_pylist()
+rows = ch.run_plots(prepared, frames=res).rows     # the season run's rows for this session
 print(f"{'plot':6s} {'genotype':8s} {'n':>3s} {'mean m':>8s} {'truth m':>8s} {'error cm':>9s}")
 for r in rows:
     print(f"{r['plot_id']:6s} {r['genotype']:8s} {r['n']:3d} {r['mean_m']:8.3f} "
@@ -231,7 +235,7 @@ frame, and plant heights come either from the peaks of each frame's contour
 (method 1, `frames`) or from the peaks of a global contour registered over all frames
 of a plot (method 2, `registered`). One frame goes through every stage with the public
 kernels (`cropheight_jax.kernels.geometry`, `peaks`) and pipeline functions, then the
-whole session runs with `cropheight_jax.run_method`.
+whole session runs with `cropheight_jax.run_frames`.
 
 """ + SETUP_NOTE))
     c.append(new_code_cell("""\
@@ -367,13 +371,14 @@ if cam_x is not None:
 ax.set_xlabel("X relative to the camera (m)"); ax.set_ylabel("height (m)"); ax.legend(); ax.grid(alpha=0.3)
 plt.show()"""))
     c.append(new_markdown_cell("""\
-## 5. The whole session: method 1 vs method 2
+## 5. The whole session: depth method 1 (`frames`) vs method 2 (`registered`)
 
-`run_method` gives every frame's contour, peaks and registration shift; method 2
+`run_frames` gives every frame's contour, peaks and registration shift; method 2
 registers each plot's frames (`depth.register_plot`) into a global contour and counts
 its plants."""))
     c.append(new_code_cell("""\
-res = ch.run_method(session)
+prepared = ch.prepare_session(session)
+res = ch.run_frames(prepared)
 plots = np.unique(pidx[pidx >= 0])
 fig, ax = plt.subplots(1, len(plots), figsize=(4.2 * len(plots), 3.2), squeeze=False)
 for a, p in zip(ax[0], plots):
@@ -392,7 +397,7 @@ for a, p in zip(ax[0], plots):
     a.set_title(season.plots.plot_id[p]); a.set_xlabel("height (m)"); a.legend(fontsize=7)
 plt.show()"""))
     c.append(new_code_cell("""\
-rows, _ = ch.session_rows(season, session.name)
+rows = ch.run_plots(prepared, frames=res).rows
 print(f"{'plot':6s} {'method':10s} {'n':>4s} {'mean m':>7s} {'truth m':>7s} {'plants':>6s} {'true':>5s}")
 for r in rows:
     pc = "" if r["plant_count"] is None else r["plant_count"]
