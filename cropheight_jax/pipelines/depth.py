@@ -397,16 +397,17 @@ def _process(state: DepthState, depth, valid, plot_index, calib: DepthCalib, row
     def one(a):
         return frame_contour(a[0], calib, cfg=cfg, z_prior=a[1], spacing_m=row.spacing_m)
     args = (depth, row.z_m)
-    contour, cx, zf, cov = jax.vmap(one)(args) if frame_map == "vmap" else jax.lax.map(one, args)
+    run = jax.vmap(one) if frame_map == "vmap" else (lambda a: jax.lax.map(one, a))
+    contour, contour_x, zf, cov = run(args)
     if cfg.grid == "metric":
-        cx = cx[0]
+        contour_x = contour_x[0]
     k = contour.shape[-1]
     nanf = jnp.float32(jnp.nan)
     contour = jnp.where(valid[:, None], contour, nanf)
     zf = jnp.where(valid, zf, nanf)
     cov = jnp.where(valid, cov, nanf)
     med, sm = smooth_contours(contour, cfg=cfg)
-    pos = _peak_positions(cx, B)
+    pos = _peak_positions(contour_x, B)
     if cfg.grid == "columns":
         pos = jnp.where(valid[:, None], pos, nanf)
 
@@ -465,7 +466,7 @@ def _process(state: DepthState, depth, valid, plot_index, calib: DepthCalib, row
         prev_plot=jnp.where(any_valid, plot_index[jl], state.prev_plot),
         has_prev=any_valid | state.has_prev,
         plot_travel_m=t_last, direction=d_last)
-    out = DepthFrames(contour_m=contour, contour_x_m=cx if cfg.grid == "metric" else pos,
+    out = DepthFrames(contour_m=contour, contour_x_m=contour_x if cfg.grid == "metric" else pos,
                       peak_height_m=ph, peak_x_m=px, shift_m=shift_m, front_row_z_m=zf,
                       n_peaks=jnp.where(valid, npk, 0), band_coverage=cov)
     return new_state, out

@@ -337,12 +337,12 @@ def _run_contours(contour_m, contour_x_m) -> tuple[np.ndarray, np.ndarray]:
     if contour.ndim != 2 or contour.shape[0] < 1:
         raise ValueError(f"contour_m must be (F, K) with F >= 1, got {contour.shape}")
     F, k = contour.shape
-    cx = np.asarray(contour_x_m, np.float32)
-    if cx.ndim == 1:
-        cx = np.broadcast_to(cx, (F, k))
-    if cx.shape != (F, k):
-        raise ValueError(f"contour_x_m must be ({k},) or ({F}, {k}), got {cx.shape}")
-    return contour, cx
+    contour_x = np.asarray(contour_x_m, np.float32)
+    if contour_x.ndim == 1:
+        contour_x = np.broadcast_to(contour_x, (F, k))
+    if contour_x.shape != (F, k):
+        raise ValueError(f"contour_x_m must be ({k},) or ({F}, {k}), got {contour_x.shape}")
+    return contour, contour_x
 
 
 def register_plot(contour_m, contour_x_m, shift_m, *, cfg: DepthConfig,
@@ -367,17 +367,17 @@ def register_plot(contour_m, contour_x_m, shift_m, *, cfg: DepthConfig,
       or with no shift known, keeps every plant in view). Plants whose height is
       an outlier for the plot (``cfg.outlier_z``) are dropped.
     """
-    contour, cx = _run_contours(contour_m, contour_x_m)
+    contour, contour_x = _run_contours(contour_m, contour_x_m)
     F, k = contour.shape
     offset, travel = _run_offsets(shift_m, F)
     if cfg.grid == "metric":
         step = cfg.grid_step_m
         x_first = float(metric_grid(cfg)[0])
     else:   # columns: mean column spacing and the X intercept of column 0
-        st = np.asarray(sample_step(jnp.asarray(cx), cfg=cfg))
+        st = np.asarray(sample_step(jnp.asarray(contour_x), cfg=cfg))
         st = st[np.isfinite(st)]
         step = float(np.median(st)) if st.size else cfg.grid_step_m
-        icp = cx - np.arange(k, dtype=np.float32)[None, :] * step
+        icp = contour_x - np.arange(k, dtype=np.float32)[None, :] * step
         x_first = float(np.nanmedian(icp)) if np.isfinite(icp).any() else -(k - 1) / 2 * step
     rel = np.round(offset / step).astype(np.int64)
     g_lo = int(rel.min())
@@ -530,7 +530,7 @@ def frames_plot(peak_height_m, peak_x_m, contour_m, contour_x_m, shift_m, *,
     Returns:
       :class:`FramesPlot`.
     """
-    contour, cx = _run_contours(contour_m, contour_x_m)
+    contour, contour_x = _run_contours(contour_m, contour_x_m)
     F, k = contour.shape
     ph = np.asarray(peak_height_m, np.float32)
     px = np.asarray(peak_x_m, np.float32)
@@ -557,7 +557,7 @@ def frames_plot(peak_height_m, peak_x_m, contour_m, contour_x_m, shift_m, *,
         cpad[:F] = contour
         med = np.asarray(_median_contours(cpad, cfg=cfg))[:F]
         near = np.argmin(np.abs(hx[:, None] - offset[None, :]), axis=1)     # (Q,) frame
-        d = cx[near].astype(np.float64) + offset[near, None] - hx[:, None]  # (Q, K)
+        d = contour_x[near].astype(np.float64) + offset[near, None] - hx[:, None]  # (Q, K)
         bound = _row_max(np.where(np.abs(d) <= 0.5 * cfg.plant_spacing_m + 1e-9, med[near],
                                   np.nan))
         hx, bound = _drop_empty_gaps(hx, bound, hm, cfg=cfg)
