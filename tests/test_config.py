@@ -1,5 +1,6 @@
 """Configs: frozen and hashable, TOML round trip, unknown keys named."""
 import dataclasses
+import inspect
 
 import pytest
 
@@ -43,3 +44,45 @@ def test_bad_config_names_problem(tmp_path, text, needle):
     with pytest.raises(ConfigError) as e:
         RunConfig.from_toml(p)
     assert needle in str(e.value) and str(p) in str(e.value)
+
+
+def _config_classes():
+    import cropheight_jax.config as config
+    return [RunConfig, *config.SECTIONS.values()]
+
+
+@pytest.mark.parametrize("cls", _config_classes(), ids=lambda c: c.__name__)
+def test_every_field_is_documented_beside_it(cls):
+    """Each field carries its contract as an attribute docstring (what, units, allowed
+    values); the class docstring stays short."""
+    from cropheight_jax.config.base import field_docs
+    docs = field_docs(cls)
+    missing = [f.name for f in dataclasses.fields(cls) if not docs.get(f.name, "").strip()]
+    assert not missing, f"{cls.__name__}: fields without a doc: {missing}"
+    assert len(inspect.cleandoc(cls.__doc__).splitlines()) <= 4, cls.__name__
+
+
+def test_printed_config_has_every_doc_as_a_comment_and_reads_back(tmp_path):
+    from cropheight_jax.config.base import field_docs
+    cfg = RunConfig().override({"engine": {"batch_size": 3}, "side_rgb": {
+        "hue_band": [30.0, 90.0, 40.0, 255.0, 30.0, 255.0]}})
+    text = cfg.to_toml()
+    text.encode("ascii")                   # any console encoding can print it
+    lines = text.splitlines()
+    for section, obj in dataclasses.asdict(cfg).items():
+        docs = field_docs(type(getattr(cfg, section)))
+        for name in obj:
+            i = next(i for i, ln in enumerate(lines)
+                     if ln.startswith((f"{name} = ", f"# {name} = ")))
+            assert lines[i - 1].startswith("# ") and not lines[i - 1].startswith(f"# {name} ="), \
+                (section, name)
+            first_word = docs[name].split()[0]
+            above = " ".join(ln[2:] for ln in lines[max(0, i - 30):i] if ln.startswith("# "))
+            assert first_word in above, (section, name)
+    p = tmp_path / "p.toml"
+    p.write_text(text)
+    assert RunConfig.from_toml(p) == cfg
+    # the comments are the only difference from the values-only form
+    bare = [ln for ln in lines if ln and not ln.startswith("#")]
+    assert bare == [ln for ln in cfg.to_toml(comments=False).splitlines()
+                    if ln and not ln.startswith("#")]

@@ -28,13 +28,21 @@ SECTIONS = {"side_rgb": SideConfig, "depth": DepthConfig, "engine": EngineConfig
 class RunConfig:
     """The effective configuration of a run: one config per section."""
     side_rgb: SideConfig = field(default_factory=SideConfig)
+    """``[side_rgb]``: the side-view colour method."""
     depth: DepthConfig = field(default_factory=DepthConfig)
+    """``[depth]``: the top-down depth method."""
     engine: EngineConfig = field(default_factory=EngineConfig)
+    """``[engine]``: batching, output, devices and CPU pools of a run."""
     qa: QAConfig = field(default_factory=QAConfig)
+    """``[qa]``: when a plot row is flagged as possibly wrong."""
     brapi: BrAPIConfig = field(default_factory=BrAPIConfig)
+    """``[brapi]``: identifiers ``cropheight export`` writes."""
 
-    def to_toml(self) -> str:
-        return to_toml({k: getattr(self, k) for k in SECTIONS})
+    def to_toml(self, *, comments: bool = True) -> str:
+        """The parameter file of this configuration (``--print-config``): every field,
+        each under its documentation as ``#`` comments (``comments=False``: values only).
+        :meth:`from_toml` reads it back to an equal config."""
+        return to_toml({k: getattr(self, k) for k in SECTIONS}, comments=comments)
 
     def to_dict(self) -> dict:
         import dataclasses

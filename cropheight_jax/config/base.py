@@ -3,11 +3,20 @@
 Every method config is a frozen dataclass of scalars and tuples, so it can be a
 static argument of ``jax.jit`` (hashable) and round-trips through TOML. Unknown
 keys are an error that names the key.
+
+Each field is documented by the string literal right below it (an attribute
+docstring: what it is, units, what the default means, allowed values);
+:func:`field_docs` reads them and :func:`to_toml` writes them as ``#`` comments
+above the fields, so ``--print-config`` is the parameter reference.
 """
 from __future__ import annotations
 
+import ast
 import dataclasses
+import functools
+import inspect
 import math
+import textwrap
 import tomllib
 import typing
 from typing import Any, Mapping
@@ -87,13 +96,56 @@ def _toml_value(v: Any) -> str:
     raise TypeError(f"cannot write {v!r} as TOML")
 
 
-def to_toml(sections: Mapping[str, Any]) -> str:
-    """Renders ``{section: dataclass}`` as TOML (``None`` fields are omitted)."""
+@functools.lru_cache(maxsize=None)
+def field_docs(cls: type) -> dict[str, str]:
+    """The attribute docstrings of the fields of dataclass ``cls``.
+
+    Returns:
+      ``{field name: cleaned docstring}`` for every field documented by a string
+      literal right below its annotated assignment in the class body; fields
+      without one are absent. Empty where the source cannot be read.
+    """
+    try:
+        tree = ast.parse(textwrap.dedent(inspect.getsource(cls)))
+    except (OSError, TypeError, SyntaxError):  # pragma: no cover - no source (frozen app)
+        return {}
+    body = next(n for n in tree.body if isinstance(n, ast.ClassDef)).body
+    docs = {}
+    for node, after in zip(body, body[1:]):
+        if (isinstance(node, ast.AnnAssign) and isinstance(node.target, ast.Name)
+                and isinstance(after, ast.Expr) and isinstance(after.value, ast.Constant)
+                and isinstance(after.value.value, str)):
+            docs[node.target.id] = inspect.cleandoc(after.value.value)
+    return docs
+
+
+def _comment(doc: str, width: int = 88) -> list[str]:
+    """``doc`` as ``#`` lines, each paragraph re-wrapped to ``width`` columns."""
+    out = []
+    for para in doc.split("\n\n"):
+        out += ["# " + ln for ln in textwrap.wrap(" ".join(para.split()), width - 2,
+                                                  break_on_hyphens=False)] + ["#"]
+    return out[:-1]
+
+
+def to_toml(sections: Mapping[str, Any], *, comments: bool = False) -> str:
+    """Renders ``{section: dataclass}`` as TOML (``None`` fields are written commented out).
+
+    Args:
+      sections: table name -> config dataclass instance.
+      comments: write each field's docstring (:func:`field_docs`) as ``#`` lines
+        above it. Comments do not change what :func:`load_toml` reads back.
+    """
     lines = []
     for name, cfg in sections.items():
+        docs = field_docs(type(cfg)) if comments else {}
+        if comments and type(cfg).__doc__:
+            lines.append(f"# {type(cfg).__name__}: {type(cfg).__doc__.strip().splitlines()[0]}")
         lines.append(f"[{name}]")
         for f in dataclasses.fields(cfg):
             v = getattr(cfg, f.name)
+            if f.name in docs:
+                lines += [""] + _comment(docs[f.name])
             if v is None:
                 lines.append(f"# {f.name} = (unset)")
                 continue
