@@ -86,3 +86,60 @@ def test_printed_config_has_every_doc_as_a_comment_and_reads_back(tmp_path):
     bare = [ln for ln in lines if ln and not ln.startswith("#")]
     assert bare == [ln for ln in cfg.to_toml(comments=False).splitlines()
                     if ln and not ln.startswith("#")]
+
+
+# ---- config depends on nothing above it --------------------------------------------------
+#: what importing the config must not load: the file layer, the engine, HDF5, JAX
+ABOVE_CONFIG = ("h5py", "jax", "cropheight_jax.io", "cropheight_jax.engine",
+                "cropheight_jax.pipelines", "cropheight_jax.api")
+
+_LOADED = r"""
+import json, sys
+{prelude}
+import cropheight_jax.config
+print("LOADED " + json.dumps(sorted(m for m in sys.modules
+      if any(m == a or m.startswith(a + ".") for a in {above!r}))))
+"""
+
+#: the config package imported with the package root's ``__init__`` skipped (an empty
+#: package object stands in for it), so only what the config modules import is loaded
+_BYPASS_ROOT = """
+import os, types
+root = types.ModuleType("cropheight_jax")
+root.__path__ = [os.path.join({repo!r}, "cropheight_jax")]
+sys.modules["cropheight_jax"] = root
+"""
+
+
+def _loaded_after_config_import(prelude: str = "", code: str | None = None) -> list[str]:
+    import json
+    import subprocess
+    import sys
+
+    from tests.conftest import REPO
+    code = code or _LOADED.format(prelude=prelude.format(repo=REPO), above=ABOVE_CONFIG)
+    env = dict(__import__("os").environ, PYTHONPATH=REPO)
+    out = subprocess.run([sys.executable, "-c", code], env=env, cwd=REPO,
+                         capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0, out.stderr[-2000:]
+    line = [ln for ln in out.stdout.splitlines() if ln.startswith("LOADED ")][-1]
+    return json.loads(line[len("LOADED "):])
+
+
+def test_config_modules_import_nothing_above_config():
+    """Fresh interpreter, package root bypassed: the config modules themselves load no
+    h5py, JAX, io, engine or pipelines (only the stdlib, ``cropheight_jax.errors`` and
+    each other)."""
+    assert _loaded_after_config_import(_BYPASS_ROOT) == []
+
+
+def test_importing_config_loads_nothing_above_it():
+    """Fresh interpreter, as a user imports it: ``import cropheight_jax.config`` loads no
+    h5py, no ``cropheight_jax.io`` and no ``cropheight_jax.engine``. Expected to fail while
+    the package root imports its API eagerly (the root, not the config, loads them)."""
+    root_loads = _loaded_after_config_import(code=_LOADED.replace(
+        "import cropheight_jax.config", "import cropheight_jax").format(
+            prelude="", above=ABOVE_CONFIG))
+    if root_loads:
+        pytest.xfail(f"the package root imports eagerly ({', '.join(root_loads[:4])}, ...)")
+    assert _loaded_after_config_import() == []

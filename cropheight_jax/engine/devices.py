@@ -37,29 +37,10 @@ import os
 import threading
 from typing import Any, Sequence
 
+from cropheight_jax.config.engine import parse_devices  # noqa: F401 - part of this API
+
 #: Name of the mesh axis the batches' frame axis is split over.
 FRAME_AXIS = "frames"
-
-
-def parse_devices(spec: str | int) -> int | None:
-    """The device count asked for by ``EngineConfig.devices`` (None = all local devices).
-
-    Raises:
-      ValueError: ``spec`` is neither ``"all"`` nor a positive integer.
-    """
-    if isinstance(spec, bool):
-        raise ValueError(f"devices must be 'all' or a positive integer, got {spec!r}")
-    if isinstance(spec, int):
-        n = spec
-    elif isinstance(spec, str) and spec.strip().lower() == "all":
-        return None
-    elif isinstance(spec, str) and spec.strip().isdigit():
-        n = int(spec.strip())
-    else:
-        raise ValueError(f"devices must be 'all' or a positive integer, got {spec!r}")
-    if n < 1:
-        raise ValueError(f"devices must be 'all' or a positive integer, got {spec!r}")
-    return n
 
 
 def select_devices(spec: str | int = "all") -> list:
