@@ -11,19 +11,13 @@ estimated once on the client and sent to every unit.
 Workers must see the season file and the output directory at the same paths
 (a local cluster, or a shared file system).
 
-Each worker process sizes its XLA CPU intra-op pool by
-``EngineConfig.xla_cpu_threads`` (:class:`XlaCpuThreadsPlugin`, a worker plugin
-registered before any task is sent, so it runs before anything in the worker
-starts JAX): auto is ``max(1, usable cores // (2 * worker processes on the
-host))`` (:func:`cropheight_jax.engine.devices.worker_cpu_threads_wanted`), on a
-cluster this run starts or from ``process_season.py`` (also on an existing
-cluster given by ``--dask-scheduler``: a size applied lasts for the worker
-process's life); a library call on an existing cluster leaves its workers' pools
-as they are unless a size is set. Sized workers also get a decode pool of their
-share of the host's cores (``usable cores // workers on the host``, at most 8).
-The worker count per host is taken when the run starts (a worker that joins
-later on a new host counts as alone there). What the workers applied is recorded
-in ``run.json`` under ``devices.worker_xla_cpu_threads`` (a worker whose JAX had
+Each worker process sizes its XLA CPU pool and its frame decode pool when it joins,
+before its tasks (:class:`XlaCpuThreadsPlugin`, registered before any task is sent, so
+it runs before anything in the worker starts JAX), by the rule of
+:mod:`cropheight_jax.cpu_pool`; a size applied lasts for the worker process's life.
+The worker count per host is taken when the run starts (a worker that joins later on
+a new host counts as alone there). What the workers applied is recorded in
+``run.json`` under ``devices.worker_xla_cpu_threads`` (a worker whose JAX had
 already started reports the XLA size as not applied).
 """
 from __future__ import annotations
@@ -37,8 +31,8 @@ from collections import Counter
 
 import numpy as np
 
+from cropheight_jax import cpu_pool
 from cropheight_jax.config import RunConfig
-from cropheight_jax.engine import devices as _devices
 from cropheight_jax.engine import run as _run
 from cropheight_jax.engine.runners import RUNNERS
 from cropheight_jax.io import results
@@ -61,17 +55,16 @@ def _address_host(address: str) -> str:
 
 class XlaCpuThreadsPlugin(WorkerPlugin):
     """Sizes XLA's CPU pool and the frame decode pool in each worker process when it
-    joins (before its tasks); the decode pool gets the worker's share of the host's
-    cores (:func:`~cropheight_jax.io.chunks.set_decode_threads`).
+    joins (before its tasks), as :func:`cropheight_jax.cpu_pool.worker_pool_sizes` says.
 
     Args:
       spec: ``EngineConfig.xla_cpu_threads``.
-      auto: whether None means the automatic size (else XLA's default, untouched).
+      auto: whether None means the automatic size (else the pools are left as they are).
       hosts: worker processes per host when the plugin is registered (a host not
         in it, one that joined later: 1).
 
-    ``info`` (in the worker): what :func:`~cropheight_jax.engine.devices.limit_cpu_threads`
-    reported, with ``workers_on_host`` and ``decode_threads``.
+    ``info`` (in the worker): what :func:`~cropheight_jax.cpu_pool.limit_cpu_threads`
+    reported, with ``workers_on_host`` and ``decode_threads`` (where it sized the pools).
     """
 
     def __init__(self, spec: int | None, auto: bool, hosts: dict[str, int]):
@@ -86,13 +79,11 @@ class XlaCpuThreadsPlugin(WorkerPlugin):
 
     def apply(self, host: str) -> dict:
         w = self.hosts.get(host, 1)
-        sized = self.spec is not None or self.auto
-        n = _devices.worker_cpu_threads_wanted(self.spec, w) if sized else None
-        rec = dict(_devices.limit_cpu_threads(n), workers_on_host=w)
-        if n is not None:   # and the decode pool: this worker's share of the host's cores
+        xla, decode = cpu_pool.worker_pool_sizes(self.spec, w, auto=self.auto)
+        rec = dict(cpu_pool.limit_cpu_threads(xla), workers_on_host=w)
+        if decode is not None:
             from cropheight_jax.io import chunks
-            # from the default, not from a size an earlier run set in this worker
-            chunks.set_decode_threads(max(1, chunks.default_decode_threads() // w))
+            chunks.set_decode_threads(decode)
             rec["decode_threads"] = chunks.decode_threads()
         return rec
 
@@ -264,7 +255,7 @@ def process_season_dask(path, out_dir=None, *, config: RunConfig | None = None, 
     try:
         # the run's own workers, or the CLI's run: None is the automatic size
         size_worker_cpu_threads(client, config.engine.xla_cpu_threads,
-                                auto=cluster is not None or _devices.cpu_threads_requested())
+                                auto=cluster is not None or cpu_pool.cpu_threads_requested())
         ex = DaskExecutor(client, path, config=config, allow_external=allow_external)
         # the plugin has run in every worker when register_plugin returns
         ex.devices_info = {"worker_xla_cpu_threads": worker_cpu_threads(client)}

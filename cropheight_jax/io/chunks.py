@@ -32,11 +32,13 @@ from concurrent.futures import Future, ThreadPoolExecutor
 
 import numpy as np
 
+from cropheight_jax import cpu_pool
+
 #: HDF5 filter ids handled here.
 FILTER_DEFLATE, FILTER_SHUFFLE, FILTER_LZF = 1, 2, 32000
 SUPPORTED_FILTERS = frozenset((FILTER_DEFLATE, FILTER_SHUFFLE, FILTER_LZF))
-#: Most decode threads (one per core, at most this many).
-MAX_THREADS = 8
+#: Most decode threads (one per core, at most this many: :mod:`cropheight_jax.cpu_pool`).
+MAX_THREADS = cpu_pool.MAX_DECODE_THREADS
 
 _lock = threading.Lock()
 _pool: ThreadPoolExecutor | None = None
@@ -49,9 +51,9 @@ _threads_set: int | None = None
 
 
 def set_decode_threads(n: int | None) -> None:
-    """Sizes this process's decode pool: ``n`` threads (None: one per usable core, at
-    most :data:`MAX_THREADS`). Takes effect where the pool starts (the first frames
-    read): a Dask worker sets it before its tasks, its share of the host's cores."""
+    """Sizes this process's decode pool: ``n`` threads, at least 1 (None: the default,
+    :func:`default_decode_threads`). Takes effect where the pool starts (the first
+    frames read); the size a Dask worker sets: :mod:`cropheight_jax.cpu_pool`."""
     global _threads_set
     with _lock:
         _threads_set = None if n is None else max(1, int(n))
@@ -64,12 +66,9 @@ def decode_threads() -> int:
 
 
 def default_decode_threads() -> int:
-    """One decode thread per usable core, at most :data:`MAX_THREADS`."""
-    try:
-        n = len(os.sched_getaffinity(0))
-    except AttributeError:  # pragma: no cover - not Linux
-        n = os.cpu_count() or 1
-    return max(1, min(MAX_THREADS, n))
+    """One decode thread per usable core, at most :data:`MAX_THREADS`
+    (:func:`cropheight_jax.cpu_pool.decode_threads_wanted`)."""
+    return cpu_pool.decode_threads_wanted()
 
 
 def _get_pool() -> ThreadPoolExecutor:

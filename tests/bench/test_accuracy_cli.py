@@ -9,7 +9,7 @@ import pytest
 from cropheight_jax.bench import accuracy
 from cropheight_jax.cli import main
 from cropheight_jax.config.depth import DepthConfig
-from cropheight_jax.engine import devices
+from cropheight_jax import cpu_pool
 
 TINY = ["--seeds", "1", "--setups", "A", "--frames-per-plot", "4", "--plots", "2", "--rigs", "0"]
 
@@ -18,7 +18,7 @@ TINY = ["--seeds", "1", "--setups", "A", "--frames-per-plot", "4", "--plots", "2
 def _own_cpu_threads_request(monkeypatch):
     """The command asks for the automatic XLA pool as process_season.py does; keep that
     request from outliving the test (later in-process runs are library calls)."""
-    monkeypatch.setattr(devices, "_cpu_threads_requested", False)
+    monkeypatch.setattr(cpu_pool, "_cpu_threads_requested", False)
 
 
 def test_accuracy_command_writes_what_it_measured(tmp_path, capsys):

@@ -7,13 +7,13 @@ import pytest
 
 from cropheight_jax.bench import side_accuracy
 from cropheight_jax.cli import main
-from cropheight_jax.engine import devices
+from cropheight_jax import cpu_pool
 
 
 @pytest.fixture(autouse=True)
 def _own_cpu_threads_request(monkeypatch):
     """As in test_accuracy_cli: the command's XLA pool request must not outlive the test."""
-    monkeypatch.setattr(devices, "_cpu_threads_requested", False)
+    monkeypatch.setattr(cpu_pool, "_cpu_threads_requested", False)
 
 
 def test_side_accuracy_command_writes_what_it_measured(tmp_path, capsys):

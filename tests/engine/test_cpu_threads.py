@@ -14,6 +14,7 @@ import sys
 
 import pytest
 
+from cropheight_jax import cpu_pool
 from cropheight_jax.config import RunConfig
 from cropheight_jax.engine import devices
 from cropheight_jax.errors import ConfigError
@@ -80,7 +81,7 @@ def test_pool_sized_and_nothing_left_pinned():
 def test_not_applied_once_jax_has_started(monkeypatch):
     import jax
     jax.devices()
-    monkeypatch.setattr(devices, "_cpu_threads_set", None)     # nothing sized before
+    monkeypatch.setattr(cpu_pool, "_cpu_threads_set", None)     # nothing sized before
     before = os.sched_getaffinity(0)
     info = devices.limit_cpu_threads(1)
     assert info["threads"] is None and "not applied" in info["note"]
@@ -93,8 +94,8 @@ def test_not_applied_once_jax_has_started(monkeypatch):
     (0, 16, [], "", None), (3, 16, ["cuda"], "", 3), (64, 16, [], "", 16)])
 def test_threads_wanted(monkeypatch, spec, n_cpu, plugins, platforms, want):
     monkeypatch.setenv("JAX_PLATFORMS", platforms)
-    monkeypatch.setattr(devices, "_usable_cpus", lambda: list(range(n_cpu)))
-    monkeypatch.setattr(devices, "_accelerator_plugins", lambda: plugins)
+    monkeypatch.setattr(cpu_pool, "_usable_cpus", lambda: list(range(n_cpu)))
+    monkeypatch.setattr(cpu_pool, "_accelerator_plugins", lambda: plugins)
     assert devices.cpu_threads_wanted(spec) == want
 
 
@@ -130,13 +131,13 @@ def test_unknown_backend_state_counts_as_started(monkeypatch):
     narrowed (never a pool sized after the fact)."""
     from jax._src import xla_bridge
     monkeypatch.delattr(xla_bridge, "backends_are_initialized")
-    assert devices._backends_started() is True
+    assert cpu_pool._backends_started() is True
 
 
 def test_run_size_comes_from_config_or_the_entry_point(monkeypatch):
-    monkeypatch.setattr(devices, "_usable_cpus", lambda: list(range(4)))
-    monkeypatch.setattr(devices, "_accelerator_plugins", lambda: [])
-    monkeypatch.setattr(devices, "_cpu_threads_requested", False)
+    monkeypatch.setattr(cpu_pool, "_usable_cpus", lambda: list(range(4)))
+    monkeypatch.setattr(cpu_pool, "_accelerator_plugins", lambda: [])
+    monkeypatch.setattr(cpu_pool, "_cpu_threads_requested", False)
     assert devices.run_cpu_threads(None) is None           # library call: pool left alone
     assert devices.run_cpu_threads(3) == 3 and devices.run_cpu_threads(0) is None
     devices.request_cpu_threads()                            # process_season.py

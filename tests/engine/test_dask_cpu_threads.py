@@ -11,6 +11,7 @@ import os
 
 import pytest
 
+from cropheight_jax import cpu_pool
 from cropheight_jax.config import RunConfig
 from cropheight_jax.engine import devices
 
@@ -49,7 +50,7 @@ def test_workers_size_their_pool_and_run_json_records_it(tiny_field, tmp_path, m
     from cropheight_jax.engine.distributed import CPU_THREADS_PLUGIN, process_season_dask
     monkeypatch.setenv("JAX_PLATFORMS", "cpu")      # the workers inherit it
     monkeypatch.delenv("XLA_FLAGS", raising=False)
-    monkeypatch.setattr(devices, "_cpu_threads_requested", False)
+    monkeypatch.setattr(cpu_pool, "_cpu_threads_requested", False)
     devices.request_cpu_threads()          # as process_season.py: None = the automatic size
     want = max(1, N_CPU // (2 * WORKERS))
     decode = max(1, min(8, N_CPU) // WORKERS)       # each worker's share of the cores
@@ -88,8 +89,8 @@ def test_workers_size_their_pool_and_run_json_records_it(tiny_field, tmp_path, m
     (3, 16, 4, [], 3), (64, 16, 2, [], 16)])
 def test_worker_threads_wanted(monkeypatch, spec, n_cpu, workers, plugins, want):
     monkeypatch.setenv("JAX_PLATFORMS", "")
-    monkeypatch.setattr(devices, "_usable_cpus", lambda: list(range(n_cpu)))
-    monkeypatch.setattr(devices, "_accelerator_plugins", lambda: plugins)
+    monkeypatch.setattr(cpu_pool, "_usable_cpus", lambda: list(range(n_cpu)))
+    monkeypatch.setattr(cpu_pool, "_accelerator_plugins", lambda: plugins)
     assert devices.worker_cpu_threads_wanted(spec, workers) == want
 
 
@@ -99,8 +100,21 @@ def test_a_second_run_on_a_worker_does_not_shrink_its_decode_pool(monkeypatch):
     from cropheight_jax.engine.distributed import XlaCpuThreadsPlugin
     from cropheight_jax.io import chunks
     monkeypatch.setattr(chunks, "_threads_set", None)
-    monkeypatch.setattr(chunks, "default_decode_threads", lambda: 8)
+    monkeypatch.setattr(cpu_pool, "_usable_cpus", lambda: list(range(8)))   # decode default 8
     plugin = XlaCpuThreadsPlugin(None, True, {"h": 2})
     for _ in range(2):
         rec = plugin.apply("h")
         assert rec["decode_threads"] == chunks.decode_threads() == 4, rec
+
+
+@pytest.mark.parametrize("spec, auto, workers, want", [
+    (None, False, 2, (None, None)),     # a library call on an existing cluster: untouched
+    (None, True, 2, (4, 4)), (None, True, 1, (8, 8)), (None, True, 3, (2, 2)),
+    (0, True, 2, (None, None)),          # XLA's default: the decode pool is left too
+    (3, False, 4, (3, 2)), (64, False, 2, (16, 4))])
+def test_worker_pool_sizes(monkeypatch, spec, auto, workers, want):
+    """The XLA and decode pools of a worker on a 16-core host (decode default: 8)."""
+    monkeypatch.setenv("JAX_PLATFORMS", "")
+    monkeypatch.setattr(cpu_pool, "_usable_cpus", lambda: list(range(16)))
+    monkeypatch.setattr(cpu_pool, "_accelerator_plugins", lambda: ())
+    assert cpu_pool.worker_pool_sizes(spec, workers, auto=auto) == want
