@@ -48,11 +48,14 @@ class SideConfig:
     scan_min_value: int = 30
     """Pixels below this value (0-255) are ignored by the band scan."""
     band_refine: bool = True
-    """After the first scan, find the boundary in the sample frames and move each hue /
-    saturation bound that the background next to the boundary competes on to the median
-    of 50/50 crop/background mixtures (a half-covered boundary pixel is accepted with
-    probability 1/2), never inside the crop's own 5-95 % range; and estimate the
-    binarisation level from the crop and background acceptance rates."""
+    """Fit the band across the line: find the line of every sample frame with the core
+    band, then move each hue bound and the saturation and value lower bounds that the
+    background next to the line competes on to the median of the 50/50 crop/background
+    mixtures (a half-covered boundary pixel is accepted with probability 1/2), never
+    inside the crop's own 5-95 % range nor past ``band_body_loss``; keep the fit only
+    where its line does not rise above the core band's; and estimate the binarisation
+    level from the crop and background acceptance rates. False: the wide band (the crop
+    body's 1-99 % range) at level 0.5."""
     band_body_loss: float = 0.25
     """Fraction of the crop body (the rows just above the ground row), in [0, 0.5], that a
     saturation or value lower bound may reject to shut out a background of the crop's hue

@@ -174,7 +174,7 @@ def _chunked(fn, frames, *args, cfg: SideConfig):
     """``fn(frames[a:a + 1], *args, cfg=cfg)`` frame by frame (one compile), concatenated.
 
     One frame per call is the fastest on a CPU (1080p intermediates stay in cache;
-    measured 2.5x less time per frame than chunks of 8) and compiles no slower.
+    ``docs/measurements.md``) and compiles no slower.
     """
     out = None
     for a in range(len(frames)):

@@ -37,76 +37,13 @@ named as in the paper, each a kernel of :mod:`cropheight_jax.kernels`:
    region (ROI2, ``+-cfg.roi_half_height`` of the frame height) of the next
    (a ``lax.scan`` over the frames of a batch, state carried across batches).
 
-Segmentation design (what separates the crop from a brown hillside, a red
-vehicle, beige walls, a tree line or flying chaff when hue alone cannot):
-
-* **Saturation and value bounds in the band, placed for unbiased boundary
-  pixels.** ``HueBand`` bounds H, S and V. The global scan
-  (:func:`estimate_hue_band`) takes the crop hue as the dominant hue of the
-  rows where the crop fills the frame (``cfg.band_sample_rows``) and the
-  1-99 % range of H (widened by ``cfg.hue_tolerance``, the fault
-  tolerance), S and V there. It then finds the boundary of every sample frame
-  with that band and pairs each crop pixel just below it with the background
-  pixel the same distance above it (same frame and column). A pixel on the
-  boundary is a mixture of the two; it should be accepted with probability
-  1/2, so each hue / saturation bound that the adjacent background competes
-  on is moved to the **median of the 50/50 RGB mixtures of those pairs**
-  (among pairs whose mixture the other bounds pass and whose background lies
-  outside the crop's range on that channel), never inside the crop's own
-  5-95 % range. A ploughed hillside with the crop's hue but ~40 % less
-  saturation is cut by ``s_lo`` (at the hill/crop mixture, ~130), a tree line
-  by ``h_hi``, haze by ``s_lo`` (~65); a red vehicle (H ~ 179) and grey walls
-  (S ~ 30) fall outside any crop band. ``v_lo`` stays a darkness floor.
-* **Crop connected to the bottom: the lowest large transition.** Without a
-  tracked line (first frame, line lost, ``roi_tracking=False``) a column's
-  boundary is the lowest horizontal edge of the closed image that has at
-  least ``cfg.min_run_frac`` of the frame height of crop below it (or the
-  bottom edge) and as much background above it (or the top edge): holes in
-  the crop body have crop above them, chaff and specks of crop-coloured
-  background have little crop below them, a soil strip below the crop does
-  not matter.
-* **ROI band from tracking.** Inside ROI2 the boundary is the top of the crop
-  run connected to ROI2's bottom edge (rows below ROI2 count as crop, rows
-  above as background); a column whose run fills ROI2 or is absent gives no
-  boundary, so crop-coloured clutter joined to the crop and rising more than
-  ``roi_half_height`` above the previous line (a straw trailer behind the
-  row) cannot pull the line up. When fewer than ``cfg.min_valid_columns`` of
-  the columns give a boundary the frame falls back to the whole-frame rule.
-* **Mean filter, morphology, inter-frame sum.** The binarised large-window
-  mean filter turns isolated false positives (chaff, noise, mixed hillside
-  pixels) and holes into densities below / above the level; the closing
-  bridges gaps left by a small filter template; the inter-frame sum bridges a
-  frame that drops out. ``cfg.boundary_rule="first_edge"`` is the paper's
-  reading (the first edge from the top), which depends on those stages.
-  Measured on the synthetic scenes: with the large mean filter, ROI tracking
-  and morphology change the error by < 0.01 %; a *causal* 3-frame sum lags
-  the boundary under camera shake and at plot changes (0.15 % -> 0.56 %), so
-  ``interframe_window`` defaults to 1.
-
-Bias corrections (analytic, not fitted):
-
-* **Binarisation level.** Thresholding a mean-filtered step from a
-  background density ``p_b`` to a crop density ``p_c`` at ``t`` moves the
-  edge by ``((t - p_b) / (p_c - p_b) - 1/2) * mean_filter_size`` rows; it is
-  unbiased at ``t = (p_b + p_c) / 2``. The scan measures ``p_c`` and ``p_b``
-  next to the boundary and stores that midpoint in ``HueBand.level``.
-* **Mean canopy top.** For a ragged canopy whose column tops all lie within
-  the filter's vertical window, the mean filter's value at row ``r`` is
-  ``(r + k // 2 + 1 - mean(top)) / k`` (the window's integral of the tops'
-  distribution), so its sub-pixel crossing of the level is the window's
-  *mean* top, not its median: thin ears count with their area. Per column the
-  crossing is interpolated linearly between the two rows around the
-  binarised transition (``cfg.subpixel``); the line is a lightly trimmed mean
-  (``cfg.line_trim``) of those, i.e. an estimate of the mean canopy top.
-* **Morphology.** Closing with an odd square leaves a straight edge in place
-  (an even square would move it one row; the config refuses even sizes).
-* **Pyramid.** A level-L pixel ``i`` is centred on full-resolution row
-  ``2**L i``; the boundary "first row" ``k`` maps to ``2**L (k - 1/2) + 1/2``.
-
 Value conventions: frames are ``(B, H, W, 3)`` uint8 RGB; rows are counted
 from the top of the full-resolution frame; ``top_row_px`` is the first crop
 row of the mean boundary (the SEASON_FORMAT convention), NaN where no line
 was found and for padding frames.
+
+Why each stage is built as it is (segmentation design, bias corrections):
+``docs/side_method.md``.
 """
 from __future__ import annotations
 

@@ -29,12 +29,8 @@ frame, denser in gusts; not crop, so not in the truth), horizontal motion
 blur, sensor noise (brightness dependent, per channel) and a JPEG round trip
 (quality 70-85).
 
-What makes frames hard (measured at 540x960, band = the crop's own HSV
-1-99 % range): a single-frame hue threshold + first row per column is off by
-~13 % (wheat, chaff and noisy haze), ~7 % (rice), ~70 % (cluttered: the
-hillside); adding saturation / value bounds still leaves ~3-7 % on the
-harvester scenes (chaff) and up to ~6 % on cluttered frames; a 5x5 median and
-a 5-row run rule bring all scenes to ~1 %, biased low by the ears it removes.
+How hard each scene is for simpler segmentations: ``docs/measurements.md``
+("Synthetic side-view scenes").
 
 Geometry and truth (all rows at the full stored resolution, counted from 0 at
 the top):
