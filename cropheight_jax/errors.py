@@ -47,4 +47,11 @@ class OutputError(CropHeightError):
     """The output directory cannot be written, or is in use."""
 
 
-__all__ = ["ConfigError", "CropHeightError", "OutputError", "SeasonFormatError"]
+class CalibrationError(CropHeightError, ValueError):
+    """A session's calibration values cannot be used (missing, not a finite number, out
+    of range). Also a :class:`ValueError`, the error of every other invalid input to the
+    pure pipelines (:mod:`cropheight_jax.pipelines`), so their callers catch it alike."""
+
+
+__all__ = ["CalibrationError", "ConfigError", "CropHeightError", "OutputError",
+           "SeasonFormatError"]

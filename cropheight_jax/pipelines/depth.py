@@ -40,7 +40,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from cropheight_jax.config.depth import DepthConfig
-from cropheight_jax.errors import CropHeightError
+from cropheight_jax.errors import CalibrationError
 from cropheight_jax.kernels import contours, geometry, peaks, registration, signal1d
 from cropheight_jax.pipelines.frame_map import FRAME_MAPS, check_frame_map  # noqa: F401
 
@@ -64,24 +64,26 @@ class DepthCalib(NamedTuple):
         """Builds the calibration from a session's attributes (SEASON_FORMAT names).
 
         Raises:
-          CropHeightError: a key is missing or not a finite number.
+          CalibrationError: a key is missing or not a finite number, or fx, fy or
+            depth_scale_m is not > 0 (a CropHeightError naming ``source``, and a
+            ValueError as every invalid input of the pipelines).
         """
         vals = {}
         for k in cls._fields:
             if k not in mapping:
-                raise CropHeightError(f"missing depth calibration attribute {k!r} "
-                                      f"(expected {', '.join(cls._fields)})", file=source)
+                raise CalibrationError(f"missing depth calibration attribute {k!r} "
+                                       f"(expected {', '.join(cls._fields)})", file=source)
             try:
                 v = float(np.asarray(mapping[k]).reshape(()))
             except (TypeError, ValueError):
-                raise CropHeightError(f"depth calibration attribute {k!r} must be a number, "
-                                      f"got {mapping[k]!r}", file=source) from None
+                raise CalibrationError(f"depth calibration attribute {k!r} must be a number, "
+                                       f"got {mapping[k]!r}", file=source) from None
             if not math.isfinite(v):
-                raise CropHeightError(f"depth calibration attribute {k!r} must be finite, "
-                                      f"got {v}", file=source)
+                raise CalibrationError(f"depth calibration attribute {k!r} must be finite, "
+                                       f"got {v}", file=source)
             vals[k] = jnp.float32(v)
         if not (vals["fx"] > 0 and vals["fy"] > 0 and vals["depth_scale_m"] > 0):
-            raise CropHeightError("fx, fy and depth_scale_m must be > 0", file=source)
+            raise CalibrationError("fx, fy and depth_scale_m must be > 0", file=source)
         return cls(**vals)
 
 
