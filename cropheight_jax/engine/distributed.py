@@ -91,7 +91,7 @@ class XlaCpuThreadsPlugin(WorkerPlugin):
 
 def _worker_threads_info(dask_worker) -> dict | None:
     plugin = dask_worker.plugins.get(CPU_THREADS_PLUGIN)
-    return getattr(plugin, "info", None)
+    return None if plugin is None else plugin.info
 
 
 def size_worker_cpu_threads(client, spec: int | None, *, auto: bool) -> None:

@@ -416,7 +416,8 @@ def select_sessions(season: SeasonFile, sessions: Sequence[str] | None) -> list[
 def run_manifest(path: str, config: RunConfig, names: Sequence[str]) -> dict:
     """What a resumed run must share with the interrupted one: input, config, sessions."""
     return {"input": input_fingerprint(path),
-            "config_sha256": hashlib.sha256(config.to_toml().encode()).hexdigest(),
+            "config_sha256": hashlib.sha256(
+                config.to_toml(comments=False).encode()).hexdigest(),   # docs do not count
             "sessions": list(names), "version": cropheight_jax.__version__}
 
 
