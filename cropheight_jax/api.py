@@ -30,7 +30,7 @@ from cropheight_jax.engine.method import Method, concat_arrays, iter_steps
 from cropheight_jax.engine.run import session_tables
 from cropheight_jax.engine.runners import make_method
 from cropheight_jax.io.results import PLOT_HEIGHT_COLUMNS, table_columns
-from cropheight_jax.io.season import SeasonFile, Session
+from cropheight_jax.io.season import Session
 
 __all__ = ["FrameResults", "PlotTables", "PreparedSession", "prepare_session", "run_frames",
            "run_plots", "to_table"]

@@ -4,8 +4,8 @@ A flag names a reason why a row's number may be wrong. The column is a string:
 empty when nothing is suspect, otherwise the flag names joined by ``;`` in the
 order of :data:`FLAGS`. Every flag a method can raise is defined here, once,
 with its meaning and threshold, named by its :class:`~cropheight_jax.config.QAConfig`
-field (``data_schema/README.md`` lists the same: a test holds them equal). Methods raise flags in their runner's
-``plot_samples`` (:class:`~cropheight_jax.engine.runners.PlotSamples.qa_flags`).
+field (``data_schema/README.md`` lists the same: a test holds them equal). Methods raise
+flags in their ``plot_results`` (:attr:`cropheight_jax.engine.method.PlotSamples.qa_flags`).
 """
 from __future__ import annotations
 

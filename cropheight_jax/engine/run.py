@@ -43,13 +43,14 @@ from typing import Callable, Protocol, Sequence
 import numpy as np
 
 import cropheight_jax
+from cropheight_jax import cpu_pool
 from cropheight_jax.config import RunConfig
 from cropheight_jax.engine import devices as _devices
 from cropheight_jax.engine.aggregate import histogram, summarize
 from cropheight_jax.engine import qa
 from cropheight_jax.engine.method import Method, StepTimes, concat_arrays, iter_steps
 from cropheight_jax.engine.runners import check_frame_shape, make_method
-from cropheight_jax.engine.workdir import (RunWork, SessionWork, delete, load_npz, makedirs,
+from cropheight_jax.engine.workdir import (RunWork, SessionWork, delete, makedirs,
                                            remove_tree, state_from_arrays)
 from cropheight_jax.errors import ConfigError, CropHeightError, OutputError, SeasonFormatError
 from cropheight_jax.io import results
@@ -427,7 +428,7 @@ def run_devices_info(config: RunConfig, executor: Executor, log: Callable[[str],
     A library call leaves the caller's JAX as it is unless a size is configured (the
     CLI asks for one for its own process); either way run.json says what is set.
     """
-    threads = _devices.limit_cpu_threads(_devices.run_cpu_threads(config.engine.xla_cpu_threads))
+    threads = cpu_pool.limit_cpu_threads(cpu_pool.run_cpu_threads(config.engine.xla_cpu_threads))
     devinfo = {**run_devices(config), "xla_cpu_threads": threads, **executor.devices_info}
     if devinfo["sharded"]:
         log(f"batches sharded over {devinfo['count']} {devinfo['platform']} devices")
