@@ -5,7 +5,7 @@ reference on one field (see cropheight_jax/bench/harness.py).
 """
 import sys
 
-from cropheight_jax.bench.harness import main
+from cropheight_jax.cli.bench import bench_main
 
 if __name__ == "__main__":  # Dask's worker processes re-import the main script
-    sys.exit(main())
+    sys.exit(bench_main())

@@ -34,7 +34,6 @@ frames/s expected); ``--memory`` runs scripts/bench_memory.py.
 """
 from __future__ import annotations
 
-import argparse
 import contextlib
 import json
 import math
@@ -712,96 +711,3 @@ def run_scale(modality: str, frames: int, factor: int = 10, *, side_shape=(540, 
     # floor of each size shows what the engine's fps can follow
     out["floor_fps_ratio"] = b["floor_fps"] / a["floor_fps"]
     return out
-
-
-def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(
-        prog="bench.py",
-        description="Engine vs read floor vs a per-frame OpenCV/NumPy reference, side by side "
-        "on one field; per-stage timings of the jitted kernels.")
-    ap.add_argument("field", nargs="?", help="season file (default: a synthetic field made on "
-                    "the fly, side 1080x1920 + depth 480x640)")
-    ap.add_argument("--frames", type=int, default=DEFAULT_FRAMES,
-                    help=f"side frames of the synthetic field (default {DEFAULT_FRAMES}; its depth "
-                    "session gets twice as many); with FIELD: benchmark only the first N frames "
-                    "of each modality (a truncated copy)")
-    ap.add_argument("--json", metavar="OUT.json", help="write every number (and the machine) here")
-    ap.add_argument("--profile", metavar="DIR", help="wrap the cold engine run in jax.profiler.trace(DIR)")
-    ap.add_argument("--no-stages", action="store_true", help="skip the per-stage timings")
-    ap.add_argument("--repeats", type=int, default=2,
-                    help="measure the warm engine, read floor and reference (with --scale: each "
-                    "size) this many times, keep the fastest (default 2)")
-    ap.add_argument("--scale", action="store_true",
-                    help="instead: engine on N and 10N frames of one modality (--scale-modality)")
-    ap.add_argument("--scale-modality", choices=("depth", "side_rgb"), default="depth")
-    ap.add_argument("--memory", action="store_true",
-                    help="instead: peak memory against season length (scripts/bench_memory.py)")
-    ap.add_argument("--keep-field", metavar="PATH", help="write the synthetic field here and keep it")
-    ap.add_argument("--compression", choices=("lzf", "blosc", "gzip", "none"), default="lzf",
-                    help="filter of the synthetic field's frames (default lzf, the writer's "
-                    "default; blosc needs hdf5plugin)")
-    args = ap.parse_args(argv)
-    log = lambda s: print(f"[bench] {s}", file=sys.stderr, flush=True)
-    # before anything starts JAX: the XLA CPU pool the engine would size for a user's run
-    from cropheight_jax.config import RunConfig
-    from cropheight_jax.engine import devices
-    devices.request_cpu_threads()          # as process_season.py does
-    threads = devices.limit_cpu_threads(devices.run_cpu_threads(RunConfig().engine.xla_cpu_threads))
-    log(f"XLA CPU threads: {threads['note']}")
-
-    if args.memory:
-        here = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
-        sys.path.insert(0, os.path.join(here, "scripts"))
-        import bench_memory
-        return bench_memory.main(["--frames", str(args.frames)])
-    if args.scale:
-        n = args.frames
-        res = {"machine": machine_info(),
-               "scale": run_scale(args.scale_modality, n, repeats=args.repeats, log=log)}
-        sc = res["scale"]
-        for r in sc["runs"]:
-            times = sc["all_seconds"][str(r["frames"])]
-            print(f"{sc['modality']}: {r['frames']} frames in {r['seconds']:.2f} s "
-                  f"({r['loop_fps']:.1f} fps; best of {len(times)}, all: "
-                  f"{', '.join(f'{x:.2f}' for x in times)} s)")
-        print(f"read floor: {sc['runs'][0]['floor_fps']:.1f} and {sc['runs'][1]['floor_fps']:.1f} "
-              f"fps (ratio {sc['floor_fps_ratio']:.3f})")
-        print(f"SCALE {sc['modality']}: {sc['frame_ratio']:.1f}x frames took "
-              f"{sc['time_ratio']:.2f}x the time; fps ratio {sc['fps_ratio']:.3f} "
-              f"(flat = 1.00 +- 0.10: {'ok' if abs(sc['fps_ratio'] - 1) <= 0.1 else 'NOT flat'})")
-        if args.json:
-            with open(args.json, "w") as fh:
-                json.dump(jsonable(res), fh, indent=1)
-        return 0
-
-    tmp = None
-    path = args.field
-    if path is None:
-        if args.keep_field:
-            path = args.keep_field
-        else:
-            tmp = tempfile.mkdtemp(prefix="cropheight-bench-field-")
-            path = os.path.join(tmp, "bench_field.h5")
-        log(f"making a synthetic field ({args.frames} side frames of {SIDE_SHAPE[0]}x"
-            f"{SIDE_SHAPE[1]}, {2 * args.frames} depth frames of {DEPTH_SHAPE[0]}x"
-            f"{DEPTH_SHAPE[1]}) ...")
-        t = time.perf_counter()
-        make_bench_field(path, args.frames, compression=args.compression)
-        log(f"field made in {time.perf_counter() - t:.0f} s")
-    elif "--frames" in (argv if argv is not None else sys.argv[1:]):
-        tmp = tempfile.mkdtemp(prefix="cropheight-bench-field-")
-        src, path = path, os.path.join(tmp, "bench_field.h5")
-        truncate_field(src, path, args.frames)
-        log(f"benchmarking the first {args.frames} frames of each modality of {src}")
-    try:
-        res = run_bench(path, profile_dir=args.profile, repeats=max(1, args.repeats),
-                        do_stages=not args.no_stages, log=log)
-    finally:
-        if tmp:
-            shutil.rmtree(tmp, ignore_errors=True)
-    print_report(res)
-    if args.json:
-        with open(args.json, "w") as fh:
-            json.dump(jsonable(res), fh, indent=1)
-        log(f"wrote {args.json}")
-    return 0

@@ -15,11 +15,7 @@ it is imported only when a report is built.
 """
 from __future__ import annotations
 
-import argparse
-import sys
-from typing import Sequence
-
-__all__ = ["build_parser", "report_main", "write_report"]
+__all__ = ["write_report"]
 
 
 def write_report(results_dir, *, field_path=None, out_html=None, inline: bool = False,
@@ -32,36 +28,9 @@ def write_report(results_dir, *, field_path=None, out_html=None, inline: bool = 
     return _write(results_dir, field_path=field_path, out_html=out_html, inline=inline, log=log)
 
 
-def build_parser(prog: str = "cropheight report") -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(
-        prog=prog, description="Write a static HTML season report (quality flags, histograms, growth "
-        "curves, plot table, QA figures, run details) from a results directory.")
-    p.add_argument("results_dir", help="output directory of process_season.py")
-    p.add_argument("--field", metavar="FIELD.h5",
-                   help="season file for frame images and truth (default: the input "
-                   "recorded in run.json, if it still exists)")
-    p.add_argument("--out", metavar="HTML",
-                   help="HTML file to write (default RESULTS_DIR/report/index.html); the "
-                   "figures are written beside it")
-    p.add_argument("--inline", action="store_true",
-                   help="embed the figures in the HTML file (one self-contained file)")
-    p.add_argument("--quiet", action="store_true", help="print only the HTML path")
-    p.add_argument("--debug", action="store_true", help="show tracebacks for errors")
-    return p
-
-
-def report_main(argv: Sequence[str] | None = None, prog: str = "cropheight report") -> int:
-    """``cropheight report RESULTS_DIR ...``: 0 on success, 2 on a user error."""
-    from cropheight_jax.errors import CropHeightError
-    args = build_parser(prog).parse_args(list(sys.argv[1:] if argv is None else argv))
-    log = (lambda s: None) if args.quiet else (lambda s: print(s, file=sys.stderr))
-    try:
-        path = write_report(args.results_dir, field_path=args.field, out_html=args.out,
-                            inline=args.inline, log=log)
-    except CropHeightError as e:
-        if args.debug:
-            raise
-        print(f"error: {e}", file=sys.stderr)
-        return e.exit_code
-    print(path)
-    return 0
+def __getattr__(name: str):
+    # the command line moved to cropheight_jax.cli.report; these names still resolve
+    if name in ("build_parser", "report_main"):
+        from cropheight_jax.cli import report as cli_report
+        return getattr(cli_report, name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

@@ -1,0 +1,194 @@
+"""``cropheight accuracy`` and ``cropheight side-accuracy`` (scripts/depth_accuracy.py,
+scripts/side_accuracy.py): accuracy on synthetic data of known truth."""
+from __future__ import annotations
+
+import argparse
+import os
+from typing import Sequence
+
+from cropheight_jax.cli._common import EXIT_OK, add_common, positive_int, setting
+from cropheight_jax.cli.reporting import guard
+from cropheight_jax.errors import CropHeightError
+
+
+def _accuracy_setup(args):
+    """The accuracy commands' config (``--config`` then each ``--set``), their ``--json``
+    directory checked, and the XLA pool sized as process_season.py sizes it (for the
+    CPU times they print): ``(RunConfig, what limit_cpu_threads applied)``."""
+    from cropheight_jax.config import RunConfig
+    from cropheight_jax.engine import devices
+    cfg = RunConfig.from_toml(args.config) if args.config else RunConfig()
+    for section, key, value in args.settings:
+        cfg = cfg.override({section: {key: value}}, source="--set")
+    if args.json and not os.path.isdir(os.path.dirname(os.path.abspath(args.json))):
+        raise CropHeightError("output directory does not exist", file=args.json)
+    devices.request_cpu_threads()
+    return cfg, devices.limit_cpu_threads(devices.run_cpu_threads(cfg.engine.xla_cpu_threads))
+
+
+def cmd_accuracy(argv: Sequence[str], prog: str = "cropheight accuracy") -> int:
+    p = argparse.ArgumentParser(
+        prog=prog, description="Depth method accuracy on synthetic sessions of known truth: "
+        "method 1 and method 2 mean-height errors and the plant-count error per session "
+        "(set-up A with each seed, B with seed + 1), their mean and worst, and the CPU time "
+        "of the jitted per-frame step.")
+    p.add_argument("--config", help="TOML file overriding any config field")
+    p.add_argument("--set", dest="settings", type=setting, action="append", default=[],
+                   metavar="SECTION.KEY=VALUE", help="override one field, e.g. "
+                   "depth.row_line_half_m=0.05 (repeatable; applied after --config). Only "
+                   "the [depth] table and engine.xla_cpu_threads change what is measured")
+    p.add_argument("--seeds", type=int, nargs="+", metavar="SEED",
+                   help="seeds of the session pairs (default 1 1000 2000 3000)")
+    p.add_argument("--setups", nargs="*", choices=("A", "B"), default=["A", "B"],
+                   help="synthetic set-ups (default both; B always uses seed + 1; none: "
+                   "only the random rigs)")
+    p.add_argument("--rigs", type=int, default=None, metavar="N",
+                   help="random rigs run through the whole engine (default 16, the README's "
+                   "report seeds 1..16; 0 = none)")
+    p.add_argument("--rig-seeds", type=int, nargs="+", metavar="SEED",
+                   help="seeds of the random rigs (default 1..N; the parameters were chosen "
+                   "on seeds 900-915, so report others)")
+    p.add_argument("--workdir", help="keep the random rigs' field and results here (reused "
+                   "when the same rigs are asked again; default a temporary directory)")
+    p.add_argument("--frames-per-plot", type=positive_int,
+                   help="frames of each plot (default 30, as the documented figures)")
+    p.add_argument("--plots", type=positive_int, help="plots per session (default 7)")
+    p.add_argument("--json", metavar="OUT.json", help="write every number here")
+    p.add_argument("--quiet", action="store_true", help="print the summary line only")
+    add_common(p)
+    args = p.parse_args(argv)
+
+    def run():
+        import json
+
+        from cropheight_jax.bench import accuracy
+        from cropheight_jax.bench.harness import jsonable
+        cfg, threads = _accuracy_setup(args)
+
+        def show(r):
+            if not args.quiet:
+                print(f"seed {r['seed']:5d} {r['setup']}: method 1 {r['method1_pct']:5.2f} %  "
+                      f"method 2 {r['method2_pct']:5.2f} %  count {r['count_pct']:5.2f} %  "
+                      f"step {r['step_cpu_ms_per_frame']:.2f} CPU-ms/frame", flush=True)
+        res = {}
+        if args.setups:
+            res = accuracy.depth_accuracy(
+                cfg.depth, seeds=args.seeds or accuracy.SEEDS, setups=args.setups,
+                frames_per_plot=args.frames_per_plot or accuracy.FRAMES_PER_PLOT,
+                n_plots=args.plots or accuracy.N_PLOTS, progress=show)
+            s = res["summary"]
+            if not args.quiet and len(s["by_setup"]) > 1:
+                for su, m in s["by_setup"].items():
+                    print(f"set-up {su} (mean): method 1 {m['method1_pct']:.2f} %, method 2 "
+                          f"{m['method2_pct']:.2f} %, count {m['count_pct']:.2f} %")
+            print(f"SUMMARY {len(res['sessions'])} sessions, mean (worst): method 1 "
+                  f"{s['method1_pct_mean']:.2f} % ({s['method1_pct_worst']:.2f} %), method 2 "
+                  f"{s['method2_pct_mean']:.2f} % ({s['method2_pct_worst']:.2f} %), count "
+                  f"{s['count_pct_mean']:.2f} % ({s['count_pct_worst']:.2f} %); step "
+                  f"{s['step_cpu_ms_per_frame']:.2f} CPU-ms/frame")
+        if args.rig_seeds:
+            rig_seeds = tuple(args.rig_seeds)
+        elif args.rigs is None:
+            rig_seeds = accuracy.REPORT_SEEDS
+        else:
+            rig_seeds = tuple(range(1, args.rigs + 1))
+        if rig_seeds and args.rigs != 0:
+            def show_rig(r):
+                if not args.quiet:
+                    print(f"rig {r['seed']:4d}: mast {r['mast_height_m']:.2f} m pitch "
+                          f"{r['camera_pitch_deg']:4.1f} deg hfov {r['hfov_deg']:4.1f} deg row "
+                          f"{r['row_distance_m']:.2f} m spacing {r['row_spacing_m']:.2f} m "
+                          f"{r['stage']:5s}: method 1 {r['method1_pct']:5.2f} %  method 2 "
+                          f"{r['method2_pct']:5.2f} %  count {r['count_pct']:5.2f} %  worst plot "
+                          f"{r['worst_plot_pct']:5.1f} %  flagged {r['flagged']}", flush=True)
+            rr = accuracy.random_rig_accuracy(
+                cfg, seeds=rig_seeds,
+                frames_per_plot=args.frames_per_plot or accuracy.FRAMES_PER_PLOT,
+                n_plots=args.plots or accuracy.RIG_PLOTS, workdir=args.workdir,
+                progress=show_rig)
+            r = rr["summary"]
+            u = r["unflagged"]
+            print(f"RIGS {len(rr['rigs'])} random rigs, {r['plots']} plots, mean over plots: "
+                  f"method 1 {r['method1_pct_mean']:.2f} %, method 2 {r['method2_pct_mean']:.2f} "
+                  f"%, count {r['count_pct_mean']:.2f} %; worst plot {r['worst_plot_pct']:.1f} %; "
+                  f"QA: {r['wrong']} plots > {100 * accuracy.WRONG_FRAC:.0f} % off, "
+                  f"{r['wrong_flagged']} of them flagged; {r['flagged']} flagged, "
+                  f"{r['false_alarms']} false alarms; unflagged plots: method 1 "
+                  f"{u['method1_pct_mean']:.2f} %, method 2 {u['method2_pct_mean']:.2f} %, "
+                  f"count {u['count_pct_mean']:.2f} %")
+            res["random_rigs"] = rr
+        if args.json:
+            from cropheight_jax.config.base import to_toml
+            res["config"] = to_toml({"depth": cfg.depth})
+            res["xla_cpu_threads"] = threads             # what the step's CPU time ran on
+            res = jsonable(res)                          # no height for a plot: null
+            with open(args.json, "w") as fh:
+                json.dump(res, fh, indent=1, allow_nan=False)
+        return EXIT_OK
+    return guard(args, run)
+
+
+def cmd_side_accuracy(argv: Sequence[str], prog: str = "cropheight side-accuracy") -> int:
+    from cropheight_jax.bench import side_accuracy as sa
+    p = argparse.ArgumentParser(
+        prog=prog, description="Side-view colour method accuracy on random synthetic passes "
+        "of known truth (cropheight_jax.synth.side_rgb.random_pass): per pass, mean and worst "
+        "per-frame height error, frames without a line, plots more than 10 %% off and whether "
+        "they are flagged, false alarms, for the hue method and the K-means baseline; band "
+        "estimation and step CPU times.")
+    p.add_argument("--config", help="TOML file overriding any config field")
+    p.add_argument("--set", dest="settings", type=setting, action="append", default=[],
+                   metavar="SECTION.KEY=VALUE", help="override one field, e.g. "
+                   "side_rgb.roi_half_height=0.1 (repeatable; after --config)")
+    p.add_argument("--seeds", type=int, nargs="+", metavar="SEED",
+                   help=f"one pass per seed (default the report seeds "
+                   f"{sa.REPORT_SEEDS[0]}..{sa.REPORT_SEEDS[-1]}; the defaults were chosen on "
+                   f"{sa.TUNE_SEEDS[0]}..{sa.TUNE_SEEDS[-1]}, --tune-seeds)")
+    p.add_argument("--tune-seeds", action="store_true", help="run the seeds the defaults "
+                   "were chosen on instead")
+    p.add_argument("--frames-per-plot", type=positive_int, default=sa.FRAMES_PER_PLOT)
+    p.add_argument("--plots", type=positive_int, default=sa.N_PLOTS)
+    p.add_argument("--shape", type=positive_int, nargs=2, metavar=("H", "W"),
+                   help="frame size (default 720 1280)")
+    p.add_argument("--methods", nargs="+", choices=sa.METHODS, default=list(sa.METHODS))
+    p.add_argument("--json", metavar="OUT.json", help="write every number here")
+    p.add_argument("--quiet", action="store_true", help="print the summary lines only")
+    add_common(p)
+    args = p.parse_args(argv)
+
+    def run():
+        import json
+
+        from cropheight_jax.bench.harness import jsonable
+        cfg, threads = _accuracy_setup(args)
+        seeds = sa.TUNE_SEEDS if args.tune_seeds else (args.seeds or sa.REPORT_SEEDS)
+
+        def show(r):
+            if args.quiet:
+                return
+            cells = []
+            for m in args.methods:
+                e = r[m]
+                worst = max(e["plot_pct"])
+                cells.append(f"{m} {e['frame_pct']:6.2f} % (no line {e['no_line_pct']:4.1f} %, "
+                             f"worst plot {worst:6.2f} %, flagged {sum(bool(f) for f in e['plot_flags'])}"
+                             f"/{len(e['plot_flags'])})")
+            print(f"seed {r['seed']:5d} {r['pass']:48s} " + "  ".join(cells), flush=True)
+        res = sa.side_accuracy(cfg, seeds=seeds, n_plots=args.plots,
+                               frames_per_plot=args.frames_per_plot, frame_shape=args.shape,
+                               methods=args.methods, progress=show)
+        for m, s in res["summary"].items():
+            print(f"SUMMARY {m}: {s['passes']} passes, per-frame error mean {s['frame_pct_mean']:.2f} %"
+                  f" worst pass {s['frame_pct_worst']:.2f} %; frames without a line "
+                  f"{s['no_line_pct_mean']:.2f} % (worst {s['no_line_pct_worst']:.2f} %); plots "
+                  f"> {100 * sa.OFF_FRAC:.0f} % off {s['plots_off']}/{s['plots']}, flagged "
+                  f"{s['plots_off_flagged']}; false alarms {s['false_alarms']} "
+                  f"({s['false_alarm_pct']:.1f} %); band {s['band_s_median']:.2f} s/pass "
+                  f"(worst {s['band_s_worst']:.2f}); step {s['step_ms_median']:.2f} CPU-ms/frame")
+        if args.json:
+            res["seeds"] = list(seeds)
+            res["xla_cpu_threads"] = threads
+            with open(args.json, "w") as fh:
+                json.dump(jsonable(res), fh, indent=1, allow_nan=False)
+        return EXIT_OK
+    return guard(args, run)

@@ -1,0 +1,62 @@
+"""``cropheight synth`` (scripts/make_synthetic_field.py): a synthetic season file of known truth."""
+from __future__ import annotations
+
+import argparse
+import os
+from typing import Sequence
+
+from cropheight_jax.cli._common import EXIT_OK, add_common, positive_int
+from cropheight_jax.cli.reporting import guard
+from cropheight_jax.errors import CropHeightError
+
+
+def cmd_synth(argv: Sequence[str], prog: str = "cropheight synth") -> int:
+    p = argparse.ArgumentParser(prog=prog, description="Write a synthetic season file with "
+                                "known truth (side-view colour and/or depth sessions).")
+    p.add_argument("out", help="output .h5")
+    p.add_argument("--modality", choices=("side_rgb", "depth", "both"), default="both")
+    p.add_argument("--plots", type=positive_int,
+                   help="plots in the field (default 7; per random rig 4)")
+    p.add_argument("--frames-per-plot", type=positive_int, default=30)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--side-shape", type=positive_int, nargs=2, default=None,
+                   metavar=("H", "W"), help="side frames (default 540 960; 720 1280 with "
+                   "--random-passes)")
+    p.add_argument("--random-passes", type=int, default=0, metavar="N",
+                   help="side sessions: N random passes (crop, background, scale, ground row, "
+                   "camera, 4 plots with height steps; from --seed) instead of the 3 scenes")
+    p.add_argument("--depth-shape", type=positive_int, nargs=2, default=(480, 640),
+                   metavar=("H", "W"))
+    p.add_argument("--compression", choices=("none", "lzf", "gzip", "blosc"), default="lzf")
+    p.add_argument("--random-rigs", type=positive_int, metavar="N",
+                   help="instead: N depth sessions of random rigs (synth.depth.random_session, "
+                   "seeds SEED..SEED+N-1; --plots plots each, default 4)")
+    p.add_argument("--geo", action="store_true",
+                   help="also write a field map (OUT_map.geojson) and GNSS tracks "
+                   "(OUT_<session>.nmea/.csv), frame times in UTC (needs [gis])")
+    add_common(p)
+    args = p.parse_args(argv)
+
+    def run():
+        from cropheight_jax.synth.field import make_random_depth_field, make_synthetic_field
+        if args.geo:
+            from cropheight_jax.io.geo import require_gis
+            require_gis("--geo")
+        d = os.path.dirname(os.path.abspath(args.out))
+        if not os.path.isdir(d):
+            raise CropHeightError("output directory does not exist", file=d)
+        if args.random_rigs:
+            make_random_depth_field(args.out, seeds=range(args.seed, args.seed + args.random_rigs),
+                                    n_plots=args.plots or 4, frames_per_plot=args.frames_per_plot,
+                                    depth_shape=tuple(args.depth_shape),
+                                    compression=args.compression)
+            print(args.out)
+            return EXIT_OK
+        make_synthetic_field(args.out, modality=args.modality, n_plots=args.plots or 7,
+                             frames_per_plot=args.frames_per_plot, seed=args.seed,
+                             side_shape=tuple(args.side_shape) if args.side_shape else None,
+                             depth_shape=tuple(args.depth_shape), compression=args.compression,
+                             geo=args.geo, random_passes=args.random_passes)
+        print(args.out)
+        return EXIT_OK
+    return guard(args, run)
