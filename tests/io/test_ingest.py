@@ -263,7 +263,7 @@ def test_lossless_video_is_exact(tmp_path):
 
 def test_long_video_streams_in_chunks(tmp_path, monkeypatch):
     """Frames are written chunk by chunk into a growing dataset."""
-    monkeypatch.setattr(ing, "CHUNK_FRAMES", 4)
+    monkeypatch.setattr(ing.writer, "CHUNK_FRAMES", 4)   # the writer module reads it
     frames = side_frames(10)
     v = tmp_path / "side_ffv1.avi"
     if not write_video(v, frames, "FFV1"):
@@ -485,13 +485,13 @@ def test_invalid_result_is_refused(tmp_path, monkeypatch):
     ing.ingest_session(out, depth_source(d), session="s1", date="2024-06-03",
                        plots=ing.PlotAssignment.constant("P1"), progress=False)
     h = sha(out)
-    real = ing._write_session
+    real = ing.writer._write_session
 
     def corrupt(f, *a, **k):
         res = real(f, *a, **k)
         f["sessions/s2"].attrs["date"] = "not a date"
         return res
-    monkeypatch.setattr(ing, "_write_session", corrupt)
+    monkeypatch.setattr(ing.writer, "_write_session", corrupt)
     with pytest.raises(CropHeightError, match="ingest refused"):
         ing.ingest_session(out, depth_source(d), session="s2", date="2024-06-03",
                            plots=ing.PlotAssignment.constant("P1"), progress=False)

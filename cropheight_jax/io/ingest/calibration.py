@@ -1,0 +1,117 @@
+"""Calibration attributes of a new session: side-view ``mm_per_px`` / ``ground_row_px``
+(JSON or flags) and a depth camera's RealSense intrinsics with the rig's pitch and mast."""
+from __future__ import annotations
+
+import math
+from typing import Mapping
+
+import numpy as np
+
+from cropheight_jax.errors import ConfigError
+from cropheight_jax.io.ingest.common import _finite, _read_json
+
+
+#: Keys required in an ``intrinsics.json`` (RealSense SDK field names).
+INTRINSICS_KEYS = ("width", "height", "fx", "fy", "ppx", "ppy", "depth_scale")
+
+
+def read_calibration_json(path: str) -> dict[str, float]:
+    """Reads a side-view calibration JSON (``mm_per_px``, ``ground_row_px``)."""
+    data = _read_json(path, "calibration file")
+    out = {}
+    for key in ("mm_per_px", "ground_row_px"):
+        if key not in data:
+            raise ConfigError(f"calibration file lacks {key!r} (expected keys mm_per_px, "
+                              f"ground_row_px)", file=path)
+        out[key] = _finite(data[key], key, path, positive=True)
+    return out
+
+
+def side_calibration(mm_per_px: float, ground_row_px: float,
+                     file: str | None = None) -> dict[str, float]:
+    """Checks side-view calibration values (both positive, finite)."""
+    return {"mm_per_px": _finite(mm_per_px, "mm_per_px", file, positive=True),
+            "ground_row_px": _finite(ground_row_px, "ground_row_px", file, positive=True)}
+
+
+def read_intrinsics_json(path: str) -> dict:
+    """Reads a RealSense ``intrinsics.json``: width, height, fx, fy, ppx, ppy,
+    depth_scale (metres per unit), optional model and coeffs."""
+    data = _read_json(path, "intrinsics file")
+    missing = [k for k in INTRINSICS_KEYS if k not in data]
+    if missing:
+        raise ConfigError(f"intrinsics lack {', '.join(map(repr, missing))} (expected the "
+                          f"RealSense fields {', '.join(INTRINSICS_KEYS)}, model, coeffs)",
+                          file=path)
+    out: dict = {}
+    for k in ("width", "height"):
+        v = data[k]
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or v != int(v) or v < 1:
+            raise ConfigError(f"intrinsics {k!r} must be a positive integer, got {v!r}",
+                              file=path)
+        out[k] = int(v)
+    for k in ("fx", "fy", "depth_scale"):
+        out[k] = _finite(data[k], f"intrinsics {k!r}", path, positive=True)
+    for k in ("ppx", "ppy"):
+        out[k] = _finite(data[k], f"intrinsics {k!r}", path)
+    if "model" in data:
+        out["model"] = str(data["model"])
+    if "coeffs" in data:
+        c = data["coeffs"]
+        if not isinstance(c, list) or not all(
+                isinstance(x, (int, float)) and not isinstance(x, bool) for x in c):
+            raise ConfigError(f"intrinsics 'coeffs' must be a list of numbers, got {c!r}",
+                              file=path)
+        out["coeffs"] = [float(x) for x in c]
+    return out
+
+
+def check_row_distance(value) -> float:
+    """Checks ``--row-distance-m``: the rig's nominal horizontal distance Z (m) from the
+    camera to the measured row, a finite number > 0 (a string from the command line is
+    converted)."""
+    expect = ("--row-distance-m must be a finite number > 0 (metres, horizontally from the "
+              "camera to the measured row)")
+    if isinstance(value, bool):
+        raise ConfigError(f"{expect}, got {value!r}")
+    try:
+        v = float(value.strip() if isinstance(value, str) else value)
+    except (TypeError, ValueError):
+        raise ConfigError(f"{expect}, got {value!r}") from None
+    if not (math.isfinite(v) and v > 0):
+        raise ConfigError(f"{expect}, got {value!r}")
+    return v
+
+
+def depth_calibration(intr: Mapping, *, pitch_deg: float, mast_height_m: float,
+                      row_distance_m: float | str | None = None,
+                      file: str | None = None) -> tuple[dict[str, float], dict]:
+    """Session attributes of a depth session from RealSense intrinsics.
+
+    Args:
+      intr: intrinsics as :func:`read_intrinsics_json` returns them.
+      pitch_deg, mast_height_m: the rig (``--pitch-deg``, ``--mast-height-m``).
+      row_distance_m: optional nominal horizontal distance to the measured row
+        (``--row-distance-m``), finite and > 0; None leaves the attribute out.
+      file: the intrinsics file, for error messages.
+
+    Returns:
+      (calibration attrs of format v1, plus ``row_distance_m`` when given;
+      extra attrs: distortion model/coeffs).
+    """
+    pitch = _finite(pitch_deg, "--pitch-deg", None)
+    if not -90.0 <= pitch <= 90.0:
+        raise ConfigError(f"--pitch-deg must lie in [-90, 90] (positive = pointing down), "
+                          f"got {pitch_deg!r}")
+    mast = _finite(mast_height_m, "--mast-height-m", None, positive=True)
+    cal = {"depth_scale_m": float(intr["depth_scale"]), "fx": float(intr["fx"]),
+           "fy": float(intr["fy"]), "cx": float(intr["ppx"]), "cy": float(intr["ppy"]),
+           "camera_pitch_deg": pitch, "mast_height_m": mast}
+    if row_distance_m is not None:
+        cal["row_distance_m"] = check_row_distance(row_distance_m)
+    extra = {}
+    if "model" in intr:
+        extra["distortion_model"] = str(intr["model"])
+    if "coeffs" in intr:
+        extra["distortion_coeffs"] = np.asarray(intr["coeffs"], np.float64)
+    return cal, extra
