@@ -87,7 +87,7 @@ def write_plot_geojson(path: str, rows: Sequence[Mapping]) -> bool:
     fc = plot_geojson(rows)
     if fc is None:
         return False
-    from cropheight_jax.io.results import write_bytes_atomic
+    from cropheight_jax.io.atomic import write_bytes_atomic
     write_bytes_atomic(path, json.dumps(fc, allow_nan=False).encode())
     return True
 

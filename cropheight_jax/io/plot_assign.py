@@ -14,10 +14,8 @@ as it was.
 """
 from __future__ import annotations
 
-import contextlib
 import os
 import shutil
-import tempfile
 from dataclasses import dataclass
 from typing import Callable, Sequence
 
@@ -145,7 +143,8 @@ def assign_plots_in_file(field: str, sessions: Sequence[str], map_path: str,
     Raises:
       CropHeightError: any bad input (the file is then unchanged).
     """
-    from cropheight_jax.io.ingest import _IngestLock, _fsync, _validate_result
+    from cropheight_jax.io.atomic import fsync_path, replace_into, temp_beside
+    from cropheight_jax.io.ingest.writer import _validate_result, ingest_lock
     from cropheight_jax.io.season import SeasonFile
     log = log or (lambda s: None)
     target = os.fspath(field)
@@ -166,12 +165,9 @@ def assign_plots_in_file(field: str, sessions: Sequence[str], map_path: str,
                                     genotype_field=genotype_field, options=options,
                                     date=dates[s]) for s, t in zip(sessions, tracks)]
     out = []
-    with _IngestLock(real, log):
+    with ingest_lock(real, log):
         d = os.path.dirname(real)
-        fd, tmp = tempfile.mkstemp(prefix=f".{os.path.basename(real)}.", suffix=".assign.tmp",
-                                   dir=d)
-        os.close(fd)
-        try:
+        with temp_beside(real, suffix=".assign.tmp") as tmp:
             try:
                 shutil.copyfile(real, tmp)
                 shutil.copymode(real, tmp)
@@ -198,10 +194,7 @@ def assign_plots_in_file(field: str, sessions: Sequence[str], map_path: str,
                         log(f"{s}: {len(new)} plot(s) new to /plots: {', '.join(new[:5])}"
                             f"{' ...' if len(new) > 5 else ''}")
             _validate_result(tmp, target, sessions[0], True, real)
-            _fsync(tmp)
-            os.replace(tmp, real)
-            _fsync(d)
-        finally:
-            with contextlib.suppress(FileNotFoundError):
-                os.unlink(tmp)
+            fsync_path(tmp)
+            replace_into(tmp, real)
+            fsync_path(d)
     return out

@@ -1,5 +1,6 @@
 """Writers for the run's outputs, each written to a temporary name in the
-output directory and renamed into place only when complete (atomic on POSIX).
+output directory and renamed into place only when complete (atomic on POSIX;
+:mod:`cropheight_jax.io.atomic`).
 
 Tables follow ``../shared/SEASON_FORMAT.md``: ``plot_heights.csv`` /
 ``.parquet``, ``plot_histograms.csv``, ``frames.h5`` and ``run.json``.
@@ -12,64 +13,17 @@ import io
 import json
 import math
 import os
-import tempfile
 from typing import Iterable, Mapping, Sequence
 
 import numpy as np
 
-from cropheight_jax.errors import OutputError
+# engine.run and older callers reach these as results.atomic_path / results.write_bytes_atomic
+from cropheight_jax.io.atomic import atomic_path, write_bytes_atomic  # noqa: F401
 
 PLOT_HEIGHT_COLUMNS = ("session", "date", "modality", "method", "plot_id", "genotype", "n",
                        "mean_m", "std_m", "median_m", "p05_m", "p95_m", "plant_count",
                        "qa_flags")
 HISTOGRAM_COLUMNS = ("session", "plot_id", "method", "bin_lo_m", "bin_hi_m", "count")
-
-
-@contextlib.contextmanager
-def atomic_path(final: str, *, suffix: str = ""):
-    """Yields a temporary path beside ``final``; renames it to ``final`` on success.
-
-    The file is fsynced before the rename; on error the temporary is removed and
-    an existing ``final`` stays untouched.
-    """
-    d = os.path.dirname(os.path.abspath(final)) or "."
-    try:
-        fd, tmp = tempfile.mkstemp(prefix="." + os.path.basename(final) + ".", suffix=".tmp" + suffix,
-                                   dir=d)
-    except OSError as e:
-        raise OutputError(f"cannot write here: {e.strerror}", file=d) from None
-    os.close(fd)
-    try:
-        yield tmp
-        with open(tmp, "rb+") as fh:
-            os.fsync(fh.fileno())
-        os.chmod(tmp, 0o666 & ~_umask())  # mkstemp makes 0600; outputs get the usual mode
-        os.replace(tmp, final)
-    except OSError as e:
-        _silent_remove(tmp)
-        raise OutputError(f"cannot write output: {e.strerror or e}", file=final) from None
-    except BaseException:
-        _silent_remove(tmp)
-        raise
-
-
-def _umask() -> int:
-    mask = os.umask(0)
-    os.umask(mask)
-    return mask
-
-
-def _silent_remove(path: str):
-    try:
-        os.remove(path)
-    except OSError:
-        pass
-
-
-def write_bytes_atomic(final: str, data: bytes) -> None:
-    with atomic_path(final) as tmp:
-        with open(tmp, "wb") as fh:
-            fh.write(data)
 
 
 def _fmt(v) -> str:

@@ -717,7 +717,7 @@ def write_report(results_dir, *, field_path=None, out_html=None, inline: bool = 
         subtitle = (f"{len(d.sessions)} sessions · {len(d.plot_ids)} plots · cropheight_jax "
                     f"{d.run.get('cropheight_jax_version', '?')} · generated {now}")
         doc = H.page(title=title, subtitle=subtitle, sections=sections)
-        from cropheight_jax.io.results import write_bytes_atomic
+        from cropheight_jax.io.atomic import write_bytes_atomic
         write_bytes_atomic(out_html, doc.encode("utf-8"))
     finally:
         if tmpdir:

@@ -56,7 +56,7 @@ def new_figure(width_in: float, height_in: float):
 
 def save_png(fig, path: str, *, quantize: bool = False) -> str:
     """Writes ``fig`` as PNG (atomically); ``quantize``: 256-colour palette (photos, images)."""
-    from cropheight_jax.io.results import atomic_path
+    from cropheight_jax.io.atomic import atomic_path
     with atomic_path(path, suffix=".png") as tmp:
         if quantize:
             from PIL import Image

@@ -9,11 +9,11 @@ from __future__ import annotations
 
 import contextlib
 import os
-import tempfile
 
 import h5py
 import numpy as np
 
+from cropheight_jax.io.atomic import replace_into, temp_beside
 from cropheight_jax.io.season_writer import write_root
 
 #: Mean crop height (m) of each side-view scene; genotypes vary around it.
@@ -162,14 +162,7 @@ def make_random_depth_field(path: str | os.PathLike, *, seeds, n_plots: int = 4,
 @contextlib.contextmanager
 def _atomic_h5(path: str):
     """An h5py file written beside ``path`` and renamed onto it when complete."""
-    d = os.path.dirname(os.path.abspath(path))
-    fd, tmp = tempfile.mkstemp(prefix=".synth.", suffix=".h5.tmp", dir=d)
-    os.close(fd)
-    try:
+    with temp_beside(path, prefix=".synth.", suffix=".h5.tmp") as tmp:
         with h5py.File(tmp, "w") as f:
             yield f
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.remove(tmp)
-        raise
+        replace_into(tmp, path)

@@ -224,7 +224,7 @@ def add_geo(f, h5_path: str, *, plot_ids, genotypes, extra, seed: int,
     ``.csv`` (atomically); ``view_right_m`` maps a session to its camera's
     viewing distance (default ``SIDE_VIEW_DISTANCE_M``). Returns ``{"map": path, "tracks": {session: (nmea,
     csv)}, "view_right_m": {session: m}}``; frame truth stays ``plot_index``."""
-    from cropheight_jax.io.results import write_bytes_atomic
+    from cropheight_jax.io.atomic import write_bytes_atomic
     stem = os.path.splitext(os.path.abspath(h5_path))[0]
     n = len(plot_ids)
     out = {"map": f"{stem}_map.geojson", "tracks": {}, "view_right_m": {}}

@@ -28,7 +28,7 @@ frames outside every range get plot ``-1``.
 Atomicity: the season file is never written in place. An existing file is
 copied to a temporary file beside it, the session appended to the copy, the
 copy validated (:func:`cropheight_jax.io.schema.validate`) and only then
-renamed over the original (:func:`os.replace`); a new file is written to a
+renamed over the original (:func:`os.replace`, :mod:`cropheight_jax.io.atomic`); a new file is written to a
 temporary name and hard-linked into place (so it never clobbers a file that
 appeared meanwhile). Any failure removes the temporary file and leaves the
 original byte for byte as it was. Concurrent ingests into the same file
@@ -42,6 +42,7 @@ and :mod:`.writer` (:func:`ingest_session`). The command line is
 from __future__ import annotations
 
 from cropheight_jax.errors import ConfigError, CropHeightError, SeasonFormatError
+from cropheight_jax.io.atomic import fsync_path
 from cropheight_jax.io.ingest.bag import REALSENSE_EXTRA, RealSenseBagSource, _import_realsense
 from cropheight_jax.io.ingest.calibration import (INTRINSICS_KEYS, check_row_distance,
                                                   depth_calibration, read_calibration_json,
@@ -55,8 +56,12 @@ from cropheight_jax.io.ingest.images import SIDE_IMAGE_EXTENSIONS, SideImagesSou
 from cropheight_jax.io.ingest.plots import PlotAssignment, PlotRange, read_plots_csv
 from cropheight_jax.io.ingest.video import SideVideoSource
 from cropheight_jax.io.ingest.writer import (CHUNK_BYTES, CHUNK_FRAMES, IngestResult, _IngestLock,
-                                             _fsync, _shape_str, _update_plots, _validate_result,
-                                             _write_session, ingest_session)
+                                             _shape_str, _update_plots, _validate_result,
+                                             _write_session, ingest_lock, ingest_session)
+
+# the private names above (and _fsync) are re-exported for the modules that used them
+# from here (io.geo, io.plot_assign, cli.ingest) before the split
+_fsync = fsync_path
 
 __all__ = ["CHUNK_BYTES", "CHUNK_FRAMES", "INTRINSICS_KEYS", "REALSENSE_EXTRA",
            "SIDE_IMAGE_EXTENSIONS", "ConfigError", "CropHeightError", "DepthPngSource",
@@ -64,7 +69,7 @@ __all__ = ["CHUNK_BYTES", "CHUNK_FRAMES", "INTRINSICS_KEYS", "REALSENSE_EXTRA",
            "SeasonFormatError", "SideImagesSource", "SideVideoSource", "check_date",
            "check_row_distance", "check_session_name", "depth_calibration", "ingest_session",
            "natural_key", "read_calibration_json", "read_intrinsics_json", "read_plots_csv",
-           "read_timestamps_csv", "side_calibration"]
+           "read_timestamps_csv", "side_calibration", "ingest_lock"]
 
 #: the command line moved to :mod:`cropheight_jax.cli.ingest`; these names still resolve here
 _CLI_NAMES = ("add_gis_arguments", "build_ingest_parser", "geo_options_from_args",

@@ -3,13 +3,9 @@
 a lock (see :mod:`cropheight_jax.io.ingest`)."""
 from __future__ import annotations
 
-import contextlib
-import errno
-import fcntl
 import os
 import shutil
 import sys
-import tempfile
 from dataclasses import dataclass, field
 from typing import Callable
 
@@ -17,6 +13,8 @@ import h5py
 import numpy as np
 
 from cropheight_jax.errors import ConfigError, CropHeightError, SeasonFormatError
+from cropheight_jax.io.atomic import (FileLock, default_mode, fsync_path, replace_into,
+                                      temp_beside)
 from cropheight_jax.io.ingest.common import FrameSource, check_date, check_session_name
 from cropheight_jax.io.ingest.plots import PlotAssignment
 from cropheight_jax.io.season import (CALIBRATION_ATTRS, FRAME_DATASET, OPTIONAL_ATTRS,
@@ -30,53 +28,28 @@ CHUNK_FRAMES = 32
 CHUNK_BYTES = 64 << 20
 
 
-class _IngestLock:
-    """Exclusive ``flock`` on a sidecar file ``.<name>.ingest-lock`` beside the
-    season file (released by the OS if the process dies; removed on exit)."""
+def ingest_lock(target: str, log: Callable[[str], None]) -> FileLock:
+    """The lock every writer of the season file ``target`` holds (ingest, assign-plots).
 
-    def __init__(self, target: str, log: Callable[[str], None]):
-        d, b = os.path.split(os.path.abspath(target))
-        self.path = os.path.join(d, f".{b}.ingest-lock")
-        self.log = log
-        self.fd = None
+    An exclusive ``flock`` on a sidecar file ``.<name>.ingest-lock`` beside it, waited
+    for (saying so once through ``log``), released by the OS if the process dies and
+    removed on exit; on a file system without locks the writer goes on unlocked.
 
-    def __enter__(self):
-        waited = False
-        while True:
-            try:
-                fd = os.open(self.path, os.O_RDWR | os.O_CREAT, 0o644)
-            except OSError as e:
-                raise CropHeightError(f"cannot create the lock file: {e.strerror}",
-                                      file=self.path) from None
-            try:
-                try:
-                    fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
-                except BlockingIOError:
-                    if not waited:
-                        self.log(f"waiting for another ingest into the same file ({self.path})")
-                        waited = True
-                    fcntl.flock(fd, fcntl.LOCK_EX)
-            except OSError as e:
-                os.close(fd)
-                if e.errno in (errno.ENOLCK, errno.EOPNOTSUPP, errno.ENOSYS):
-                    self.fd = None  # file system without locks: go on unlocked
-                    return self
-                raise
-            try:
-                same = os.path.samestat(os.fstat(fd), os.stat(self.path))
-            except FileNotFoundError:
-                same = False
-            if same:
-                self.fd = fd
-                return self
-            os.close(fd)  # the holder removed it meanwhile: lock the new one
+    Args:
+      target: the season file.
+      log: where the waiting note goes.
 
-    def __exit__(self, *exc):
-        if self.fd is not None:
-            with contextlib.suppress(OSError):
-                os.unlink(self.path)
-            os.close(self.fd)
-            self.fd = None
+    Returns:
+      A :class:`cropheight_jax.io.atomic.FileLock` to hold in a ``with`` block.
+    """
+    d, b = os.path.split(os.path.abspath(target))
+    path = os.path.join(d, f".{b}.ingest-lock")
+    return FileLock(path, remove=True, unlocked_ok=True, on_wait=lambda: log(
+        f"waiting for another ingest into the same file ({path})"))
+
+
+#: the name :mod:`cropheight_jax.io.plot_assign` and older callers use
+_IngestLock = ingest_lock
 
 
 # ----------------------------------------------------------------------------- writing
@@ -287,15 +260,6 @@ def _validate_result(tmp: str, target: str, session: str, existing: bool, real: 
                                 file=target, h5path=e.h5path) from None
 
 
-def _fsync(path: str) -> None:
-    with contextlib.suppress(OSError):
-        fd = os.open(path, os.O_RDONLY)
-        try:
-            os.fsync(fd)
-        finally:
-            os.close(fd)
-
-
 def ingest_session(field: str | os.PathLike, source: FrameSource, *, session: str, date: str,
                    plots: PlotAssignment, compression: str | None = "lzf",
                    field_name: str | None = None, progress: bool | None = None,
@@ -343,7 +307,7 @@ def ingest_session(field: str | os.PathLike, source: FrameSource, *, session: st
                           "frame_start, frame_end)", file=plots.file)
     frame_shape = tuple(int(s) for s in source.probe())  # first frame readable, shape known
 
-    with _IngestLock(real, log):
+    with ingest_lock(real, log):
         existing = os.path.exists(real)
         if existing:
             with SeasonFile(real) as sf:
@@ -351,10 +315,7 @@ def ingest_session(field: str | os.PathLike, source: FrameSource, *, session: st
                     raise ConfigError(f"a session named {session!r} already exists (choose "
                                       f"another --session name)", file=target,
                                       h5path=f"/sessions/{session}")
-        fd, tmp = tempfile.mkstemp(prefix=f".{os.path.basename(real)}.", suffix=".ingest.tmp",
-                                   dir=d)
-        os.close(fd)
-        try:
+        with temp_beside(real, suffix=".ingest.tmp") as tmp:
             try:
                 if existing:
                     size = os.path.getsize(real)
@@ -363,9 +324,7 @@ def ingest_session(field: str | os.PathLike, source: FrameSource, *, session: st
                     shutil.copyfile(real, tmp)
                     shutil.copymode(real, tmp)
                 else:
-                    umask = os.umask(0)
-                    os.umask(umask)
-                    os.chmod(tmp, 0o666 & ~umask)
+                    os.chmod(tmp, default_mode())
             except OSError as e:
                 raise CropHeightError(f"cannot make the temporary copy {tmp}: {e.strerror}",
                                       file=target) from None
@@ -382,23 +341,11 @@ def ingest_session(field: str | os.PathLike, source: FrameSource, *, session: st
                                       file=target) from None
             res.created = not existing
             _validate_result(tmp, target, session, existing, real)
-            _fsync(tmp)
-            if existing:
-                os.replace(tmp, real)
-            else:
-                try:
-                    os.link(tmp, real)  # never clobbers a file that appeared meanwhile
-                    os.unlink(tmp)
-                except FileExistsError:
-                    raise CropHeightError("the file appeared while ingesting; run again to "
-                                          "append to it", file=target) from None
-                except OSError:
-                    if os.path.exists(real):
-                        raise CropHeightError("the file appeared while ingesting; run again "
-                                              "to append to it", file=target) from None
-                    os.replace(tmp, real)
-            _fsync(d)
-        finally:
-            with contextlib.suppress(FileNotFoundError):
-                os.unlink(tmp)
+            fsync_path(tmp)
+            try:  # a new file never clobbers one that appeared meanwhile
+                replace_into(tmp, real, exclusive=not existing)
+            except FileExistsError:
+                raise CropHeightError("the file appeared while ingesting; run again to "
+                                      "append to it", file=target) from None
+            fsync_path(d)
     return res
