@@ -19,3 +19,19 @@ def test_the_check_sees_the_cli():
     cli = [p for p in (PKG / "cli").rglob("*.py")
            if IMPORTS_ARGPARSE.search(p.read_text(encoding="utf-8"))]
     assert cli
+
+
+#: scripts whose parser stays beside them: stress.py drives the test suite's own
+#: harness (tests/reliability), which the installed package cannot import
+SCRIPTS_WITH_OWN_PARSER = {"stress.py"}
+
+
+def test_scripts_are_thin_wrappers_over_the_cli():
+    scripts = sorted((PKG.parent / "scripts").glob("*.py"))
+    assert scripts
+    for p in scripts:
+        if p.name in SCRIPTS_WITH_OWN_PARSER:
+            continue
+        text = p.read_text(encoding="utf-8")
+        assert not IMPORTS_ARGPARSE.search(text), p.name
+        assert "from cropheight_jax.cli" in text, p.name

@@ -7,6 +7,7 @@ EXIT_OK, EXIT_USER = 0, 2
 
 
 def positive_int(s: str) -> int:
+    """argparse type: an integer >= 1 (else a usage error naming the value)."""
     try:
         v = int(s)
     except ValueError:
@@ -17,6 +18,7 @@ def positive_int(s: str) -> int:
 
 
 def add_common(p: argparse.ArgumentParser) -> None:
+    """Adds the flags every command takes (``--debug``: tracebacks instead of one line)."""
     p.add_argument("--debug", action="store_true", help="show tracebacks for errors")
 
 
@@ -34,8 +36,8 @@ def setting(text: str) -> tuple[str, str, object]:
     return section, key.strip(), parsed
 
 
-
 def frame_range(text: str) -> tuple[int, int]:
+    """argparse type: ``START:STOP`` frame indices, ``0 <= START < STOP`` -> (start, stop)."""
     try:
         a, b = text.split(":")
         a, b = int(a), int(b)

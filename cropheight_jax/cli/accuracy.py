@@ -27,6 +27,7 @@ def _accuracy_setup(args):
 
 
 def cmd_accuracy(argv: Sequence[str], prog: str = "cropheight accuracy") -> int:
+    """``cropheight accuracy ARGS...``: prints the depth accuracy table; the exit code."""
     p = argparse.ArgumentParser(
         prog=prog, description="Depth method accuracy on synthetic sessions of known truth: "
         "method 1 and method 2 mean-height errors and the plant-count error per session "
@@ -129,6 +130,7 @@ def cmd_accuracy(argv: Sequence[str], prog: str = "cropheight accuracy") -> int:
 
 
 def cmd_side_accuracy(argv: Sequence[str], prog: str = "cropheight side-accuracy") -> int:
+    """``cropheight side-accuracy ARGS...``: prints the side accuracy table; the exit code."""
     from cropheight_jax.bench import side_accuracy as sa
     p = argparse.ArgumentParser(
         prog=prog, description="Side-view colour method accuracy on random synthetic passes "

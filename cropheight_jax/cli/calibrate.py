@@ -9,6 +9,7 @@ from cropheight_jax.cli.reporting import guard
 
 
 def build_calibrate_parser(prog: str = "cropheight calibrate") -> argparse.ArgumentParser:
+    """The parser of ``cropheight calibrate``."""
     p = argparse.ArgumentParser(
         prog=prog, description="Calibrate a session: mm_per_px and ground_row_px of a side_rgb "
         "camera from frames of known crop height or a target of known height; or, with "
@@ -32,6 +33,8 @@ def build_calibrate_parser(prog: str = "cropheight calibrate") -> argparse.Argum
 
 
 def cmd_calibrate(argv: Sequence[str], prog: str = "cropheight calibrate") -> int:
+    """``cropheight calibrate FIELD.h5 --session S ...``: prints (and ``--out`` writes) the
+    calibration as JSON; the exit code."""
     args = build_calibrate_parser(prog).parse_args(argv)
     return guard(args, lambda: _calibrate(args))
 

@@ -11,6 +11,7 @@ from cropheight_jax.errors import ConfigError
 
 
 def build_export_parser(prog: str = "cropheight export") -> argparse.ArgumentParser:
+    """The parser of ``cropheight export``."""
     p = argparse.ArgumentParser(
         prog=prog, description="Export a results directory's plot heights for breeding "
         "databases: BrAPI v2 observations (JSON) and/or a field-book CSV.")
@@ -27,6 +28,7 @@ def build_export_parser(prog: str = "cropheight export") -> argparse.ArgumentPar
 
 
 def cmd_export(argv: Sequence[str], prog: str = "cropheight export") -> int:
+    """``cropheight export RESULTS_DIR --brapi/--fieldbook FILE``: the exit code."""
     args = build_export_parser(prog).parse_args(list(argv))
 
     def run() -> int:

@@ -23,6 +23,7 @@ from cropheight_jax.io.ingest import (REALSENSE_EXTRA, DepthPngSource, FrameSour
 
 
 def build_ingest_parser(prog: str = "cropheight ingest") -> argparse.ArgumentParser:
+    """The parser of ``cropheight ingest`` (``prog`` names it in usage and errors)."""
     p = argparse.ArgumentParser(
         prog=prog, description="Append one session (one sensor pass) to a season file, "
         "creating the file if needed. The file is changed atomically: a failed ingest leaves "
@@ -180,6 +181,7 @@ def source_from_args(args) -> FrameSource:
 
 
 def plots_from_args(args) -> PlotAssignment:
+    """The plot assignment after checking that the plot flags fit together."""
     if (args.plot_map is None) != (args.gnss is None):
         raise ConfigError("--plot-map and --gnss go together (a field map and the GNSS track "
                           "of this pass)")
@@ -230,6 +232,7 @@ def ingest_main(argv: Sequence[str] | None = None, prog: str = "cropheight inges
 
 # ----------------------------------------------------------------------------- assign-plots
 def build_assign_parser(prog: str = "cropheight assign-plots") -> argparse.ArgumentParser:
+    """The parser of ``cropheight assign-plots``."""
     p = argparse.ArgumentParser(
         prog=prog, description="Rewrite plot_index of sessions already in a season file from "
         "a field map and each session's GNSS track (atomically: a failed run leaves the file "
@@ -244,6 +247,8 @@ def build_assign_parser(prog: str = "cropheight assign-plots") -> argparse.Argum
 
 
 def cmd_assign_plots(argv: Sequence[str], prog: str = "cropheight assign-plots") -> int:
+    """``cropheight assign-plots FIELD.h5 --session S --plot-map MAP --gnss TRACK ...``: the
+    exit code (0, or 2 on a user error with the file unchanged)."""
     args = build_assign_parser(prog).parse_args(list(argv))
 
     def run() -> int:
@@ -269,4 +274,5 @@ def cmd_assign_plots(argv: Sequence[str], prog: str = "cropheight assign-plots")
 
 
 def cmd_ingest(argv: Sequence[str]) -> int:
+    """``cropheight ingest ARGS...``: the exit code."""
     return ingest_main(argv, prog="cropheight ingest")

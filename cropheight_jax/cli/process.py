@@ -13,6 +13,7 @@ from cropheight_jax.errors import ConfigError
 
 
 def build_process_parser(prog: str = "cropheight process") -> argparse.ArgumentParser:
+    """The parser of ``cropheight process`` (and ``scripts/process_season.py``)."""
     p = argparse.ArgumentParser(
         prog=prog, description="Measure crop height in every session of a season file and "
         "write plot-level height tables (plot_heights.csv/.parquet, plot_histograms.csv, "
@@ -48,6 +49,8 @@ def build_process_parser(prog: str = "cropheight process") -> argparse.ArgumentP
 
 
 def effective_config(args) -> "RunConfig":
+    """The run's config: ``--config`` (or the defaults), then ``--batch`` and
+    ``--segmentation``."""
     from cropheight_jax.config import RunConfig
     import dataclasses
     cfg = RunConfig.from_toml(args.config) if args.config else RunConfig()
@@ -61,6 +64,7 @@ def effective_config(args) -> "RunConfig":
 
 
 def cmd_process(argv: Sequence[str], prog: str = "cropheight process") -> int:
+    """``cropheight process FIELD.h5 ...``: processes the season; the exit code."""
     args = build_process_parser(prog).parse_args(argv)
     return guard(args, lambda: _process(args))
 

@@ -8,6 +8,7 @@ from typing import Sequence
 
 
 def build_parser(prog: str = "cropheight report") -> argparse.ArgumentParser:
+    """The parser of ``cropheight report``."""
     p = argparse.ArgumentParser(
         prog=prog, description="Write a static HTML season report (quality flags, histograms, growth "
         "curves, plot table, QA figures, run details) from a results directory.")
@@ -44,4 +45,5 @@ def report_main(argv: Sequence[str] | None = None, prog: str = "cropheight repor
 
 
 def cmd_report(argv: Sequence[str]) -> int:
+    """``cropheight report ARGS...``: the exit code."""
     return report_main(argv, prog="cropheight report")

@@ -11,6 +11,8 @@ from cropheight_jax.errors import CropHeightError
 
 
 def cmd_synth(argv: Sequence[str], prog: str = "cropheight synth") -> int:
+    """``cropheight synth OUT.h5 ...``: writes the synthetic field, prints its path; the exit
+    code."""
     p = argparse.ArgumentParser(prog=prog, description="Write a synthetic season file with "
                                 "known truth (side-view colour and/or depth sessions).")
     p.add_argument("out", help="output .h5")

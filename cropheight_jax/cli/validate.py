@@ -10,6 +10,7 @@ from cropheight_jax.cli.reporting import guard
 
 
 def cmd_validate(argv: Sequence[str], prog: str = "cropheight validate") -> int:
+    """``cropheight validate FIELD.h5``: prints every problem; 0 if there is none, else 2."""
     p = argparse.ArgumentParser(prog=prog, description="Check a season file against format v1 "
                                 "and list every problem with its HDF5 path.")
     p.add_argument("field", help="season file (.h5)")
