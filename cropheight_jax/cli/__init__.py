@@ -33,6 +33,20 @@ def command(name: str) -> Callable[[Sequence[str]], int]:
 
 COMMANDS = tuple(_COMMANDS)
 
+#: names ``cropheight_jax.cli`` had as one module, now in the command modules
+_MOVED = {"build_process_parser": "process", "effective_config": "process",
+          "cmd_process": "process", "cmd_validate": "validate", "cmd_synth": "synth",
+          "cmd_accuracy": "accuracy", "cmd_side_accuracy": "accuracy",
+          "build_calibrate_parser": "calibrate", "cmd_calibrate": "calibrate",
+          "cmd_report": "report", "cmd_ingest": "ingest", "build_assign_parser": "ingest",
+          "cmd_assign_plots": "ingest", "build_export_parser": "export", "cmd_export": "export"}
+
+
+def __getattr__(name: str):
+    if name in _MOVED:
+        return getattr(importlib.import_module(f"{__name__}.{_MOVED[name]}"), name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+
 
 def enable_compile_cache() -> None:
     """Keeps compiled pipelines on disk between runs (XLA compile is ~1 s per shape).

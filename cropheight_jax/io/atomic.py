@@ -291,5 +291,27 @@ class FileLock:
             self.fd = None
 
 
+def output_lock(out_dir: str) -> FileLock:
+    """The lock of a run's output directory, as :class:`cropheight_jax.engine.run.OutputLock`
+    takes it: ``OUT/.lock``, refused at once while another run holds it, the holder's
+    pid written into it, the file kept.
+
+    Args:
+      out_dir: the output directory (must exist).
+
+    Returns:
+      A :class:`FileLock` to hold in a ``with`` block; entering raises
+      :class:`OutputError` (one line naming ``out_dir``) when the lock is held or
+      cannot be taken.
+    """
+    def cannot(e: OSError) -> OutputError:
+        return OutputError(f"cannot lock the output directory: {e.strerror}", file=out_dir)
+    return FileLock(os.path.join(out_dir, ".lock"), wait=False, write_pid=True, mode=0o666,
+                    busy=lambda: OutputError("another run is writing into this output "
+                                             "directory (lock held); wait for it or choose "
+                                             "another --out", file=out_dir),
+                    open_error=cannot, lock_error=cannot)
+
+
 __all__ = ["FileLock", "atomic_path", "default_mode", "fsync_path", "new_temp",
-           "remove_quietly", "replace_into", "temp_beside", "write_bytes_atomic"]
+           "output_lock", "remove_quietly", "replace_into", "temp_beside", "write_bytes_atomic"]

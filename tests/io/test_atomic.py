@@ -102,3 +102,34 @@ def test_lock_excludes_the_engines_output_lock(tmp_path):
         with pytest.raises(OutputError, match="another run"):
             with OutputLock(str(tmp_path)):
                 pass
+
+
+def test_output_lock_is_a_drop_in_for_the_engines(tmp_path):
+    """``output_lock(out)`` refuses with OutputLock's message and leaves what it leaves."""
+    from cropheight_jax.engine.run import OutputLock
+    from cropheight_jax.io.atomic import output_lock
+    a, b = tmp_path / "a", tmp_path / "b"
+    a.mkdir(), b.mkdir()
+    msgs = []
+    for make_first, make_second in ((OutputLock, OutputLock), (output_lock, output_lock),
+                                    (OutputLock, output_lock), (output_lock, OutputLock)):
+        with make_first(str(a)):
+            with pytest.raises(OutputError) as e:
+                with make_second(str(a)):
+                    pass
+            msgs.append(str(e.value))
+    assert len(set(msgs)) == 1 and "another run is writing" in msgs[0]
+    with OutputLock(str(a)):
+        pass
+    with output_lock(str(b)):
+        pass
+    assert (a / ".lock").read_text() == (b / ".lock").read_text() == f"{os.getpid()}\n"
+    assert (stat.S_IMODE((a / ".lock").stat().st_mode)
+            == stat.S_IMODE((b / ".lock").stat().st_mode))
+    with pytest.raises(OutputError) as e1:
+        with OutputLock(str(tmp_path / "missing")):
+            pass
+    with pytest.raises(OutputError) as e2:
+        with output_lock(str(tmp_path / "missing")):
+            pass
+    assert str(e1.value) == str(e2.value)
