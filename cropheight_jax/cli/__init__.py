@@ -8,7 +8,6 @@ line on stderr and exit code 2; ``--debug`` shows the traceback instead
 """
 from __future__ import annotations
 
-import importlib
 import os
 import sys
 from typing import Callable, Sequence
@@ -25,10 +24,34 @@ _COMMANDS = {"process": ("process", "cmd_process"), "validate": ("validate", "cm
              "assign-plots": ("ingest", "cmd_assign_plots"), "export": ("export", "cmd_export")}
 
 
+def _module(short: str):
+    """This package's module ``short``, imported on first use (fixed import statements:
+    no module name is ever computed from input)."""
+    if short == "process":
+        from cropheight_jax.cli import process as m
+    elif short == "validate":
+        from cropheight_jax.cli import validate as m
+    elif short == "synth":
+        from cropheight_jax.cli import synth as m
+    elif short == "ingest":
+        from cropheight_jax.cli import ingest as m
+    elif short == "calibrate":
+        from cropheight_jax.cli import calibrate as m
+    elif short == "report":
+        from cropheight_jax.cli import report as m
+    elif short == "accuracy":
+        from cropheight_jax.cli import accuracy as m
+    elif short == "export":
+        from cropheight_jax.cli import export as m
+    else:
+        raise KeyError(short)
+    return m
+
+
 def command(name: str) -> Callable[[Sequence[str]], int]:
     """The function running ``cropheight NAME ARGS...``: takes ARGS, returns the exit code."""
     module, fn = _COMMANDS[name]
-    return getattr(importlib.import_module(f"{__name__}.{module}"), fn)
+    return getattr(_module(module), fn)
 
 
 COMMANDS = tuple(_COMMANDS)
@@ -44,7 +67,7 @@ _MOVED = {"build_process_parser": "process", "effective_config": "process",
 
 def __getattr__(name: str):
     if name in _MOVED:
-        return getattr(importlib.import_module(f"{__name__}.{_MOVED[name]}"), name)
+        return getattr(_module(_MOVED[name]), name)
     raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 
