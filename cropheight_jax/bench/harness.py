@@ -85,7 +85,7 @@ def machine_info() -> dict:
         except ImportError:
             info[mod] = None
     info["ld_preload"] = os.environ.get("LD_PRELOAD", "")
-    from cropheight_jax.engine.devices import limit_cpu_threads
+    from cropheight_jax.cpu_pool import limit_cpu_threads
     info["xla_cpu_threads"] = limit_cpu_threads(None)["threads"]   # what this process set
     info["effective_cores_2_threads"] = round(parallel_probe(), 2)
     return info

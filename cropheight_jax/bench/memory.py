@@ -22,8 +22,9 @@ import numpy as np
 _HELPER = """
 import json, resource, sys
 from cropheight_jax.config import RunConfig
-from cropheight_jax.engine import devices, run
-devices.request_cpu_threads()
+from cropheight_jax import cpu_pool
+from cropheight_jax.engine import run
+cpu_pool.request_cpu_threads()
 def rss():
     for line in open("/proc/self/status"):
         if line.startswith("VmRSS"):

@@ -30,9 +30,6 @@ import functools
 from typing import Any, Sequence
 
 from cropheight_jax.config.engine import parse_devices  # noqa: F401 - part of this API
-from cropheight_jax.cpu_pool import (  # noqa: F401 - the engine's entry points to the pools
-    cpu_threads_requested, cpu_threads_wanted, limit_cpu_threads, request_cpu_threads,
-    run_cpu_threads, worker_cpu_threads_wanted)
 
 #: Name of the mesh axis the batches' frame axis is split over.
 FRAME_AXIS = "frames"

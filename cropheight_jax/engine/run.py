@@ -29,7 +29,6 @@ the devices and each session's batch.
 """
 from __future__ import annotations
 
-import fcntl
 import hashlib
 import math
 import os
@@ -52,8 +51,9 @@ from cropheight_jax.engine.method import Method, StepTimes, concat_arrays, iter_
 from cropheight_jax.engine.runners import check_frame_shape, make_method
 from cropheight_jax.engine.workdir import (RunWork, SessionWork, delete, makedirs,
                                            remove_tree, state_from_arrays)
-from cropheight_jax.errors import ConfigError, CropHeightError, OutputError, SeasonFormatError
+from cropheight_jax.errors import ConfigError, CropHeightError, SeasonFormatError
 from cropheight_jax.io import results
+from cropheight_jax.io.atomic import atomic_path, output_lock
 from cropheight_jax.io.season import SeasonFile, Session
 
 OUTPUT_FILES = ("plot_heights.csv", "plot_heights.parquet", "plot_histograms.csv", "frames.h5",
@@ -88,39 +88,6 @@ class RunResult:
     histograms: list
     sessions: list
     run_json: dict
-
-
-# ----------------------------------------------------------------------------- locking
-class OutputLock:
-    """An exclusive lock on an output directory (released by the OS on kill)."""
-
-    def __init__(self, out_dir: str):
-        self.path = os.path.join(out_dir, ".lock")
-        self.fh = None
-
-    def __enter__(self):
-        try:
-            self.fh = open(self.path, "a+")
-            fcntl.flock(self.fh.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except BlockingIOError:
-            self.fh.close()
-            raise OutputError("another run is writing into this output directory "
-                              "(lock held); wait for it or choose another --out",
-                              file=os.path.dirname(self.path)) from None
-        except OSError as e:
-            raise OutputError(f"cannot lock the output directory: {e.strerror}",
-                              file=os.path.dirname(self.path)) from None
-        self.fh.seek(0)
-        self.fh.truncate()
-        self.fh.write(f"{os.getpid()}\n")
-        self.fh.flush()
-        return self
-
-    def __exit__(self, *exc):
-        try:
-            fcntl.flock(self.fh.fileno(), fcntl.LOCK_UN)
-        finally:
-            self.fh.close()
 
 
 # ----------------------------------------------------------------------------- helpers
@@ -268,7 +235,7 @@ def write_frames_h5(path: str, sessions: Sequence[tuple[Session, Method, Session
                     compression: str) -> None:
     """Streams every session's per-frame results into ``frames.h5`` (atomically)."""
     from cropheight_jax.io.season_writer import compression_kwargs
-    with results.atomic_path(path, suffix=".h5") as tmp:
+    with atomic_path(path, suffix=".h5") as tmp:
         with results.h5_for_writing(tmp) as f:  # a full disk: a clean OSError
             f.attrs["format"] = "cropheight-frames"
             f.attrs["format_version"] = 1
@@ -325,7 +292,7 @@ def process_season(path: str, out_dir: str | None = None, *, config: RunConfig |
     path = os.fspath(path)
     preflight_season(path, allow_external=allow_external)
     out_dir = output_dir(path, out_dir)
-    with OutputLock(out_dir), SeasonFile(path, allow_external=allow_external,
+    with output_lock(out_dir), SeasonFile(path, allow_external=allow_external,
                                          validate=False) as season:   # validated by preflight
         names = select_sessions(season, sessions)
         work = RunWork(out_dir)

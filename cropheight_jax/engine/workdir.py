@@ -25,6 +25,7 @@ import numpy as np
 
 from cropheight_jax.errors import OutputError
 from cropheight_jax.io import results
+from cropheight_jax.io.atomic import atomic_path
 
 PART_PREFIX = "part_"
 
@@ -41,7 +42,7 @@ def makedirs(path: str) -> None:
 
 def save_npz(path: str, arrays: Mapping[str, np.ndarray]) -> None:
     """Writes ``arrays`` to ``path`` as .npz, atomically."""
-    with results.atomic_path(path, suffix=".npz") as tmp:
+    with atomic_path(path, suffix=".npz") as tmp:
         with open(tmp, "wb") as fh:
             np.savez(fh, **arrays)
 

@@ -292,7 +292,7 @@ class FileLock:
 
 
 def output_lock(out_dir: str) -> FileLock:
-    """The lock of a run's output directory, as :class:`cropheight_jax.engine.run.OutputLock`
+    """The lock of a run's output directory, as :the season run (:func:`cropheight_jax.engine.run.process_season`)
     takes it: ``OUT/.lock``, refused at once while another run holds it, the holder's
     pid written into it, the file kept.
 

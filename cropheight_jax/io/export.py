@@ -186,7 +186,7 @@ def export_results(results_dir: str, *, brapi: str | None = None, fieldbook: str
                    ) -> dict[str, int]:
     """Writes the BrAPI JSON and/or field-book CSV of a results directory
     (atomically); returns {path: observations}."""
-    from cropheight_jax.io import results
+    from cropheight_jax.io.atomic import write_bytes_atomic
     from cropheight_jax.report.data import (NUMERIC_COLUMNS, _config_from_run, _load_run_json,
                                             read_csv)
     run = _load_run_json(results_dir)
@@ -211,7 +211,7 @@ def export_results(results_dir: str, *, brapi: str | None = None, fieldbook: str
             raise CropHeightError("expected an output file name, got a directory", file=path)
     try:
         if brapi:
-            results.write_bytes_atomic(brapi, json.dumps(obs, indent=1,
+            write_bytes_atomic(brapi, json.dumps(obs, indent=1,
                                                          allow_nan=False).encode())
             done[brapi] = len(obs)
         if fieldbook:
@@ -219,7 +219,7 @@ def export_results(results_dir: str, *, brapi: str | None = None, fieldbook: str
             w = csv.DictWriter(buf, fieldnames=FIELDBOOK_COLUMNS, lineterminator="\n")
             w.writeheader()
             w.writerows(fieldbook_rows(obs))
-            results.write_bytes_atomic(fieldbook, buf.getvalue().encode())
+            write_bytes_atomic(fieldbook, buf.getvalue().encode())
             done[fieldbook] = len(obs)
     except OSError as e:
         raise CropHeightError(f"cannot write the export: {e.strerror}",

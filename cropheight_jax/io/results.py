@@ -17,8 +17,8 @@ from typing import Iterable, Mapping, Sequence
 
 import numpy as np
 
-# engine.run and older callers reach these as results.atomic_path / results.write_bytes_atomic
-from cropheight_jax.io.atomic import atomic_path, write_bytes_atomic  # noqa: F401
+# the writers below are built on io.atomic (one place for atomic replacement)
+from cropheight_jax.io.atomic import atomic_path, write_bytes_atomic
 
 PLOT_HEIGHT_COLUMNS = ("session", "date", "modality", "method", "plot_id", "genotype", "n",
                        "mean_m", "std_m", "median_m", "p05_m", "p95_m", "plant_count",

@@ -16,7 +16,6 @@ import pytest
 
 from cropheight_jax import cpu_pool
 from cropheight_jax.config import RunConfig
-from cropheight_jax.engine import devices
 from cropheight_jax.errors import ConfigError
 from tests.conftest import REPO, script
 
@@ -24,9 +23,9 @@ N_CPU = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else 1
 
 CHILD = r"""
 import json, os, sys
-from cropheight_jax.engine import devices
+from cropheight_jax import cpu_pool
 n = json.loads(sys.argv[1])
-info = devices.limit_cpu_threads(n)
+info = cpu_pool.limit_cpu_threads(n)
 import jax, jax.numpy as jnp
 x = jnp.ones((2048, 2048), jnp.float32)
 jax.jit(lambda a: jnp.sin(a) @ a)(x).block_until_ready()
@@ -38,7 +37,7 @@ for t in os.listdir("/proc/self/task"):
     except OSError:
         pass
 print("REPORT " + json.dumps({"info": info, "pool": names.count("tf_XLAEigen"),
-                              "masks": sorted(masks), "again": devices.limit_cpu_threads(None)}))
+                              "masks": sorted(masks), "again": cpu_pool.limit_cpu_threads(None)}))
 """
 
 
@@ -83,7 +82,7 @@ def test_not_applied_once_jax_has_started(monkeypatch):
     jax.devices()
     monkeypatch.setattr(cpu_pool, "_cpu_threads_set", None)     # nothing sized before
     before = os.sched_getaffinity(0)
-    info = devices.limit_cpu_threads(1)
+    info = cpu_pool.limit_cpu_threads(1)
     assert info["threads"] is None and "not applied" in info["note"]
     assert os.sched_getaffinity(0) == before
 
@@ -96,7 +95,7 @@ def test_threads_wanted(monkeypatch, spec, n_cpu, plugins, platforms, want):
     monkeypatch.setenv("JAX_PLATFORMS", platforms)
     monkeypatch.setattr(cpu_pool, "_usable_cpus", lambda: list(range(n_cpu)))
     monkeypatch.setattr(cpu_pool, "_accelerator_plugins", lambda: plugins)
-    assert devices.cpu_threads_wanted(spec) == want
+    assert cpu_pool.cpu_threads_wanted(spec) == want
 
 
 def test_negative_threads_is_a_config_error():
@@ -138,7 +137,7 @@ def test_run_size_comes_from_config_or_the_entry_point(monkeypatch):
     monkeypatch.setattr(cpu_pool, "_usable_cpus", lambda: list(range(4)))
     monkeypatch.setattr(cpu_pool, "_accelerator_plugins", lambda: [])
     monkeypatch.setattr(cpu_pool, "_cpu_threads_requested", False)
-    assert devices.run_cpu_threads(None) is None           # library call: pool left alone
-    assert devices.run_cpu_threads(3) == 3 and devices.run_cpu_threads(0) is None
-    devices.request_cpu_threads()                            # process_season.py
-    assert devices.run_cpu_threads(None) == 2 and devices.run_cpu_threads(3) == 3
+    assert cpu_pool.run_cpu_threads(None) is None           # library call: pool left alone
+    assert cpu_pool.run_cpu_threads(3) == 3 and cpu_pool.run_cpu_threads(0) is None
+    cpu_pool.request_cpu_threads()                            # process_season.py
+    assert cpu_pool.run_cpu_threads(None) == 2 and cpu_pool.run_cpu_threads(3) == 3

@@ -13,7 +13,6 @@ import pytest
 
 from cropheight_jax import cpu_pool
 from cropheight_jax.config import RunConfig
-from cropheight_jax.engine import devices
 
 distributed = pytest.importorskip("dask.distributed")
 
@@ -51,7 +50,7 @@ def test_workers_size_their_pool_and_run_json_records_it(tiny_field, tmp_path, m
     monkeypatch.setenv("JAX_PLATFORMS", "cpu")      # the workers inherit it
     monkeypatch.delenv("XLA_FLAGS", raising=False)
     monkeypatch.setattr(cpu_pool, "_cpu_threads_requested", False)
-    devices.request_cpu_threads()          # as process_season.py: None = the automatic size
+    cpu_pool.request_cpu_threads()          # as process_season.py: None = the automatic size
     want = max(1, N_CPU // (2 * WORKERS))
     decode = max(1, min(8, N_CPU) // WORKERS)       # each worker's share of the cores
     cfg = RunConfig().override({"engine": {"batch_size": 4, "dask_unit_frames": 8}})
@@ -91,7 +90,7 @@ def test_worker_threads_wanted(monkeypatch, spec, n_cpu, workers, plugins, want)
     monkeypatch.setenv("JAX_PLATFORMS", "")
     monkeypatch.setattr(cpu_pool, "_usable_cpus", lambda: list(range(n_cpu)))
     monkeypatch.setattr(cpu_pool, "_accelerator_plugins", lambda: plugins)
-    assert devices.worker_cpu_threads_wanted(spec, workers) == want
+    assert cpu_pool.worker_cpu_threads_wanted(spec, workers) == want
 
 
 def test_a_second_run_on_a_worker_does_not_shrink_its_decode_pool(monkeypatch):

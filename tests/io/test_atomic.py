@@ -90,46 +90,26 @@ def test_lock_file_that_cannot_be_created_is_one_line(tmp_path):
             pass
 
 
-def test_lock_excludes_the_engines_output_lock(tmp_path):
-    """The class is general enough for engine.run's output lock (the same flock)."""
-    from cropheight_jax.engine.run import OutputLock
-    with OutputLock(str(tmp_path)):
+def test_output_lock_refuses_a_second_run_in_one_line(tmp_path):
+    """The engine's output lock (``OUT/.lock``): a second holder, or a FileLock on the same
+    file, is refused at once with one line naming the directory; the pid is written in."""
+    from cropheight_jax.io.atomic import output_lock
+    with output_lock(str(tmp_path)):
+        with pytest.raises(OutputError, match="another run is writing") as e:
+            with output_lock(str(tmp_path)):
+                pass
+        assert str(tmp_path) in str(e.value) and "\n" not in str(e.value)
         with pytest.raises(OutputError, match="another run"):
             with FileLock(tmp_path / ".lock", wait=False, busy=lambda: OutputError(
                     "another run is writing into this output directory", file=str(tmp_path))):
                 pass
     with FileLock(tmp_path / ".lock", wait=False, write_pid=True):
         with pytest.raises(OutputError, match="another run"):
-            with OutputLock(str(tmp_path)):
+            with output_lock(str(tmp_path)):
                 pass
-
-
-def test_output_lock_is_a_drop_in_for_the_engines(tmp_path):
-    """``output_lock(out)`` refuses with OutputLock's message and leaves what it leaves."""
-    from cropheight_jax.engine.run import OutputLock
-    from cropheight_jax.io.atomic import output_lock
-    a, b = tmp_path / "a", tmp_path / "b"
-    a.mkdir(), b.mkdir()
-    msgs = []
-    for make_first, make_second in ((OutputLock, OutputLock), (output_lock, output_lock),
-                                    (OutputLock, output_lock), (output_lock, OutputLock)):
-        with make_first(str(a)):
-            with pytest.raises(OutputError) as e:
-                with make_second(str(a)):
-                    pass
-            msgs.append(str(e.value))
-    assert len(set(msgs)) == 1 and "another run is writing" in msgs[0]
-    with OutputLock(str(a)):
+    with output_lock(str(tmp_path)):
         pass
-    with output_lock(str(b)):
-        pass
-    assert (a / ".lock").read_text() == (b / ".lock").read_text() == f"{os.getpid()}\n"
-    assert (stat.S_IMODE((a / ".lock").stat().st_mode)
-            == stat.S_IMODE((b / ".lock").stat().st_mode))
-    with pytest.raises(OutputError) as e1:
-        with OutputLock(str(tmp_path / "missing")):
-            pass
-    with pytest.raises(OutputError) as e2:
+    assert (tmp_path / ".lock").read_text() == f"{os.getpid()}\n"
+    with pytest.raises(OutputError, match="cannot lock the output directory"):
         with output_lock(str(tmp_path / "missing")):
             pass
-    assert str(e1.value) == str(e2.value)
