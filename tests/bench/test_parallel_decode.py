@@ -36,8 +36,7 @@ PIPELINES = [
 @pytest.mark.parametrize("kw", PIPELINES)
 @pytest.mark.parametrize("dtype, per_chunk", [(np.uint8, 1), (np.uint16, 1), (">u2", 1),
                                                (np.uint16, 3)])
-def test_decoder_matches_h5py(tmp_path, kw, dtype, per_chunk):
-    rng = np.random.default_rng()
+def test_decoder_matches_h5py(tmp_path, kw, dtype, per_chunk, rng):
     shape = (N,) + HW + ((3,) if np.dtype(dtype).itemsize == 1 else ())
     data = _smooth(rng, shape, np.dtype(dtype).newbyteorder("="))
     p = tmp_path / "d.h5"
@@ -54,8 +53,7 @@ def test_decoder_matches_h5py(tmp_path, kw, dtype, per_chunk):
             np.testing.assert_array_equal(out, ds[a:b])
 
 
-def test_incompressible_lzf_chunks_are_stored_raw_and_read(tmp_path):
-    rng = np.random.default_rng()
+def test_incompressible_lzf_chunks_are_stored_raw_and_read(tmp_path, rng):
     data = rng.integers(0, 256, (N,) + HW + (3,), dtype=np.uint8)   # lzf cannot shrink noise
     p = tmp_path / "noise.h5"
     with h5py.File(p, "w") as f:
@@ -188,8 +186,7 @@ def test_read_frames_matches_h5py(tmp_path, monkeypatch, env):
 
 
 @pytest.mark.parametrize("dtype", ["<u2", ">u2"])
-def test_decoder_read_frames_several_per_chunk(tmp_path, dtype):
-    rng = np.random.default_rng()
+def test_decoder_read_frames_several_per_chunk(tmp_path, dtype, rng):
     data = _smooth(rng, (N,) + HW, np.uint16).astype(dtype)
     p = tmp_path / "d.h5"
     with h5py.File(p, "w") as f:

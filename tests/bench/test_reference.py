@@ -77,9 +77,8 @@ def test_depth_reference_matches_engine(bench_field, bench_engine):
         np.testing.assert_allclose(r["shift_m"], e, atol=1e-4)
 
 
-def test_reference_helpers_against_numpy():
+def test_reference_helpers_against_numpy(rng):
     """The reference's own 1-D building blocks against plain NumPy definitions."""
-    rng = np.random.default_rng()
     x = rng.normal(size=200).astype(np.float32)
     x[rng.random(200) < 0.1] = np.nan
     med = ref._odd_window_median(x, 5)

@@ -7,8 +7,7 @@ import pytest
 from cropheight_jax.engine.aggregate import histogram, summarize
 
 
-def test_summarize_matches_numpy():
-    rng = np.random.default_rng()
+def test_summarize_matches_numpy(rng):
     x = rng.normal(1.2, 0.2, 257)
     x[::17] = np.nan
     s = summarize(x)
@@ -28,8 +27,7 @@ def test_summarize_empty_and_single():
 
 
 @pytest.mark.parametrize("width", [0.05, 0.1, 0.025])
-def test_histogram_aligned_and_complete(width):
-    rng = np.random.default_rng()
+def test_histogram_aligned_and_complete(width, rng):
     x = rng.uniform(0.3, 2.5, 500)
     h = histogram(x, bin_m=width)
     counts = np.array([c for _, _, c in h])

@@ -30,8 +30,7 @@ def _rand_rgb(rng, shape=(23, 31)):
     return img
 
 
-def test_hsv_matches_cv2_random():
-    rng = np.random.default_rng()
+def test_hsv_matches_cv2_random(rng):
     img = _rand_rgb(rng, (61, 83))
     ref = cv2.cvtColor(img, cv2.COLOR_RGB2HSV)
     got = np.asarray(jax.jit(color.rgb_to_hsv)(img))
@@ -49,8 +48,7 @@ def test_hsv_matches_cv2_all_colours():
     assert got[..., 0].max() < color.HUE_RANGE
 
 
-def test_gray_matches_cv2():
-    rng = np.random.default_rng()
+def test_gray_matches_cv2(rng):
     img = _rand_rgb(rng, (47, 59))
     ref = cv2.cvtColor(img, cv2.COLOR_RGB2GRAY)
     got = np.asarray(jax.jit(color.rgb_to_gray)(img))
@@ -58,8 +56,7 @@ def test_gray_matches_cv2():
     np.testing.assert_array_equal(got, ref)
 
 
-def test_gray_float_matches_numpy():
-    rng = np.random.default_rng()
+def test_gray_float_matches_numpy(rng):
     img = rng.random((9, 11, 3)).astype(np.float32) * 255
     ref = img.astype(np.float64) @ np.array([0.299, 0.587, 0.114])
     np.testing.assert_allclose(np.asarray(color.rgb_to_gray(img)), ref, rtol=1e-6)
@@ -73,8 +70,7 @@ def _band_numpy(hsv, lo, hi):
 
 @pytest.mark.parametrize("lo,hi", [((15, 40, 30), (35, 255, 250)),   # golden crop
                                    ((170, 50, 0), (8, 255, 255))])    # wraps around 180
-def test_band_mask_and_segment(lo, hi):
-    rng = np.random.default_rng()
+def test_band_mask_and_segment(lo, hi, rng):
     img = _rand_rgb(rng, (40, 50))
     hsv = cv2.cvtColor(img, cv2.COLOR_RGB2HSV)
     ref = _band_numpy(hsv, lo, hi)

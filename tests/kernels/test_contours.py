@@ -59,8 +59,7 @@ def _loop_lowest_run(m, min_run):
     return out
 
 
-def test_first_last_bottom_run_vs_loops():
-    rng = np.random.default_rng()
+def test_first_last_bottom_run_vs_loops(rng):
     m = _rand_mask(rng)
     m[:, 0] = False
     m[:, 1] = True
@@ -72,8 +71,7 @@ def test_first_last_bottom_run_vs_loops():
 
 
 @pytest.mark.parametrize("min_run", [1, 2, 5, 8])
-def test_lowest_run_top_vs_loop(min_run):
-    rng = np.random.default_rng()
+def test_lowest_run_top_vs_loop(min_run, rng):
     m = _rand_mask(rng, (40, 30))
     m[-3:, ::3] = False  # a "soil strip" below the crop in some columns
     got = np.asarray(jax.jit(functools.partial(contours.lowest_run_top, min_run=min_run))(m))
@@ -81,8 +79,7 @@ def test_lowest_run_top_vs_loop(min_run):
 
 
 @pytest.mark.parametrize("trim", [0.0, 0.1, 0.25])
-def test_trimmed_mean_vs_numpy(trim):
-    rng = np.random.default_rng()
+def test_trimmed_mean_vs_numpy(trim, rng):
     x = rng.normal(100, 20, (4, 50)).astype(np.float32)
     valid = rng.random((4, 50)) < 0.7
     valid[3] = False
@@ -94,8 +91,7 @@ def test_trimmed_mean_vs_numpy(trim):
     assert np.isnan(got[3])
 
 
-def test_masked_median_vs_numpy():
-    rng = np.random.default_rng()
+def test_masked_median_vs_numpy(rng):
     x = rng.normal(0, 1, (5, 21)).astype(np.float32)
     valid = rng.random((5, 21)) < 0.6
     valid[0, :] = False

@@ -25,8 +25,7 @@ from tests.kernels.kernel_base import KernelChecks
 
 
 @pytest.mark.parametrize("size", [1, 3, 7, (9, 5), (4, 6), 31])
-def test_box_mean_uint8(size):
-    rng = np.random.default_rng()
+def test_box_mean_uint8(size, rng):
     img = rng.integers(0, 256, (40, 57), dtype=np.uint8)
     k = (size, size) if isinstance(size, int) else size
     ref = cv2.blur(img.astype(np.float64), (k[1], k[0]))
@@ -38,16 +37,14 @@ def test_box_mean_uint8(size):
     np.testing.assert_array_equal(s, np.rint(ref * k[0] * k[1]).astype(np.int64))
 
 
-def test_box_sum_bool_exact():
-    rng = np.random.default_rng()
+def test_box_sum_bool_exact(rng):
     m = rng.random((33, 45)) < 0.4
     ref = cv2.blur(m.astype(np.float64), (15, 11)) * 165
     np.testing.assert_array_equal(np.asarray(filters.box_sum(m, size=(11, 15))),
                                   np.rint(ref).astype(np.int64))
 
 
-def test_box_mean_float32_batched():
-    rng = np.random.default_rng()
+def test_box_mean_float32_batched(rng):
     img = rng.random((2, 30, 41)).astype(np.float32)
     got = np.asarray(filters.box_mean(img, size=(7, 13)))
     for i in range(2):
@@ -56,8 +53,7 @@ def test_box_mean_float32_batched():
 
 
 @pytest.mark.parametrize("dtype", [np.uint8, np.bool_])
-def test_sobel_dy_integer_exact(dtype):
-    rng = np.random.default_rng()
+def test_sobel_dy_integer_exact(dtype, rng):
     img = rng.integers(0, 256, (29, 38)).astype(np.uint8)
     if dtype is np.bool_:
         img = img > 128
@@ -67,8 +63,7 @@ def test_sobel_dy_integer_exact(dtype):
     np.testing.assert_array_equal(got, ref.astype(np.int64))
 
 
-def test_sobel_dy_float():
-    rng = np.random.default_rng()
+def test_sobel_dy_float(rng):
     img = rng.random((25, 31)).astype(np.float32) * 100
     ref = cv2.Sobel(img, cv2.CV_32F, 0, 1, ksize=3)
     np.testing.assert_allclose(np.asarray(filters.sobel_dy(img)), ref, atol=1e-3)

@@ -54,8 +54,7 @@ def np_robot(x, y, z, pitch_deg, h):
     return x, h + y * np.cos(t) - z * np.sin(t), y * np.sin(t) + z * np.cos(t)
 
 
-def test_deproject_and_robot_frame_match_numpy_float64():
-    rng = np.random.default_rng()
+def test_deproject_and_robot_frame_match_numpy_float64(rng):
     for _ in range(3):
         c = _calib(rng)
         d = _depth(rng, c["depth_scale_m"])
@@ -74,9 +73,8 @@ def test_deproject_and_robot_frame_match_numpy_float64():
                                    rtol=1e-5, atol=1e-5)
 
 
-def test_deproject_matches_realsense_if_available():
+def test_deproject_matches_realsense_if_available(rng):
     rs = pytest.importorskip("pyrealsense2")
-    rng = np.random.default_rng()
     c = _calib(rng)
     intr = rs.intrinsics()
     intr.width, intr.height = W, H
@@ -92,8 +90,7 @@ def test_deproject_matches_realsense_if_available():
         np.testing.assert_allclose([x[v, u], -y[v, u], z[v, u]], p, rtol=1e-5, atol=1e-6)
 
 
-def test_front_row_radial_matches_numpy_argmin():
-    rng = np.random.default_rng()
+def test_front_row_radial_matches_numpy_argmin(rng):
     Y = rng.uniform(0, 3, (H, W))
     Z = rng.uniform(0.2, 4, (H, W))
     valid = rng.random((H, W)) < 0.7
@@ -131,8 +128,7 @@ def np_front_row_mode(Y, Z, valid, bin_m, z_max_m, ground_m, min_frac, min_promi
     return np.nan
 
 
-def test_prominences_match_scipy():
-    rng = np.random.default_rng()
+def test_prominences_match_scipy(rng):
     for _ in range(5):
         h = np.round(rng.random(80) * 20).astype(np.float32)      # ties and plateaus too
         got = np.asarray(geometry.prominences(h))
@@ -152,8 +148,7 @@ def _rows_scene(rng, rows_z, rows_n):
 
 
 @pytest.mark.parametrize("stride", [1, 2])
-def test_front_row_mode_matches_numpy(stride):
-    rng = np.random.default_rng()
+def test_front_row_mode_matches_numpy(stride, rng):
     for _ in range(3):
         Y, Z = _rows_scene(rng, (0.9, 1.65, 2.4), (500, 1200, 700))
         valid = rng.random((H, W)) < 0.9
@@ -228,8 +223,7 @@ def test_mode_near_stays_on_a_sparse_row_before_a_dense_one(rng):
     assert abs(got - 0.9) < 0.06
 
 
-def test_band_mask_matches_numpy():
-    rng = np.random.default_rng()
+def test_band_mask_matches_numpy(rng):
     Z = rng.uniform(0, 3, (H, W)).astype(np.float32)
     valid = rng.random((H, W)) < 0.8
     zf, near, far = 1.3, 0.37, 0.2
@@ -242,8 +236,7 @@ def test_band_mask_matches_numpy():
                                              far_m=far)).any()
 
 
-def test_column_max_matches_numpy():
-    rng = np.random.default_rng()
+def test_column_max_matches_numpy(rng):
     Y = rng.random((H, W)).astype(np.float32)
     X = rng.random((H, W)).astype(np.float32)
     Zc = rng.random((H, W)).astype(np.float32)
@@ -273,8 +266,7 @@ def np_grid(values, x, hw, x0, step, size, max_span):
     return np.where(np.isinf(out), np.nan, out)
 
 
-def test_grid_resample_matches_numpy_loop():
-    rng = np.random.default_rng()
+def test_grid_resample_matches_numpy_loop(rng):
     u = np.arange(W)
     z = (2.0 + 0.5 * np.sin(u / 9.0 + rng.uniform(0, 6))).astype(np.float32)
     fx = 380.0
@@ -411,8 +403,7 @@ def np_edge_aware_mean(z, valid, noise_1m, radius, k_sigma):
     return one(one(z, 0), 1)
 
 
-def test_edge_aware_mean_matches_numpy():
-    rng = np.random.default_rng()
+def test_edge_aware_mean_matches_numpy(rng):
     h, w = 20, 24
     z = np.where(np.arange(w)[None, :] < 12, 1.5, 3.0) + rng.normal(0, 0.01, (h, w))
     z = z.astype(np.float32)
@@ -454,9 +445,8 @@ def _edge_aware_mean_previous(z, valid, noise_1m, radius, k_sigma):
 
 
 @pytest.mark.parametrize("radius", [1, 2, 3])
-def test_edge_aware_mean_matches_previous_formulation(radius):
+def test_edge_aware_mean_matches_previous_formulation(radius, rng):
     # depth steps, holes (also on the border) and noise at the tolerance's scale
-    rng = np.random.default_rng()
     h, w = 48, 64
     base = np.where(np.arange(w)[None, :] < 30, 1.2, 2.6) + 0.3 * (np.arange(h)[:, None] > 30)
     z = (base + rng.normal(0, 0.02, (h, w))).astype(np.float32)

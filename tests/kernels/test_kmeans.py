@@ -34,8 +34,7 @@ def _blobs(rng, n=600):
     return (centres[lab] + rng.normal(0, 15, (n, 3))).astype(np.float32)
 
 
-def test_kmeans_matches_numpy():
-    rng = np.random.default_rng()
+def test_kmeans_matches_numpy(rng):
     x = _blobs(rng)
     init = x[rng.choice(len(x), 4, replace=False)]
     init[3] = 1e4  # a centre far away: it stays empty and keeps its position
@@ -48,8 +47,7 @@ def test_kmeans_matches_numpy():
     np.testing.assert_array_equal(np.asarray(c)[3], init[3])
 
 
-def test_kmeans_weights():
-    rng = np.random.default_rng()
+def test_kmeans_weights(rng):
     x = _blobs(rng)
     w = (rng.random(len(x)) < 0.5).astype(np.float32)
     init = x[:3].copy()

@@ -22,8 +22,7 @@ def _kernel(size):
 
 @pytest.mark.parametrize("size", [1, 2, 3, 5, 8, 15, (7, 3), (4, 9)])
 @pytest.mark.parametrize("dtype", [np.uint8, np.float32, np.bool_])
-def test_dilate_erode_match_cv2(size, dtype):
-    rng = np.random.default_rng()
+def test_dilate_erode_match_cv2(size, dtype, rng):
     img = rng.integers(0, 256, (37, 45)).astype(np.uint8)
     if dtype is np.bool_:
         img = img > 200

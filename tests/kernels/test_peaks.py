@@ -54,8 +54,7 @@ def test_sliding_max_forward(length):
 @pytest.mark.parametrize("L", [1, 3, 7, 20])
 @pytest.mark.parametrize("nan_frac,quantise", [(0.0, False), (0.15, False), (0.0, True),
                                                (0.2, True)])
-def test_local_peaks_equals_brute_force(L, nan_frac, quantise):
-    rng = np.random.default_rng()
+def test_local_peaks_equals_brute_force(L, nan_frac, quantise, rng):
     for _ in range(3):
         x = _signal(rng, 257, nan_frac, quantise)
         for plateaus in (False, True):

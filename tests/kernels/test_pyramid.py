@@ -18,8 +18,7 @@ from tests.kernels.kernel_base import KernelChecks
 
 
 @pytest.mark.parametrize("shape", [(37, 53, 3), (36, 52, 3), (5, 7), (6, 9, 3), (3, 3), (64, 48)])
-def test_pyr_down_matches_cv2(shape):
-    rng = np.random.default_rng()
+def test_pyr_down_matches_cv2(shape, rng):
     img = rng.integers(0, 256, shape, dtype=np.uint8)
     ref = cv2.pyrDown(img)
     got = np.asarray(jax.jit(pyramid.pyr_down)(img))
@@ -28,8 +27,7 @@ def test_pyr_down_matches_cv2(shape):
 
 
 @pytest.mark.parametrize("levels", [0, 1, 2, 3])
-def test_levels_match_cv2(levels):
-    rng = np.random.default_rng()
+def test_levels_match_cv2(levels, rng):
     img = rng.integers(0, 256, (90, 70, 3), dtype=np.uint8)
     ref = img
     for _ in range(levels):

@@ -160,8 +160,7 @@ def np_cluster_peaks(pos, height, valid, coverage, radius, min_support, G):
     return out
 
 
-def test_cluster_peaks_matches_numpy():
-    rng = np.random.default_rng()
+def test_cluster_peaks_matches_numpy(rng):
     G = 300
     plants = np.sort(rng.choice(np.arange(20, 280, 11), 18, replace=False)).astype(float)
     plants += rng.uniform(-2, 2, plants.size)

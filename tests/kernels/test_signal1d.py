@@ -122,9 +122,9 @@ def test_triangle_matches_convolve(half):
         np.testing.assert_array_equal(g, np.convolve(row.astype(np.float64), w, "same"))
 
 
-def test_triangle_on_a_signal_shorter_than_the_kernel():
+def test_triangle_on_a_signal_shorter_than_the_kernel(rng):
     half, k = 5, 3
-    counts = np.random.default_rng().integers(0, 500, k).astype(np.float32)
+    counts = rng.integers(0, 500, k).astype(np.float32)
     w = np.array([half + 1 - abs(j) for j in range(-half, half + 1)], np.float64)
     ref = np.convolve(counts.astype(np.float64), w, "full")[half:half + k]
     np.testing.assert_array_equal(np.asarray(signal1d.triangle_smooth(counts, half=half)), ref)

@@ -520,9 +520,8 @@ def test_frames_plot_every_plant_seen_gives_the_peaks_mean():
     (P.frames_plot_mean, [{"frames_mean": "samples"}]),
     (P.registered_plot_mean, [{"registered_mean": "seen"}, {"hidden_plants": False}]),
 ])
-def test_plot_mean_options(mean_fn, plain):
+def test_plot_mean_options(mean_fn, plain, rng):
     """Both methods' plot means: censored by default, the plain mean in the paper's variants."""
-    rng = np.random.default_rng()
     h = rng.normal(1.5, 0.1, 20)
     c = rng.normal(1.45, 0.1, 7)
     cens = DepthConfig()

@@ -31,8 +31,7 @@ def plane_depth(pitch_deg, h, rng, *, noise=0.0, clutter=0):
     return np.where(z > 0.1, np.round(z * 1000), 0).astype(np.uint16)
 
 
-def test_camera_points_match_deprojection():
-    rng = np.random.default_rng()
+def test_camera_points_match_deprojection(rng):
     d = rng.integers(0, 4000, (2, 12, 16)).astype(np.uint16)
     p, v = dc.camera_points(d, 50.0, 51.0, 7.5, 5.5, 0.001, stride=2)
     vv, uu = np.mgrid[0:12:2, 0:16:2]
@@ -42,8 +41,7 @@ def test_camera_points_match_deprojection():
     np.testing.assert_array_equal(np.asarray(v), (d[:, ::2, ::2] > 0).reshape(-1))
 
 
-def test_least_squares_plane_matches_numpy_svd():
-    rng = np.random.default_rng()
+def test_least_squares_plane_matches_numpy_svd(rng):
     pts = rng.normal(0, 1, (200, 3)) * [2.0, 0.05, 1.5] + [0.3, -2.0, 1.0]
     w = (rng.random(200) < 0.7).astype(np.float64)
     n, d = dc.least_squares_plane(pts.astype(np.float32), w.astype(np.float32))
@@ -56,8 +54,7 @@ def test_least_squares_plane_matches_numpy_svd():
 
 
 @pytest.mark.parametrize("pitch,h", [(45.0, 3.2), (55.0, 3.6), (30.0, 1.5)])
-def test_clean_plane_with_clutter(pitch, h):
-    rng = np.random.default_rng()
+def test_clean_plane_with_clutter(pitch, h, rng):
     d = np.stack([plane_depth(pitch, h, rng, clutter=6) for _ in range(2)])
     g = dc.estimate_pitch_and_height(d, stride=2, **INTR)
     assert abs(g.camera_pitch_deg - pitch) < 0.05
@@ -65,8 +62,7 @@ def test_clean_plane_with_clutter(pitch, h):
     assert abs(g.roll_deg) < 0.05
 
 
-def test_noisy_plane_with_objects_above():
-    rng = np.random.default_rng()
+def test_noisy_plane_with_objects_above(rng):
     d = np.stack([plane_depth(50.0, 2.8, rng, noise=0.003, clutter=10) for _ in range(3)])
     g = dc.estimate_pitch_and_height(d, stride=2, **INTR)
     assert abs(g.camera_pitch_deg - 50.0) < 0.3

@@ -104,8 +104,7 @@ def random_frame(rng, shape, *, ties=False, empty_cols=True):
 
 @pytest.mark.parametrize("shape", SHAPES)
 @pytest.mark.parametrize("ties", [False, True])
-def test_row_line_matches_reference_on_random_frames(shape, ties):
-    rng = np.random.default_rng()
+def test_row_line_matches_reference_on_random_frames(shape, ties, rng):
     f = jax.jit(P.row_line)
     n_nan = 0
     for _ in range(6):
@@ -149,8 +148,7 @@ def test_masked_nan_height_empties_its_column():
 
 
 @pytest.mark.parametrize("shape", [(1, 1), (20, 30)])
-def test_all_empty_mask_is_nan(shape):
-    rng = np.random.default_rng()
+def test_all_empty_mask_is_nan(shape, rng):
     Y, Z, _ = random_frame(rng, shape)
     mask = np.zeros(shape, bool)
     assert np.isnan(ref_row_line(Y, Z, mask))
@@ -158,8 +156,7 @@ def test_all_empty_mask_is_nan(shape):
     assert np.isnan(float(jax.jit(P.row_line)(Y, Z, mask)))
 
 
-def test_single_masked_pixel_gives_its_z():
-    rng = np.random.default_rng()
+def test_single_masked_pixel_gives_its_z(rng):
     Y, Z, _ = random_frame(rng, (10, 12))
     mask = np.zeros((10, 12), bool)
     mask[3, 7] = True
@@ -193,8 +190,7 @@ def plants_on_a_line(rng, z0, h=60, w=80):
 
 
 @pytest.mark.parametrize("z0", [0.45, 1.2, 2.05])
-def test_plants_on_a_line_give_the_line(z0):
-    rng = np.random.default_rng()
+def test_plants_on_a_line_give_the_line(z0, rng):
     Y, Z, mask = plants_on_a_line(rng, z0)
     # non-trivial: most kept pixels lie in front of the line (the Z mode is not z0)
     assert np.mean(Z[mask] < np.float32(z0)) > 0.25
@@ -212,8 +208,7 @@ class TestRowLineTransforms(KernelChecks):
         return random_frame(rng, (24, 32))
 
 
-def test_vmap_over_frames_matches_reference():
-    rng = np.random.default_rng()
+def test_vmap_over_frames_matches_reference(rng):
     frames = [random_frame(rng, (24, 32)) for _ in range(7)]
     frames[3] = (frames[3][0], frames[3][1], np.zeros((24, 32), bool))    # an empty frame
     Y, Z, M = (np.stack(x) for x in zip(*frames))

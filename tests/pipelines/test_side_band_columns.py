@@ -162,8 +162,7 @@ def crop_like_frames(rng, n, shape=SHAPE):
 
 # ---- tests ------------------------------------------------------------------------------------
 @pytest.mark.parametrize("name", list(CFGS))
-def test_fast_path_equals_general_path_on_crop_like_frames(name):
-    rng = np.random.default_rng()
+def test_fast_path_equals_general_path_on_crop_like_frames(name, rng):
     frames, band = crop_like_frames(rng, N)
     # enough columns with a boundary that the exact comparison is not of empty results;
     # the lowest fractions over 400-550 random draws were 0.64, 0.83 and 0.33
@@ -172,8 +171,7 @@ def test_fast_path_equals_general_path_on_crop_like_frames(name):
 
 
 @pytest.mark.parametrize("name", list(CFGS))
-def test_fast_path_equals_general_path_on_random_frames_and_bands(name):
-    rng = np.random.default_rng()
+def test_fast_path_equals_general_path_on_random_frames_and_bands(name, rng):
     noise = rng.integers(0, 256, (1,) + SHAPE + (3,), dtype=np.uint8)
     blocks = np.repeat(np.repeat(rng.integers(0, 256, (1, 10, 11, 3), dtype=np.uint8), 10, 1),
                        12, 2)                                   # coarse random patches
@@ -205,9 +203,8 @@ def test_fast_path_equals_general_path_on_synthetic_scenes(scene_frames, scene):
     assert_paths_agree(frames, band, SideConfig(), min_found=0.8)
 
 
-def test_fast_path_ignores_line_roi_and_binarisation_settings():
+def test_fast_path_ignores_line_roi_and_binarisation_settings(rng):
     """Only the band, pyramid, filter, morphology and boundary-rule settings matter."""
-    rng = np.random.default_rng()
     frames, band = crop_like_frames(rng, N)
     cfg = CFGS["default"]
     ref = fast_columns(frames, band, cfg)
@@ -220,9 +217,8 @@ def test_fast_path_ignores_line_roi_and_binarisation_settings():
     assert np.any(fast_columns(frames, lower, cfg) != ref)
 
 
-def test_fast_path_batch_equals_frame_by_frame_and_reads_only_hsv():
+def test_fast_path_batch_equals_frame_by_frame_and_reads_only_hsv(rng):
     """(S, ...) at once == one frame per call (``_chunked``); extra R, G, B planes are ignored."""
-    rng = np.random.default_rng()
     frames, band = crop_like_frames(rng, N)
     cfg = CFGS["default"]
     batch = fast_columns(frames, band, cfg)

@@ -13,8 +13,7 @@ QS = [0.0, 1.0, 5.0, 12.5, 50.0, 95.0, 99.0, 100.0, 33.3]
 
 @pytest.mark.parametrize("n", [1, 2, 3, 7, 100, 4097])
 @pytest.mark.parametrize("lo, hi", [(0, 256), (-15, 16), (40, 43)])
-def test_percentile_from_counts_equals_numpy(n, lo, hi):
-    rng = np.random.default_rng()
+def test_percentile_from_counts_equals_numpy(n, lo, hi, rng):
     x = rng.integers(lo, hi, n).astype(np.int32)
     counts = np.bincount(x - lo, minlength=hi - lo)
     for q in QS:
@@ -37,8 +36,7 @@ def test_circ_lut_equals_circular_difference(h0):
 
 
 @pytest.mark.parametrize("n", [1, 1000, 1025])
-def test_padded_mixture_hsv_equals_kernel(n):
-    rng = np.random.default_rng()
+def test_padded_mixture_hsv_equals_kernel(n, rng):
     rgb = rng.integers(0, 256, (n, 3), dtype=np.uint8)
     ref = np.asarray(color.rgb_to_hsv(rgb[:, None, :]))[:, 0]
     np.testing.assert_array_equal(sb._rgb_to_hsv_np(rgb), ref)

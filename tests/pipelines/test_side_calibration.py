@@ -12,8 +12,7 @@ from cropheight_jax.pipelines import side_calibration as cal
 from cropheight_jax.pipelines.side_rgb import height_m_from_top_row
 
 
-def test_from_heights_exact_roundtrip():
-    rng = np.random.default_rng()
+def test_from_heights_exact_roundtrip(rng):
     s, g = rng.uniform(1.0, 4.0), rng.uniform(400, 700)
     rows = rng.uniform(100, 350, 6)
     heights = (g - rows) * s / 1000.0
@@ -22,8 +21,7 @@ def test_from_heights_exact_roundtrip():
     assert rmse < 1e-9
 
 
-def test_from_heights_noisy_and_nan_ignored():
-    rng = np.random.default_rng()
+def test_from_heights_noisy_and_nan_ignored(rng):
     s, g = 2.3, 648.0
     rows = np.linspace(150, 330, 40)
     noise = 0.004

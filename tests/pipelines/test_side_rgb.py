@@ -157,11 +157,10 @@ def test_batch_split_invariance(scenes, bands):
         np.testing.assert_allclose(float(state.line), float(ref_state.line), atol=1e-3)
 
 
-def test_padding_frames_do_not_change_state(scenes, bands):
+def test_padding_frames_do_not_change_state(scenes, bands, rng):
     sf = scenes["wheat"]
     band = bands["wheat"]
     cfg = SideConfig(interframe_window=3)
-    rng = np.random.default_rng()
     f = sf.rgb[:3]
     junk = rng.integers(0, 256, (2,) + f.shape[1:], dtype=np.uint8)   # anything, e.g. a torn read
     mixed = np.stack([f[0], junk[0], f[1], f[2], junk[1]])
