@@ -100,6 +100,7 @@ def test_session_reads_through_the_decoder(tmp_path, monkeypatch):
     with SeasonFile(p) as s:
         sess = s.sessions["s"]
         got = np.concatenate([b.frames[:b.count] for b in sess.iter_batches(3, prefetch=2)])
+        # private: which reader the session chose is the unit under test (output is equal)
         assert isinstance(sess._decoder, chunks.ChunkDecoder)
     np.testing.assert_array_equal(got, frames)
     monkeypatch.setenv("CROPHEIGHT_PARALLEL_DECODE", "0")
@@ -194,7 +195,7 @@ def test_decoder_read_frames_several_per_chunk(tmp_path, dtype, rng):
     with h5py.File(p, "r") as f:
         dec = chunks.ChunkDecoder.for_dataset(f["x"])
         decoded = []
-        decode = dec._decode
+        decode = dec._decode   # private: spied on to see which frames are decoded in place
         dec._decode = lambda raw, mask, dest: decoded.append(dest is None) or decode(raw, mask, dest)
         out = np.zeros((5,) + HW, np.uint16)
         dec.read_frames([5, 1, 6, 2, 5], out)

@@ -81,7 +81,7 @@ def test_reference_helpers_against_numpy(rng):
     """The reference's own 1-D building blocks against plain NumPy definitions."""
     x = rng.normal(size=200).astype(np.float32)
     x[rng.random(200) < 0.1] = np.nan
-    med = ref._odd_window_median(x, 5)
+    med = ref._odd_window_median(x, 5)   # private: the reference's building block is the unit
     for i in rng.choice(200, 20, replace=False):
         w = x[max(i - 2, 0):i + 3]
         want = np.nan if np.isnan(x[i]) else np.median(w[np.isfinite(w)])

@@ -130,7 +130,7 @@ def test_unknown_backend_state_counts_as_started(monkeypatch):
     narrowed (never a pool sized after the fact)."""
     from jax._src import xla_bridge
     monkeypatch.delattr(xla_bridge, "backends_are_initialized")
-    assert devices._backends_started() is True
+    assert devices._backends_started() is True   # private: this fallback is the unit under test
 
 
 def test_run_size_comes_from_config_or_the_entry_point(monkeypatch):

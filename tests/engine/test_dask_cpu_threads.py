@@ -33,6 +33,7 @@ def _inside():
         except OSError:  # the thread ended meanwhile
             pass
     from cropheight_jax.io import chunks
+    # the live pool (private): decode_threads() is only the setting, not what was started
     return {"pool": names.count("tf_XLAEigen"), "masks": [list(m) for m in sorted(masks)],
             "decode": chunks._pool._max_workers if chunks._pool is not None else None}
 

@@ -459,7 +459,7 @@ def test_interrupted_ingest_leaves_file_unchanged(tmp_path, monkeypatch):
                        plots=ing.PlotAssignment.constant("P1"), progress=False)
     h = sha(out)
     src = depth_source(d)
-    real = src._read
+    real = src._read   # private: the fault is injected into the per-frame read
     calls = []
 
     def boom(path):
@@ -485,7 +485,7 @@ def test_invalid_result_is_refused(tmp_path, monkeypatch):
     ing.ingest_session(out, depth_source(d), session="s1", date="2024-06-03",
                        plots=ing.PlotAssignment.constant("P1"), progress=False)
     h = sha(out)
-    real = ing._write_session
+    real = ing._write_session   # private: the fault is injected after the session is written
 
     def corrupt(f, *a, **k):
         res = real(f, *a, **k)

@@ -338,7 +338,7 @@ def test_schema_change_changes_the_validator(tmp_path, monkeypatch):
     B.mutated("mm_per_px_zero")(path)
     assert validate(path) != []
     monkeypatch.setattr(S, "schema_locations", lambda: [alt])
-    S._schema.cache_clear()
+    S._schema.cache_clear()   # private cache: dropped so the patched location is read
     try:
         assert validate(path) == [Problem(B.SIDE, "missing attribute 'exposure_us': expected a "
                                                   "number")]
@@ -360,7 +360,7 @@ def test_schema_loader_rejects_typos(tmp_path, edit, match):
     s = S.load_schema()
     edit(s)
     with pytest.raises(ValueError, match=match):
-        S._check_schema(s, tmp_path / "x.json")
+        S._check_schema(s, tmp_path / "x.json")   # private: the loader's checker is the unit
 
 
 def test_missing_schema_file_is_a_clear_error(tmp_path, monkeypatch):

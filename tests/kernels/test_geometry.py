@@ -422,6 +422,7 @@ def test_edge_aware_mean_matches_numpy(rng):
 def _edge_aware_mean_previous(z, valid, noise_1m, radius, k_sigma):
     """The previous formulation of :func:`geometry.edge_aware_mean` (zero padding, a
     validity plane and a test per tap), kept as an oracle for the faster one."""
+    import jax
     import jax.numpy as jnp
 
     def one(z, tol, axis):
@@ -432,8 +433,8 @@ def _edge_aware_mean_previous(z, valid, noise_1m, radius, k_sigma):
         s = jnp.zeros_like(z)
         c = jnp.zeros_like(z)
         for k in range(2 * radius + 1):
-            zk = geometry._static_slice(zp, k, n, axis)
-            vk = geometry._static_slice(vp, k, n, axis)
+            zk = jax.lax.slice_in_dim(zp, k, k + n, axis=axis)
+            vk = jax.lax.slice_in_dim(vp, k, k + n, axis=axis)
             ok = vk & (jnp.abs(zk - z) <= tol)
             s = s + jnp.where(ok, zk, 0.0)
             c = c + ok.astype(z.dtype)

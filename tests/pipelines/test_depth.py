@@ -651,6 +651,7 @@ def test_peaks_never_exceed_the_packing_bound(plateaus):
     x[::3, ::7] = np.nan
     x[1, :] = np.tile([1.0, 0.0] * L + [0.5], K)[:K]                       # densest packing
     n = np.asarray(peaks.local_peaks(x, half_window=L, plateaus=plateaus)).sum(-1)
+    # _max_peaks (private) is the unit under test: the packing bound no public output shows
     assert n.max() <= P._max_peaks(K, cfg)
     assert P._max_peaks(K, cfg) < K // 2                     # the packing does save work
 

@@ -44,6 +44,7 @@ def _scene(rig, seed):
 def test_short_before_tall_and_tall_before_short(name):
     rig = RIGS[name]
     sc = _scene(rig, seed=3)
+    # private precondition of the synthetic rig (no public function states it): row in view
     assert sd._row_in_view(rig, sc.frame_shape, 1.0)
     depth = sd.render_depth_frames(sc)
     cfg = DepthConfig()

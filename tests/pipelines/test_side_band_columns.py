@@ -36,6 +36,8 @@ import numpy as np
 import pytest
 
 from cropheight_jax.config.side import SideConfig
+# Private on purpose: the fast path (_hsv_working, _single_frame_columns, _chunked) vs the
+# general path's internals (_frame_step, _line_from_columns) is the relation under test.
 from cropheight_jax.pipelines import side_band as sb
 from cropheight_jax.pipelines import side_rgb as sp
 from cropheight_jax.synth.field import SIDE_SCENE_HEIGHT_M

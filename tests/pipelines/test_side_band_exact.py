@@ -6,6 +6,8 @@ import numpy as np
 import pytest
 
 from cropheight_jax.kernels import color
+# Private on purpose: the exact fast paths (_percentile_from_counts, _circ_lut, _circ,
+# _rgb_to_hsv_np) are the units under test; estimate_hue_band only shows their sum.
 from cropheight_jax.pipelines import side_band as sb
 
 QS = [0.0, 1.0, 5.0, 12.5, 50.0, 95.0, 99.0, 100.0, 33.3]

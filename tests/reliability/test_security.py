@@ -305,4 +305,4 @@ def test_checkpoints_refuse_pickled_objects(tmp_path):
     p = tmp_path / "ckpt.npz"
     np.savez(p, position=np.array([object()], dtype=object))
     with pytest.raises(ValueError, match="allow_pickle"):
-        R._load_npz(str(p))
+        R._load_npz(str(p))   # private: the checkpoint loader itself is the unit under test

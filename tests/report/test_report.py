@@ -144,6 +144,7 @@ def test_histograms_match_the_tables(results):
     n_of = {(r["session"], r["plot_id"], r["method"]): r["n"] for r in d.rows}
     with ch.open_season(results["field"]) as season:
         for s in d.sessions:
+            # private: the panels' data is the unit; the public output is the HTML page
             panels = build._hist_panels(d, s)
             assert len(panels) == len({k[1] for k in n_of if k[0] == s.name})
             ss = season.sessions[s.name]

@@ -20,6 +20,7 @@ def test_random_sessions_cover_the_ranges_and_see_their_row():
                   "hfov_deg"):
             lo, hi = R[k]
             assert lo - 1e-6 <= getattr(rig, k) <= hi + 1e-6, (k, rig)
+        # _row_in_view (private) is what random_session promises; no public function states it
         assert sd._row_in_view(rig, rs.frame_shape, min(1.0, rig.mast_height_m - 0.6))
         h, b = rs.plot_height_m, rs.back_height_m
         top = (rig.mast_height_m - 0.25) / (1 + 2.5 * sd.PLANT_HEIGHT_CV)
