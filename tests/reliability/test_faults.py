@@ -24,10 +24,17 @@ def kill_setup(tmp_path_factory):
     field = F.make_kill_field(d / "field.h5")
     config = F.write_config(d / "params.toml")
     env = F.cache_env(d / "jaxcache")
+    # A first run fills the compile cache; the reference is a second, warm run, as long as
+    # the runs that are killed (they all read that cache). Timed cold (compiles included,
+    # ~3x longer), "delay" kills mostly drew moments after a warm run had ended: missed
+    # attempts, each a whole run, before ten kills landed.
+    r = F.run_to_end(field, d / "cold", config, env=env)
+    assert r.returncode == 0, r.stderr
     t0 = time.perf_counter()
     r = F.run_to_end(field, d / "ref", config, env=env)
     assert r.returncode == 0, r.stderr
     t_ref = time.perf_counter() - t0
+    assert not F.table_mismatches(d / "cold", d / "ref")     # a warm run equals a cold one
     return SimpleNamespace(dir=d, field=field, config=config, env=env, ref=d / "ref",
                            t_ref=t_ref)
 
