@@ -135,11 +135,10 @@ def test_config_modules_import_nothing_above_config():
 
 def test_importing_config_loads_nothing_above_it():
     """Fresh interpreter, as a user imports it: ``import cropheight_jax.config`` loads no
-    h5py, no ``cropheight_jax.io`` and no ``cropheight_jax.engine``. Expected to fail while
-    the package root imports its API eagerly (the root, not the config, loads them)."""
+    h5py, no ``cropheight_jax.io`` and no ``cropheight_jax.engine`` (the package root is
+    lazy, and so is the config)."""
     root_loads = _loaded_after_config_import(code=_LOADED.replace(
         "import cropheight_jax.config", "import cropheight_jax").format(
             prelude="", above=ABOVE_CONFIG))
-    if root_loads:
-        pytest.xfail(f"the package root imports eagerly ({', '.join(root_loads[:4])}, ...)")
+    assert root_loads == []
     assert _loaded_after_config_import() == []

@@ -520,9 +520,8 @@ def test_frames_plot_every_plant_seen_gives_the_peaks_mean():
     (P.frames_plot_mean, [{"frames_mean": "samples"}]),
     (P.registered_plot_mean, [{"registered_mean": "seen"}, {"hidden_plants": False}]),
 ])
-def test_plot_mean_options(mean_fn, plain):
+def test_plot_mean_options(mean_fn, plain, rng):
     """Both methods' plot means: censored by default, the plain mean in the paper's variants."""
-    rng = np.random.default_rng()
     h = rng.normal(1.5, 0.1, 20)
     c = rng.normal(1.45, 0.1, 7)
     cens = DepthConfig()
@@ -653,6 +652,7 @@ def test_peaks_never_exceed_the_packing_bound(plateaus):
     x[::3, ::7] = np.nan
     x[1, :] = np.tile([1.0, 0.0] * L + [0.5], K)[:K]                       # densest packing
     n = np.asarray(peaks.local_peaks(x, half_window=L, plateaus=plateaus)).sum(-1)
+    # _max_peaks (private) is the unit under test: the packing bound no public output shows
     assert n.max() <= P._max_peaks(K, cfg)
     assert P._max_peaks(K, cfg) < K // 2                     # the packing does save work
 
