@@ -4,9 +4,10 @@ both modalities, in fresh processes, split into its phases.
 Each repeat is a fresh interpreter (as a user's command is), which measures:
 
 * ``python_s``: the interpreter's own start (``python -c pass``, a separate process);
-* ``imports_s``: ``import cropheight_jax.cli`` (what the command imports before it runs);
-* ``jax_start_s``: importing JAX and starting its CPU backend;
-* ``preflight_s``: the file's validation and metadata reads in a child process;
+* ``imports_s``: the package modules the command imports before it runs (CLI, engine);
+* ``preflight_s``: the file's validation and metadata reads in a child process, while
+  the run starts JAX (so at least ``jax_start_s``);
+* ``jax_start_s``: importing JAX and starting its CPU backend (within the preflight);
 * ``sessions_s``: each session's method prepared, traced (compiled, or loaded from the
   persistent compile cache) and run over its few frames, plus its tables;
 * ``outputs_s``: staging and renaming the output files;
@@ -32,12 +33,10 @@ _CHILD = r"""
 import json, sys, time
 t0 = time.perf_counter()
 import cropheight_jax.cli as cli
+import cropheight_jax.cli.process, cropheight_jax.engine.run
 t1 = time.perf_counter()
-import jax
-jax.devices()
-t2 = time.perf_counter()
 from cropheight_jax.engine import run as R
-phases = {"preflight_s": 0.0, "sessions_s": 0.0, "outputs_s": 0.0}
+phases = {"preflight_s": 0.0, "jax_start_s": 0.0, "sessions_s": 0.0, "outputs_s": 0.0}
 def timed(name, fn):
     def wrapper(*a, **k):
         t = time.perf_counter()
@@ -47,14 +46,14 @@ def timed(name, fn):
             phases[name] += time.perf_counter() - t
     return wrapper
 R.preflight_season = timed("preflight_s", R.preflight_season)
+R.run_devices_info = timed("jax_start_s", R.run_devices_info)
 R.run_one_session = timed("sessions_s", R.run_one_session)
 R.write_outputs = timed("outputs_s", R.write_outputs)
 rc = cli.main(["process", sys.argv[1], "--out", sys.argv[2], "--quiet"])
-t3 = time.perf_counter()
-print(json.dumps(dict(phases, rc=rc, imports_s=t1 - t0, jax_start_s=t2 - t1,
-                      in_process_s=t3 - t0)))
+t2 = time.perf_counter()
+print(json.dumps(dict(phases, rc=rc, imports_s=t1 - t0, in_process_s=t2 - t0)))
+cli.exit_now(rc)                    # as scripts/process_season.py ends
 """
-
 
 def make_fixed_field(path: str) -> str:
     """The fixed-cost field: one plot, a few frames, one side (wheat) and one depth (A) session."""
@@ -109,7 +108,7 @@ def measure_fixed_cost(*, repeats: int = 3, field: str | None = None,
 
 def format_fixed_cost(res: dict) -> str:
     """A few lines for the bench printout."""
-    keys = ("total_s", "python_s", "imports_s", "jax_start_s", "preflight_s", "sessions_s",
+    keys = ("total_s", "python_s", "imports_s", "preflight_s", "jax_start_s", "sessions_s",
             "outputs_s", "rest_s")
     lines = [f"fixed cost: process_season.py on {FIXED_PLOTS} plot x {FIXED_FRAMES_PER_PLOT} "
              f"frames per plot, both modalities (fresh process each; seconds)"]

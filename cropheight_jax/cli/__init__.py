@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import os
 import sys
-from typing import Callable, Sequence
+from typing import Callable, NoReturn, Sequence
 
 from cropheight_jax.cli._common import EXIT_OK, EXIT_USER
 
@@ -72,7 +72,7 @@ def __getattr__(name: str):
 
 
 def enable_compile_cache() -> None:
-    """Keeps compiled pipelines on disk between runs (XLA compile is ~1 s per shape).
+    """Keeps compiled functions on disk between runs (XLA compile is ~1 s per pipeline shape).
 
     ``CROPHEIGHT_COMPILE_CACHE`` names the directory (default
     ``$XDG_CACHE_HOME/cropheight_jax/xla``); set it to ``off`` to disable.
@@ -90,7 +90,27 @@ def enable_compile_cache() -> None:
     # JAX reads these when it is first imported: no import (and no cost) for
     # commands that never compile anything.
     os.environ.setdefault("JAX_COMPILATION_CACHE_DIR", where)
-    os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0.2")
+    os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0")   # every jit: ~0.8 s a run
+
+
+def exit_now(code: int) -> NoReturn:
+    """Ends a finished command's process with ``code``, skipping the interpreter's
+    tear-down (JAX clearing its caches and Python freeing every module: about 0.6 s).
+
+    Only for a command that returned: every output is closed and renamed by then, and
+    standard output and error are flushed here.
+    """
+    for stream in (sys.stdout, sys.stderr):
+        try:
+            stream.flush()
+        except (OSError, ValueError):   # a closed pipe: nothing left to say
+            pass
+    os._exit(code)
+
+
+def entry() -> NoReturn:
+    """The ``cropheight`` console script: :func:`main`, then :func:`exit_now`."""
+    exit_now(main())
 
 
 def main(argv: Sequence[str] | None = None) -> int:

@@ -98,6 +98,23 @@ def input_fingerprint(path: str) -> dict:
 
 
 # ----------------------------------------------------------------------------- sessions
+class _NoBar:
+    def update(self, n: int = 1) -> None:
+        pass
+
+    def close(self) -> None:
+        pass
+
+
+def progress_bar(progress: bool, **kw):
+    """A tqdm bar (hidden by tqdm when not a TTY), or a bar that shows nothing without
+    importing tqdm when ``progress`` is off."""
+    if not progress:
+        return _NoBar()
+    from tqdm.auto import tqdm
+    return tqdm(disable=None, **kw)
+
+
 def run_session(session: Session, method: Method, work: SessionWork | str, *, batch_size: int,
                 prefetch: int, checkpoint_every: int, resume: bool, progress: bool,
                 on_checkpoint: Callable[[str, int], None] | None = None) -> SessionSummary:
@@ -116,8 +133,6 @@ def run_session(session: Session, method: Method, work: SessionWork | str, *, ba
     Returns:
       The session's :class:`SessionSummary` (also recorded in the work directory).
     """
-    from tqdm.auto import tqdm
-
     work = SessionWork(work) if isinstance(work, str) else work
     work.create()
     saved = work.load_checkpoint() if resume else None
@@ -137,8 +152,8 @@ def run_session(session: Session, method: Method, work: SessionWork | str, *, ba
     pending, pending_start, nb = [], position, 0
     desc = session.name if method.sharding is None else \
         f"{session.name} (sharded over {method.sharding.count} {method.sharding.platform} devices)"
-    bar = tqdm(total=n, initial=position, unit="frame", desc=desc, leave=True,
-               disable=None if progress else True, dynamic_ncols=True, file=sys.stderr)
+    bar = progress_bar(progress, total=n, initial=position, unit="frame", desc=desc,
+                       leave=True, dynamic_ncols=True, file=sys.stderr)
     try:
         for step in iter_steps(session, method, state, batch_size=batch_size, start=position,
                                prefetch=prefetch):
@@ -290,14 +305,15 @@ def process_season(path: str, out_dir: str | None = None, *, config: RunConfig |
     log = log or (lambda s: None)
     executor = executor or LocalExecutor()
     path = os.fspath(path)
-    preflight_season(path, allow_external=allow_external)
+    # JAX starts while a child checks the file (a file problem is reported first)
+    devinfo = preflight_season(path, allow_external=allow_external,
+                               meanwhile=lambda: run_devices_info(config, executor, log))
     out_dir = output_dir(path, out_dir)
     with output_lock(out_dir), SeasonFile(path, allow_external=allow_external,
                                          validate=False) as season:   # validated by preflight
         names = select_sessions(season, sessions)
         work = RunWork(out_dir)
         resume = work.open(run_manifest(path, config, names), resume=resume)
-        devinfo = run_devices_info(config, executor, log)
         methods = make_methods(season, names, config)
         done, summaries, rows, hists = [], [], [], []
         for i, name in enumerate(names):
@@ -339,20 +355,40 @@ class LocalExecutor:
         return run_session(session, method, work, **kw)
 
 
-def preflight_season(path: str, *, allow_external: bool) -> None:
+def preflight_season(path: str, *, allow_external: bool,
+                     meanwhile: Callable[[], object] = lambda: None):
     """Validates the file, and makes every metadata read the run makes, in a child
     with a time limit (a damaged file can hang or crash the HDF5 library itself).
 
+    Args:
+      path: the season file.
+      allow_external: accept external links / storage / virtual sources.
+      meanwhile: work done here while the child checks the file (the run starts JAX).
+    Returns:
+      What ``meanwhile()`` returned.
     Raises:
-      SeasonFormatError: the first problem found (and how many more there are).
+      SeasonFormatError: the first problem found (and how many more there are), before
+        any error of ``meanwhile``.
     """
-    from cropheight_jax.io.schema import preflight
-    problems = preflight(path, allow_external=allow_external, require_stored=True)
+    from cropheight_jax.io.schema import Preflight
+    check = Preflight(path, allow_external=allow_external, require_stored=True)
+    error = None
+    try:
+        result = meanwhile()
+    except CropHeightError as e:
+        result, error = None, e
+    except BaseException:
+        check.cancel()
+        raise
+    problems = check.problems()     # waits for the child (killed past its time limit)
     if problems:
         p = problems[0]
         more = f" (and {len(problems) - 1} more problems; run validate_season.py to list them)" \
             if len(problems) > 1 else ""
         raise SeasonFormatError(p.message + more, file=path, h5path=p.h5path)
+    if error is not None:
+        raise error
+    return result
 
 
 def output_dir(path: str, out_dir: str | None) -> str:

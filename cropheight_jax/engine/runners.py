@@ -245,9 +245,13 @@ class DepthRunner:
             if k == "contour_x_m" and v.ndim == 1:  # one grid for every frame
                 v = np.broadcast_to(v, (n,) + v.shape)
             out[k] = np.array(v[:n])
+        if self._layout is None:    # the layout is the step's: no second trace to learn it
+            self._layout = {k: (tuple(v.shape[1:]), v.dtype.type) for k, v in out.items()}
         return state, out
 
     def frame_layout(self) -> dict[str, tuple[tuple[int, ...], type]]:
+        """Every per-frame array :meth:`step` returns (from the first step's output, or
+        from the step's traced shapes when no step has run, e.g. a resumed session)."""
         if self._layout is None:
             import jax
             state = self.init_state()

@@ -835,47 +835,94 @@ def preflight(path: str | os.PathLike, *, allow_external: bool = False,
     Returns:
       The problems, as :func:`validate` lists them (empty if valid).
     """
-    import subprocess
-    import sys
+    return Preflight(path, allow_external=allow_external, require_stored=require_stored,
+                     min_hw=min_hw, timeout_s=timeout_s).problems()
 
-    p = os.fspath(path)
-    if timeout_s is None:
+
+class Preflight:
+    """:func:`preflight` started in the background: the child runs while the caller does
+    other work (the season run starts JAX meanwhile); :meth:`problems` waits for it.
+
+    Args: as for :func:`preflight`.
+    """
+
+    def __init__(self, path: str | os.PathLike, *, allow_external: bool = False,
+                 require_stored: bool = False, min_hw: tuple[int, int] = DEFAULT_MIN_HW,
+                 timeout_s: float | None = None):
+        import subprocess
+        import sys
+        import time
+
+        p = os.fspath(path)
+        if timeout_s is None:
+            try:
+                timeout_s = float(os.environ.get("CROPHEIGHT_PREFLIGHT_TIMEOUT_S",
+                                                 PREFLIGHT_TIMEOUT_S))
+            except ValueError:
+                timeout_s = PREFLIGHT_TIMEOUT_S
+        self.timeout_s = timeout_s
+        self._done = validate_path_only(p)
+        self._child = None
+        if self._done is not None:
+            return
+        spec = json.dumps({"path": os.path.abspath(p), "allow_external": bool(allow_external),
+                           "require_stored": bool(require_stored), "min_hw": list(min_hw)})
+        cmd = [sys.executable, "-c", "import sys; from cropheight_jax.io.schema import "
+               "_preflight_child as c; sys.exit(c(sys.argv[1]))", spec]
+        env = dict(os.environ)
+        root = str(Path(__file__).resolve().parents[2])
+        env["PYTHONPATH"] = os.pathsep.join([root] + ([env["PYTHONPATH"]]
+                                                      if env.get("PYTHONPATH") else []))
+        self._t0 = time.monotonic()
+        self._child = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                                       stdin=subprocess.DEVNULL, text=True, env=env)
+
+    def cancel(self) -> None:
+        """Stops the child (the caller was interrupted)."""
+        child, self._child = self._child, None
+        if child is not None:
+            child.kill()
+            child.communicate()
+        self._done = self._done or []
+
+    def problems(self) -> list[Problem]:
+        """Waits for the child (at most the time limit from its start); its problems."""
+        import subprocess
+        import time
+
+        if self._done is not None:
+            return self._done
+        child, self._child = self._child, None
+        left = max(0.0, self.timeout_s - (time.monotonic() - self._t0))
         try:
-            timeout_s = float(os.environ.get("CROPHEIGHT_PREFLIGHT_TIMEOUT_S",
-                                             PREFLIGHT_TIMEOUT_S))
-        except ValueError:
-            timeout_s = PREFLIGHT_TIMEOUT_S
-    first = validate_path_only(p)
-    if first is not None:
-        return first
-    spec = json.dumps({"path": os.path.abspath(p), "allow_external": bool(allow_external),
-                       "require_stored": bool(require_stored), "min_hw": list(min_hw)})
-    cmd = [sys.executable, "-c", "import sys; from cropheight_jax.io.schema import "
-           "_preflight_child as c; sys.exit(c(sys.argv[1]))", spec]
-    env = dict(os.environ)
-    root = str(Path(__file__).resolve().parents[2])
-    env["PYTHONPATH"] = os.pathsep.join([root] + ([env["PYTHONPATH"]]
-                                                  if env.get("PYTHONPATH") else []))
-    try:
-        r = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout_s, env=env,
-                           stdin=subprocess.DEVNULL)
-    except subprocess.TimeoutExpired:
-        return [Problem("/", f"expected a readable HDF5 file, got one whose metadata the HDF5 "
-                             f"library could not read within {timeout_s:g} s (it loops on "
-                             f"damaged metadata: a damaged file?)")]
-    if r.returncode < 0:
+            stdout, stderr = child.communicate(timeout=left)
+        except subprocess.TimeoutExpired:
+            child.kill()
+            child.communicate()
+            self._done = [Problem("/", f"expected a readable HDF5 file, got one whose metadata "
+                                       f"the HDF5 library could not read within "
+                                       f"{self.timeout_s:g} s (it loops on damaged metadata: "
+                                       f"a damaged file?)")]
+            return self._done
+        self._done = _child_problems(child.returncode, stdout, stderr)
+        return self._done
+
+
+def _child_problems(returncode: int, stdout: str, stderr: str) -> list[Problem]:
+    """The problems the preflight child reported (or how it died)."""
+    if returncode < 0:
         import signal as _signal
         try:
-            name = _signal.Signals(-r.returncode).name
+            name = _signal.Signals(-returncode).name
         except ValueError:
-            name = f"signal {-r.returncode}"
+            name = f"signal {-returncode}"
         return [Problem("/", f"expected a readable HDF5 file, got one that crashes the HDF5 "
                              f"library ({name}) when its metadata is read: a damaged file?")]
     try:
-        out = json.loads(r.stdout.strip().splitlines()[-1])
+        out = json.loads(stdout.strip().splitlines()[-1])
         return [Problem(str(a), str(b)) for a, b in out["problems"]]
     except (ValueError, KeyError, IndexError, TypeError):
-        last = (r.stderr.strip().splitlines() or ["no output"])[-1]
+        last = (stderr.strip().splitlines() or ["no output"])[-1]
         return [Problem("/", f"cannot check the file: {last[:200]}")]
 
 

@@ -11,6 +11,7 @@ def test_fixed_cost_phases_add_up():
         assert d[k] > 0, k
     inner = d["imports_s"] + d["jax_start_s"] + d["preflight_s"] + d["sessions_s"] + d["outputs_s"]
     assert inner <= d["in_process_s"] + 1e-6 <= d["total_s"] + 1e-6
+    assert d["jax_start_s"] <= d["preflight_s"] + 1e-6      # JAX starts during the preflight
     assert abs(d["rest_s"] - (d["total_s"] - d["jax_start_s"] - d["sessions_s"])) < 1e-9
     text = fixed_cost.format_fixed_cost(res)
     assert "cold" in text and "warm" in text and "preflight" in text
