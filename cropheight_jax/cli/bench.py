@@ -40,6 +40,9 @@ def bench_main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument("--scale-modality", choices=("depth", "side_rgb"), default="depth")
     ap.add_argument("--memory", action="store_true",
                     help="instead: peak memory against season length (scripts/bench_memory.py)")
+    ap.add_argument("--fixed-cost", action="store_true",
+                    help="instead: the fixed cost of a run (process_season.py on a one-plot, "
+                    "few-frame field of both modalities, fresh processes, split into phases)")
     ap.add_argument("--keep-field", metavar="PATH", help="write the synthetic field here and keep it")
     ap.add_argument("--compression", choices=("lzf", "blosc", "gzip", "none"), default="lzf",
                     help="filter of the synthetic field's frames (default lzf, the writer's "
@@ -55,6 +58,16 @@ def bench_main(argv: Sequence[str] | None = None) -> int:
 
     if args.memory:
         return bench_memory_main(["--frames", str(args.frames)])
+    if args.fixed_cost:
+        from cropheight_jax.bench.fixed_cost import format_fixed_cost, measure_fixed_cost
+        res = {"machine": machine_info(),
+               "fixed_cost": measure_fixed_cost(repeats=max(1, args.repeats + 1),
+                                                field=args.field)}
+        print(format_fixed_cost(res["fixed_cost"]))
+        if args.json:
+            with open(args.json, "w") as fh:
+                json.dump(jsonable(res), fh, indent=1)
+        return 0
     if args.scale:
         n = args.frames
         res = {"machine": machine_info(),

@@ -34,6 +34,7 @@ import math
 import os
 import shutil
 import sys
+import threading
 import time
 import warnings
 from dataclasses import dataclass, field
@@ -363,32 +364,41 @@ def preflight_season(path: str, *, allow_external: bool,
     Args:
       path: the season file.
       allow_external: accept external links / storage / virtual sources.
-      meanwhile: work done here while the child checks the file (the run starts JAX).
+      meanwhile: work done in a thread while the child checks the file (the run starts
+        JAX); not waited for when the file has a problem.
     Returns:
       What ``meanwhile()`` returned.
     Raises:
       SeasonFormatError: the first problem found (and how many more there are), before
-        any error of ``meanwhile``.
+        any error of ``meanwhile``; then whatever ``meanwhile`` raised.
     """
     from cropheight_jax.io.schema import Preflight
     check = Preflight(path, allow_external=allow_external, require_stored=True)
-    error = None
+    done: dict = {}
+
+    def work():
+        try:
+            done["result"] = meanwhile()
+        except BaseException as e:  # noqa: BLE001 - raised below, after the file's problems
+            done["error"] = e
+
+    # in a thread: a bad file is reported as soon as the child is done, JAX or not
+    worker = threading.Thread(target=work, name="cropheight-preflight-meanwhile", daemon=True)
+    worker.start()
     try:
-        result = meanwhile()
-    except CropHeightError as e:
-        result, error = None, e
+        problems = check.problems()     # waits for the child (killed past its time limit)
     except BaseException:
         check.cancel()
         raise
-    problems = check.problems()     # waits for the child (killed past its time limit)
     if problems:
         p = problems[0]
         more = f" (and {len(problems) - 1} more problems; run validate_season.py to list them)" \
             if len(problems) > 1 else ""
         raise SeasonFormatError(p.message + more, file=path, h5path=p.h5path)
-    if error is not None:
-        raise error
-    return result
+    worker.join()
+    if "error" in done:
+        raise done["error"]
+    return done["result"]
 
 
 def output_dir(path: str, out_dir: str | None) -> str:
