@@ -134,6 +134,7 @@ def pass_errors(height_m: np.ndarray, truth_m: np.ndarray, plot_index: np.ndarra
 def side_accuracy(cfg: RunConfig | None = None, *, seeds: Sequence[int] = REPORT_SEEDS,
                   n_plots: int = N_PLOTS, frames_per_plot: int = FRAMES_PER_PLOT,
                   frame_shape=None, methods: Sequence[str] = METHODS,
+                  background: str | None = None, tree_mode: str | None = None,
                   progress: Callable[[dict], None] | None = None) -> dict:
     """Hue method and K-means baseline errors on the random passes of ``seeds``.
 
@@ -142,6 +143,9 @@ def side_accuracy(cfg: RunConfig | None = None, *, seeds: Sequence[int] = REPORT
       seeds: one random pass per seed.
       n_plots, frames_per_plot: size of each pass.
       frame_shape: (H, W) of the frames (default 720x1280).
+      background, tree_mode: fix the passes' background kind and tree line
+        (:func:`~cropheight_jax.synth.side_rgb.random_pass`; ``tree_mode="exact"``: a tree
+        line no band can separate, the QA flags' test) instead of drawing them.
       methods: among :data:`METHODS`.
       progress: called with each pass's row as it completes.
 
@@ -153,6 +157,7 @@ def side_accuracy(cfg: RunConfig | None = None, *, seeds: Sequence[int] = REPORT
     from cropheight_jax.synth import side_rgb as ss
     cfg = cfg or RunConfig()
     kw = {} if frame_shape is None else {"frame_shape": tuple(frame_shape)}
+    kw.update({k: v for k, v in (("background", background), ("tree_mode", tree_mode)) if v})
     rows = []
     for seed in seeds:
         spec = ss.random_pass(seed, n_plots=n_plots, **kw)

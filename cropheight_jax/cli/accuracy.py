@@ -132,6 +132,7 @@ def cmd_accuracy(argv: Sequence[str], prog: str = "cropheight accuracy") -> int:
 def cmd_side_accuracy(argv: Sequence[str], prog: str = "cropheight side-accuracy") -> int:
     """``cropheight side-accuracy ARGS...``: prints the side accuracy table; the exit code."""
     from cropheight_jax.bench import side_accuracy as sa
+    from cropheight_jax.synth import side_rgb as ss
     p = argparse.ArgumentParser(
         prog=prog, description="Side-view colour method accuracy on random synthetic passes "
         "of known truth (cropheight_jax.synth.side_rgb.random_pass): per pass, mean and worst "
@@ -153,10 +154,19 @@ def cmd_side_accuracy(argv: Sequence[str], prog: str = "cropheight side-accuracy
     p.add_argument("--shape", type=positive_int, nargs=2, metavar=("H", "W"),
                    help="frame size (default 720 1280)")
     p.add_argument("--methods", nargs="+", choices=sa.METHODS, default=list(sa.METHODS))
+    p.add_argument("--background", choices=ss.BACKGROUNDS, help="every pass before this "
+                   "background (default: drawn per pass)")
+    p.add_argument("--tree-mode", choices=ss.TREE_MODES, help="how a tree line differs from "
+                   "the crop (default: dark or pale, drawn; exact: the crop's own hue and "
+                   "saturation, which no band separates: every plot it puts off must be flagged)")
     p.add_argument("--json", metavar="OUT.json", help="write every number here")
     p.add_argument("--quiet", action="store_true", help="print the summary lines only")
     add_common(p)
     args = p.parse_args(argv)
+    if args.tree_mode and args.background not in (None, "treeline"):
+        p.error("--tree-mode needs --background treeline (or none)")
+    if args.tree_mode and not args.background:
+        args.background = "treeline"
 
     def run():
         import json
@@ -178,7 +188,8 @@ def cmd_side_accuracy(argv: Sequence[str], prog: str = "cropheight side-accuracy
             print(f"seed {r['seed']:5d} {r['pass']:48s} " + "  ".join(cells), flush=True)
         res = sa.side_accuracy(cfg, seeds=seeds, n_plots=args.plots,
                                frames_per_plot=args.frames_per_plot, frame_shape=args.shape,
-                               methods=args.methods, progress=show)
+                               methods=args.methods, background=args.background,
+                               tree_mode=args.tree_mode, progress=show)
         for m, s in res["summary"].items():
             print(f"SUMMARY {m}: {s['passes']} passes, per-frame error mean {s['frame_pct_mean']:.2f} %"
                   f" worst pass {s['frame_pct_worst']:.2f} %; frames without a line "

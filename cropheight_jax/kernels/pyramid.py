@@ -52,6 +52,37 @@ def _reduce_axis(x, axis: int):
     return (e(0) + e(2)) * jnp.uint16(w0) + (o(0) + o(1)) * jnp.uint16(w1) + e(1) * jnp.uint16(w2)
 
 
+def _reduce_axis_every_second(x, axis: int):
+    """:func:`_reduce_axis` at every second of its output positions (uint16).
+
+    Output ``j`` is the 5-tap sum centred on input ``4 j``: the padded axis
+    (reflect-101, 2 in front) is split into (groups, 4) by a reshape, so only a
+    quarter of the positions are summed and no strided access is needed.
+    """
+    n = x.shape[axis]
+    m2 = ((n + 1) // 2 + 1) // 2
+    need = 4 * (m2 + 1)                     # taps of output j: padded 4j .. 4j + 4
+    right = min(2, n - 1)                   # reflect-101 as _reduce_axis pads it
+    pad = [(0, 0)] * x.ndim
+    pad[axis] = (2, right)
+    p = jnp.pad(x, pad, mode="reflect")
+    extra = need - p.shape[axis]
+    if extra > 0:                           # never read by an output's taps
+        pad = [(0, 0)] * x.ndim
+        pad[axis] = (0, extra)
+        p = jnp.pad(p, pad)
+    else:
+        p = lax.slice_in_dim(p, 0, need, axis=axis)
+    shape = list(p.shape)
+    shape[axis:axis + 1] = [m2 + 1, 4]
+    q = p.reshape(shape)
+    tap = lambda r, k: lax.slice_in_dim(lax.index_in_dim(q, r, axis + 1, keepdims=False),
+                                        k, k + m2, axis=axis)
+    w0, w1, w2, _, _ = GAUSS5_TAPS
+    return ((tap(0, 0) + tap(0, 1)) * jnp.uint16(w0) + (tap(1, 0) + tap(3, 0)) * jnp.uint16(w1)
+            + tap(2, 0) * jnp.uint16(w2))
+
+
 def _pyr_down_axes(x, ay: int, ax: int):
     x = _reduce_axis(x.astype(jnp.uint16), ay)
     x = _reduce_axis(x, ax)
@@ -99,6 +130,32 @@ def pyr_down_levels(planes, *, levels: int, channels_last: bool = False):
     for _ in range(levels):
         planes = _pyr_down_axes(planes, ay, ax)
     return planes
+
+
+def pyr_down_levels_every_second(planes, *, levels: int, channels_last: bool = False):
+    """``pyr_down_levels(planes, levels=levels)`` at every second row and column.
+
+    Bit-exact against ``pyr_down_levels(...)[..., ::2, ::2]`` (``[..., ::2, ::2, :]``
+    with ``channels_last``), with the last level computed only at the kept pixels
+    (a quarter of its sums).
+
+    Args:
+      planes: ``(..., H, W)`` uint8, or ``(..., H, W, C)`` with ``channels_last``;
+        H and W >= 3.
+      levels: number of pyramid levels, >= 0.
+      channels_last: the last axis holds channels (interleaved frames).
+
+    Returns:
+      uint8 of the same layout, ``((h + 1) // 2, (w + 1) // 2)`` pixels for
+      ``(h, w) = pyr_shape((H, W), levels=levels)``.
+    """
+    ay, ax = (planes.ndim - 3, planes.ndim - 2) if channels_last else (planes.ndim - 2, planes.ndim - 1)
+    if levels == 0:
+        return lax.slice_in_dim(lax.slice_in_dim(planes, 0, None, 2, axis=ay), 0, None, 2, axis=ax)
+    planes = pyr_down_levels(planes, levels=levels - 1, channels_last=channels_last)
+    x = _reduce_axis_every_second(planes.astype(jnp.uint16), ay)
+    x = _reduce_axis_every_second(x, ax)
+    return ((x + jnp.uint16(GAUSS5_ROUND)) >> GAUSS5_SHIFT).astype(jnp.uint8)
 
 
 def pyr_shape(shape: tuple[int, int], *, levels: int) -> tuple[int, int]:

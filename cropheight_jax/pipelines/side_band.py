@@ -15,7 +15,9 @@ height line uses. :func:`estimate_band`
 3. pairs, per sample frame and column, crop pixels just below that line with background
    pixels as far above it and moves each lower / hue bound of the wide band (the body's
    1-99 % range) to the median of their 50/50 mixtures, as far as the crop allows
-   (``SideConfig.band_body_loss``);
+   (``SideConfig.band_body_loss``); a saturation or value lower bound moves up only where
+   that rejects more background than crop; the binarisation level is measured at the
+   working level, next to the line found there on :data:`LEVEL_FRAMES` sample frames;
 4. **verifies** the fitted band: its line must not sit above the core band's (a band that
    admits the background above the crop moves the line up onto it); where it does, the
    core band is kept. Then, per plot of the sampled frames, the background right above
@@ -35,7 +37,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from cropheight_jax.config.side import SideConfig
-from cropheight_jax.kernels import color, contours, filters, morphology
+from cropheight_jax.kernels import color, contours, filters, morphology, pyramid
 from cropheight_jax.pipelines.side_rgb import MIN_V_LO, HueBand, _large_transition_top, _planes
 
 #: Rows below the boundary that the band refinement skips (mixed pixels), working level.
@@ -57,6 +59,8 @@ LEVEL_RANGE = (0.2, 0.8)
 #: Crop body rows: from ``BODY_ROWS[0]`` to ``BODY_ROWS[1]`` of the frame height above
 #: the ground row (or the frame's bottom edge, whichever is higher).
 BODY_ROWS = (0.08, 0.02)
+#: Sample frames on which the binarisation level is measured at the working level.
+LEVEL_FRAMES = 4
 #: Depth below the line (fraction of the frame height) of the crop whose saturation and
 #: value the band's lower bounds must keep (all but ``SideConfig.band_body_loss`` of it).
 NEAR_DEPTH = 0.14
@@ -123,8 +127,11 @@ def _hsv_working(frames, *, cfg: SideConfig):
 @functools.partial(jax.jit, static_argnames=("cfg",))
 def _hsv_coarse(frames, *, cfg: SideConfig):
     """(S, H, W, 3) uint8 -> (S, 6, h2, w2) uint8: H, S, V, R, G, B of every second row and
-    column of the working level (the band's coarse level)."""
-    r, g, b = (p[:, ::2, ::2] for p in _planes(frames, cfg=cfg))
+    column of the working level (the band's coarse level; the pyramid's last level is
+    computed at those pixels only)."""
+    small = pyramid.pyr_down_levels_every_second(frames, levels=cfg.pyramid_levels,
+                                                 channels_last=True)
+    r, g, b = (small[..., c] for c in range(3))
     return jnp.stack(color.rgb_to_hsv_planes(r, g, b) + (r, g, b), axis=1)
 
 
@@ -170,15 +177,17 @@ def _single_frame_columns(hsv, band: HueBand, *, cfg: SideConfig):
     return jnp.where((t > 0) & (t < h), t, -1)
 
 
-def _chunked(fn, frames, *args, cfg: SideConfig):
+def _chunked(fn, frames, *args, cfg: SideConfig, given=None):
     """``fn(frames[a:a + 1], *args, cfg=cfg)`` frame by frame (one compile), concatenated.
 
     One frame per call is the fastest on a CPU (1080p intermediates stay in cache;
-    ``docs/measurements.md``) and compiles no slower.
+    ``docs/measurements.md``) and compiles no slower. ``given``: ``{a: result}`` of frames
+    already computed (skipped).
     """
     out = None
+    given = given or {}
     for a in range(len(frames)):
-        res = np.asarray(fn(frames[a:a + 1], *args, cfg=cfg))
+        res = given[a][None] if a in given else np.asarray(fn(frames[a:a + 1], *args, cfg=cfg))
         if out is None:
             out = np.empty((len(frames),) + res.shape[1:], res.dtype)
         out[a] = res[0]
@@ -236,8 +245,8 @@ def _percentile_from_counts(counts: np.ndarray, lo: int, q):
     return np.array([one(x) for x in q], np.float64)
 
 
-def _mixture_bound(crop_vals, bg_vals, mix_vals, crop_pass, mix_pass, kind, current, min_count,
-                   body_edge):
+def _mixture_bound(crop_vals, bg_vals, mix_vals, crop_pass, bg_pass, mix_pass, kind, current,
+                   min_count, body_edge, guard=False):
     """Bound at the median of the 50/50 crop/background mixtures that it decides.
 
     A boundary pixel half covered by crop should be accepted with probability
@@ -248,18 +257,24 @@ def _mixture_bound(crop_vals, bg_vals, mix_vals, crop_pass, mix_pass, kind, curr
     is the median of their mixtures' values, but never inside that crop range
     (the band keeps >= 95 % of the crop on each channel). With fewer than
     ``min_count`` such pairs the bound decides nothing at the boundary and
-    ``current`` is kept.
+    ``current`` is kept. With ``guard`` (the saturation and value lower bounds,
+    which may cut into the crop down to ``body_edge``), a move that tightens the
+    bound is kept only where it lowers the balanced error of the paired samples (crop rejected plus
+    background accepted, among those passing the other bounds): a bound that a
+    few background pixels compete on never cuts more crop than background (the
+    crop's holes would lower the line more than those pixels raise it).
 
     Args:
       crop_vals, bg_vals, mix_vals: (N,) int values of one channel of the
         paired crop, background and mixture samples.
-      crop_pass, mix_pass: (N,) bool, the crop / mixture samples passing the
-        other bounds.
+      crop_pass, bg_pass, mix_pass: (N,) bool, the crop / background / mixture
+        samples passing the other bounds.
       kind: "lo" (keep values >= bound) or "hi" (keep values <= bound).
       current: the bound so far.
       min_count: minimum number of deciding pairs.
       body_edge: the same percentile of the crop body (the scan's sample
         rows); the bound never cuts into it either.
+      guard: keep the move only where it lowers the balanced error.
 
     Returns:
       int bound.
@@ -276,8 +291,19 @@ def _mixture_bound(crop_vals, bg_vals, mix_vals, crop_pass, mix_pass, kind, curr
     # fault tolerance: a bound never rejects more than the crop's outer percentiles,
     # next to the boundary or in the body of the crop
     if kind == "lo":
-        return int(np.floor(min(m, edge, body_edge)))
-    return int(np.ceil(max(m, edge, body_edge)))
+        new = int(np.floor(min(m, edge, body_edge)))
+        keep = lambda x, bound: x >= bound
+    else:
+        new = int(np.ceil(max(m, edge, body_edge)))
+        keep = lambda x, bound: x <= bound
+    if not guard or not ((new > current) if kind == "lo" else (new < current)):
+        return new
+    bg = bg_vals[bg_pass]
+
+    def balanced_error(bound):
+        return int((~keep(c, bound)).sum()) + int(keep(bg, bound).sum())
+
+    return new if balanced_error(new) < balanced_error(current) else current
 
 
 
@@ -398,15 +424,16 @@ def _refine(crop, bg, band, h0, body, *, cfg: SideConfig):
     min_count = max(1, int(MIN_COMPETING * bg.shape[0]))
     for _ in range(2):
         for j in range(4):  # h_lo, h_hi, s_lo, v_lo
-            cp, mp = passes("crop", j), passes("mix", j)
+            cp, bp, mp = passes("crop", j), passes("bg", j), passes("mix", j)
             if j in (0, 1):
-                off[j] = _mixture_bound(d["crop"], d["bg"], d["mix"], cp, mp, ("lo", "hi")[j],
+                off[j] = _mixture_bound(d["crop"], d["bg"], d["mix"], cp, bp, mp, ("lo", "hi")[j],
                                         off[j], min_count, body["h"][j])
             else:
                 c = j - 2
                 floor = body["s_loss" if c == 0 else "v_loss"]
                 b[2 + 2 * c] = _mixture_bound(sv["crop"][:, c], sv["bg"][:, c], sv["mix"][:, c],
-                                              cp, mp, "lo", b[2 + 2 * c], min_count, floor)
+                                              cp, bp, mp, "lo", b[2 + 2 * c], min_count, floor,
+                                              guard=True)
     b[0], b[1] = (h0 + off[0]) % 180, (h0 + off[1]) % 180
     b[4] = max(b[4], MIN_V_LO)
     return b, _level(crop, bg, b, h0)
@@ -421,7 +448,10 @@ def _level(crop, bg, band, h0) -> float:
 
 def _columns(hsv, band, level, cfg):
     """Single-frame boundary columns (S, w) of the (small, coarse) sample planes at once."""
-    coarse = HueBand.make(*band, level=level)
+    # NumPy scalars (HueBand.make's jnp scalars cost a dispatch each): same jitted call
+    i = lambda x: np.int32(int(round(float(x))))
+    coarse = HueBand(*(i(x) for x in band[:4]), i(max(float(band[4]), MIN_V_LO)), i(band[5]),
+                     np.float32(level))
     hue_cfg = dataclasses.replace(cfg, segmentation="hue")
     return np.asarray(_single_frame_columns(hsv[:, :3], coarse, cfg=hue_cfg))
 
@@ -457,6 +487,25 @@ def _near_floors(hsv, tops, wide, h0, cfg: SideConfig):
             _percentile_from_counts(np.bincount(vv[ok], minlength=256), 0, q))
 
 
+def _level_frames(n: int) -> np.ndarray:
+    """Indices of the :data:`LEVEL_FRAMES` sample frames (evenly spaced) of :func:`_working_level`."""
+    return np.unique(np.linspace(0, n - 1, min(LEVEL_FRAMES, n)).round().astype(int))
+
+
+def _working_level(hsv, band, level, h0, cfg: SideConfig) -> float:
+    """The binarisation level measured at the working level, where the step thresholds.
+
+    On the working-level planes ``hsv`` (:func:`_hsv_working`) of the
+    :func:`_level_frames` the line is found with ``band`` (and the coarse estimate
+    ``level``), and the level is the midpoint of the acceptance rates of the crop and
+    background pairs next to it (:func:`_level`). The coarse line is up to a working row off, which shifts the pairs
+    towards the mixed rows and the level by ~0.01, i.e. ~0.1 % of the height on the
+    synthetic scenes. Returns ``level`` unchanged with too few pairs.
+    """
+    pr = _pairs(hsv, _columns(hsv, band, level, cfg), cfg)
+    return level if pr is None else _level(pr[0], pr[1], band, h0)
+
+
 def _line_rise(t_core, t_fit):
     """Median over frames of the median over columns of ``t_core - t_fit`` (rows; > 0: the
     fitted line is higher)."""
@@ -466,25 +515,29 @@ def _line_rise(t_core, t_fit):
     return float(np.median(per)) if per.size else 0.0
 
 
-def _anisotropy(v, tops, rows_below, cfg):
+def _value_gradients(v):
+    """``(|dV/dx|, |dV/dy|)`` float32 (S, h - 1, w - 1) of the value planes ``v`` (S, h, w)."""
+    v = v.astype(np.float32)
+    return np.abs(np.diff(v, axis=2))[:, :-1, :], np.abs(np.diff(v, axis=1))[:, :, :-1]
+
+
+def _anisotropy(grads, tops, rows_below):
     """Per frame: mean |dV/dx| / mean |dV/dy| of the value plane in a row band.
 
-    ``rows_below``: None = the body rows (a slice), else a depth in rows below each
-    column's line ``tops`` (S, w).
+    ``grads``: :func:`_value_gradients` of the value planes. ``rows_below``: a slice (the
+    body rows), else a depth in rows below each column's line ``tops`` (S, w).
     """
-    v = v.astype(np.float32)
-    gx = np.abs(np.diff(v, axis=2))[:, :-1, :]
-    gy = np.abs(np.diff(v, axis=1))[:, :, :-1]
+    gx, gy = grads
     s, h, w = gx.shape
     if isinstance(rows_below, slice):
-        sel = np.zeros((s, h, w), bool)
-        sel[:, rows_below] = True
+        num = gx[:, rows_below].sum(axis=(1, 2))
+        den = gy[:, rows_below].sum(axis=(1, 2))
     else:
         r = np.arange(h)[None, :, None]
         t = tops[:, None, :w]
         sel = (t >= 0) & (r >= t + REFINE_GAP_ROWS) & (r < t + REFINE_GAP_ROWS + rows_below)
-    num = (gx * sel).sum(axis=(1, 2))
-    den = (gy * sel).sum(axis=(1, 2))
+        num = (gx * sel).sum(axis=(1, 2))
+        den = (gy * sel).sum(axis=(1, 2))
     return np.where(den > 0, num / np.maximum(den, 1e-6), np.nan)
 
 
@@ -517,7 +570,10 @@ def estimate_band(frames: np.ndarray, *, cfg: SideConfig, ground_row_px: float |
                          f"got {frames.dtype} {frames.shape}")
     # colour statistics of the working level, every second row and column of it
     # (pixels as the step sees them, a quarter of them), the line at that coarse level
-    hsv = _chunked(_hsv_coarse, frames, cfg=cfg)
+    lvl = _level_frames(len(frames)) if cfg.band_refine else np.zeros(0, int)
+    hsv_w = _chunked(_hsv_working, frames[lvl], cfg=cfg) if lvl.size else None
+    hsv = _chunked(_hsv_coarse, frames, cfg=cfg,
+                   given={int(a): hsv_w[k, :, ::2, ::2] for k, a in enumerate(lvl)})
     user_cfg, cfg = cfg, _coarse_cfg(cfg)
     _, _, h, w = hsv.shape
     g = None if ground_row_px is None else (float(ground_row_px) + 0.5) / 2 ** cfg.pyramid_levels - 0.5
@@ -528,10 +584,11 @@ def estimate_band(frames: np.ndarray, *, cfg: SideConfig, ground_row_px: float |
     if not cfg.band_refine:
         band, level, source = wide, 0.5, "fitted"
         tops = _columns(hsv, band, level, cfg)
+        pr = _pairs(hsv, tops, cfg)
     else:
         band, level, source = core, 0.5, "core"
         tops = _columns(hsv, core, 0.5, cfg)
-        pr = _pairs(hsv, tops, cfg)
+        pr = _pairs(hsv, tops, cfg)     # the line's pairs: for the fit and the verification
         if pr is not None:
             floors = _near_floors(hsv, tops, wide, h0, cfg)
             if floors is not None:
@@ -543,13 +600,14 @@ def estimate_band(frames: np.ndarray, *, cfg: SideConfig, ground_row_px: float |
             rise = _line_rise(tops[::2], _columns(hsv[::2], fit, fit_level, cfg))
             if rise <= max(2.0, cfg.mean_filter_size / 4):
                 band, level, source = fit, fit_level, "fitted"
+            level = _working_level(hsv_w, band, level, h0, user_cfg)
     if user_cfg.binarize_level is not None:
         level = user_cfg.binarize_level
     # verification against the final line
-    pr = _pairs(hsv, tops, cfg)
     depth = max(cfg.mean_filter_size, 4)
-    an_top = _anisotropy(hsv[:, 2], tops, depth, cfg)
-    an_body = _anisotropy(hsv[:, 2], tops, rows, cfg)
+    grads = _value_gradients(hsv[:, 2])
+    an_top = _anisotropy(grads, tops, depth)
+    an_body = _anisotropy(grads, tops, rows)
     ratio_f = an_top / np.where(an_body > 0, an_body, np.nan)
     bg_in = np.zeros(len(frames)), np.zeros(len(frames))
     if pr is not None:

@@ -139,6 +139,8 @@ CROP_COLOURS: dict[str, tuple] = {
 CROPS = tuple(CROP_COLOURS)
 #: Background kinds of the random passes (the scene whose background code draws them).
 BACKGROUNDS = ("sky", "treeline", "clutter")
+#: How a tree line of the crop's hue differs from the crop (:class:`PassSpec`.tree_mode).
+TREE_MODES = ("dark", "pale", "exact")
 _BACKGROUND_SCENE = {"sky": "wheat", "treeline": "rice", "clutter": "cluttered"}
 #: Random-pass ranges (720-row frames; lengths scale with the frame height).
 PASS_SHAPE = (720, 1280)
@@ -250,6 +252,8 @@ def random_pass(seed: int, *, n_plots: int = 4, frame_shape=PASS_SHAPE, crop: st
     drawn = int(rng.integers(len(variants)))
     crop_rgb = variants[drawn if variant is None else variant]
     background = background or BACKGROUNDS[int(rng.integers(len(BACKGROUNDS)))]
+    if tree_mode is not None and tree_mode not in TREE_MODES:
+        raise ValueError(f"unknown tree_mode {tree_mode!r}; expected one of {list(TREE_MODES)}")
     mode = tree_mode or ("dark", "pale")[int(rng.integers(2))]
     tree = None
     if background == "treeline":

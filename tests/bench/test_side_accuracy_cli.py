@@ -35,3 +35,28 @@ def test_side_accuracy_command_writes_what_it_measured(tmp_path, capsys):
 def test_tune_and_report_seeds_are_disjoint():
     assert not set(side_accuracy.TUNE_SEEDS) & set(side_accuracy.REPORT_SEEDS)
     assert len(side_accuracy.REPORT_SEEDS) >= 12
+
+
+def test_exact_tree_line_passes_are_drawn_and_flagged(tmp_path, capsys):
+    """--tree-mode exact: every pass before a tree line of the crop's own colour; its plots
+    are off and must be flagged (the README's "backgrounds no band can separate" row)."""
+    out = tmp_path / "exact.json"
+    assert main(["side-accuracy", "--seeds", "5", "--shape", "360", "640", "--frames-per-plot",
+                 "6", "--plots", "2", "--methods", "hue", "--tree-mode", "exact",
+                 "--json", str(out)]) == 0
+    (row,) = json.loads(out.read_text())["passes"]
+    assert "treeline/exact" in row["pass"]
+    pcts, flags = row["hue"]["plot_pct"], row["hue"]["plot_flags"]
+    assert max(pcts) > 10, pcts     # the line sits on the trees
+    for pct, f in zip(pcts, flags):
+        assert pct <= 10 or "band_overlaps_background" in f, (pct, f)
+
+
+def test_tree_mode_needs_a_tree_line(capsys):
+    with pytest.raises(SystemExit) as e:
+        main(["side-accuracy", "--tree-mode", "exact", "--background", "sky"])
+    assert e.value.code == 2
+    assert "--tree-mode needs --background treeline" in capsys.readouterr().err
+    from cropheight_jax.synth import side_rgb
+    with pytest.raises(ValueError, match="tree_mode"):
+        side_rgb.random_pass(1, tree_mode="grey")

@@ -63,3 +63,30 @@ class TestPyrLevelsChecks(KernelChecks):
     def make_args(self, rng):
         return (rng.integers(0, 256, (3, 41, 30), dtype=np.uint8),)
     kernel = staticmethod(functools.partial(pyramid.pyr_down_levels, levels=2))
+
+
+@pytest.mark.parametrize("shape, levels", [
+    (s, lv) for s in [(37, 53, 3), (36, 52, 3), (5, 7, 3), (3, 3, 3), (4, 4, 3), (9, 13, 3),
+                      (10, 10, 3), (120, 200, 3)]
+    for lv in (0, 1, 2) if lv < 2 or min(s[:2]) >= 5])
+def test_every_second_matches_cv2(shape, levels, rng):
+    """The last level computed at the kept pixels only equals cv2.pyrDown's every second pixel."""
+    img = rng.integers(0, 256, shape, dtype=np.uint8)
+    ref = img
+    for _ in range(levels):
+        ref = cv2.pyrDown(ref)
+    ref = ref[::2, ::2]
+    got = np.asarray(jax.jit(functools.partial(pyramid.pyr_down_levels_every_second,
+                                               levels=levels, channels_last=True))(img))
+    assert got.shape == ref.shape
+    np.testing.assert_array_equal(got, ref)
+    planes = np.moveaxis(img, -1, 0)
+    got_p = np.asarray(pyramid.pyr_down_levels_every_second(planes, levels=levels))
+    np.testing.assert_array_equal(np.moveaxis(got_p, 0, -1), ref)
+
+
+class TestPyrEverySecondChecks(KernelChecks):
+    def make_args(self, rng):
+        return (rng.integers(0, 256, (23, 38, 3), dtype=np.uint8),)
+    kernel = staticmethod(functools.partial(pyramid.pyr_down_levels_every_second, levels=1,
+                                            channels_last=True))
