@@ -261,7 +261,7 @@ class Session:
           ``(len(frames), *frame_shape)`` array in native byte order.
         """
         frames = [int(i) for i in frames]
-        out = np.empty((len(frames),) + self.frame_shape, self.dtype)
+        out = aligned_zeros((len(frames),) + self.frame_shape, self.dtype)
         bad = [i for i in frames if not 0 <= i < self.n_frames]
         if bad:
             raise self.season.error(f"frame {bad[0]} is out of range (the session has "

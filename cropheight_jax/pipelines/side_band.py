@@ -59,6 +59,8 @@ LEVEL_RANGE = (0.2, 0.8)
 #: Crop body rows: from ``BODY_ROWS[0]`` to ``BODY_ROWS[1]`` of the frame height above
 #: the ground row (or the frame's bottom edge, whichever is higher).
 BODY_ROWS = (0.08, 0.02)
+#: Byte alignment of a NumPy buffer that JAX's CPU client uses without a copy.
+BUFFER_ALIGN = 64
 #: Sample frames on which the binarisation level is measured at the working level.
 LEVEL_FRAMES = 4
 #: Depth below the line (fraction of the frame height) of the crop whose saturation and
@@ -177,6 +179,20 @@ def _single_frame_columns(hsv, band: HueBand, *, cfg: SideConfig):
     return jnp.where((t > 0) & (t < h), t, -1)
 
 
+def _aligned(frames: np.ndarray) -> np.ndarray:
+    """``frames`` (C-contiguous), copied once to a :data:`BUFFER_ALIGN`-byte boundary unless
+    every frame already starts on one: JAX's CPU client takes an aligned NumPy frame as is
+    and copies a misaligned one on every call (1.6 of 1.8 ms per 720x1280 frame here)."""
+    frames = np.ascontiguousarray(frames)
+    if frames.ctypes.data % BUFFER_ALIGN == 0 or frames[0].nbytes % BUFFER_ALIGN:
+        return frames
+    buf = np.empty(frames.nbytes + BUFFER_ALIGN, np.uint8)
+    off = (-buf.ctypes.data) % BUFFER_ALIGN
+    out = buf[off:off + frames.nbytes].view(frames.dtype).reshape(frames.shape)
+    out[...] = frames
+    return out
+
+
 def _chunked(fn, frames, *args, cfg: SideConfig, given=None):
     """``fn(frames[a:a + 1], *args, cfg=cfg)`` frame by frame (one compile), concatenated.
 
@@ -245,6 +261,12 @@ def _percentile_from_counts(counts: np.ndarray, lo: int, q):
     return np.array([one(x) for x in q], np.float64)
 
 
+def _percentile_int(x: np.ndarray, q: float) -> float:
+    """``np.percentile(x, q)`` of a non-empty integer sample, exactly, from its histogram."""
+    lo = int(x.min())
+    return _percentile_from_counts(np.bincount(x - lo), lo, q)
+
+
 def _mixture_bound(crop_vals, bg_vals, mix_vals, crop_pass, bg_pass, mix_pass, kind, current,
                    min_count, body_edge, guard=False):
     """Bound at the median of the 50/50 crop/background mixtures that it decides.
@@ -259,10 +281,11 @@ def _mixture_bound(crop_vals, bg_vals, mix_vals, crop_pass, bg_pass, mix_pass, k
     ``min_count`` such pairs the bound decides nothing at the boundary and
     ``current`` is kept. With ``guard`` (the saturation and value lower bounds,
     which may cut into the crop down to ``body_edge``), a move that tightens the
-    bound is kept only where it lowers the balanced error of the paired samples (crop rejected plus
-    background accepted, among those passing the other bounds): a bound that a
-    few background pixels compete on never cuts more crop than background (the
-    crop's holes would lower the line more than those pixels raise it).
+    bound is kept only where it lowers the balanced error of the paired samples
+    (crop rejected plus background accepted, among those passing the other
+    bounds): a bound that a few background pixels compete on never cuts more crop
+    than background (the crop's holes would lower the line more than those
+    pixels raise it).
 
     Args:
       crop_vals, bg_vals, mix_vals: (N,) int values of one channel of the
@@ -282,12 +305,12 @@ def _mixture_bound(crop_vals, bg_vals, mix_vals, crop_pass, bg_pass, mix_pass, k
     c = crop_vals[crop_pass]
     if c.size == 0:
         return current
-    edge = float(np.percentile(c, CROP_RANGE_PERCENTILE if kind == "lo"
-                               else 100 - CROP_RANGE_PERCENTILE))
+    edge = _percentile_int(c, CROP_RANGE_PERCENTILE if kind == "lo"
+                           else 100 - CROP_RANGE_PERCENTILE)
     sel = mix_pass & ((bg_vals < edge) if kind == "lo" else (bg_vals > edge))
     if sel.sum() < min_count:
         return current
-    m = float(np.median(mix_vals[sel]))
+    m = _percentile_int(mix_vals[sel], 50.0)
     # fault tolerance: a bound never rejects more than the crop's outer percentiles,
     # next to the boundary or in the body of the crop
     if kind == "lo":
@@ -387,7 +410,7 @@ def _pairs(hsv, tops, cfg: SideConfig):
 
 def _in_band(x, band, h0):
     """(N,) bool: HSV samples ``x`` (N, 3+) inside ``band`` (list of six bounds)."""
-    d = _circ(x[:, 0], h0)
+    d = _circ_lut(h0)[x[:, 0]]
     lo, hi = int(_circ(band[0], h0)), int(_circ(band[1], h0))
     return ((d >= lo) & (d <= hi) & (x[:, 1] >= band[2]) & (x[:, 1] <= band[3])
             & (x[:, 2] >= band[4]) & (x[:, 2] <= band[5]))
@@ -405,20 +428,27 @@ def _refine(crop, bg, band, h0, body, *, cfg: SideConfig):
     b = list(band)
     off = [int(_circ(b[0], h0)), int(_circ(b[1], h0))]
     lim = HUE_SEARCH + cfg.hue_tolerance
-    d = {"crop": _circ(crop[:, 0], h0), "bg": _circ(bg[:, 0], h0), "mix": _circ(mix[:, 0], h0)}
+    lut = _circ_lut(h0).astype(np.int32)
+    d = {"crop": lut[crop[:, 0]], "bg": lut[bg[:, 0]], "mix": lut[mix[:, 0]]}
     sv = {"crop": crop[:, 1:3], "bg": bg[:, 1:3], "mix": mix[:, 1:3]}
+    keys = ("crop", "bg", "mix")
+
+    def bound_test(key, j):
+        """Samples ``key`` passing bound j alone (0 h_lo, 1 h_hi, 2 s_lo, 3 v_lo)."""
+        if j == 0:
+            return d[key] >= off[0]
+        if j == 1:
+            return d[key] <= off[1]
+        return sv[key][:, j - 2] >= b[2 * j - 2]      # b[2] = s_lo, b[4] = v_lo
+
+    near = {k: np.abs(d[k]) <= lim for k in keys}
+    tests = {k: [bound_test(k, j) for j in range(4)] for k in keys}
 
     def passes(key, skip=-1):
-        x_dh, x_sv = d[key], sv[key]
-        ok = np.abs(x_dh) <= lim
-        if skip != 0:
-            ok &= x_dh >= off[0]
-        if skip != 1:
-            ok &= x_dh <= off[1]
-        if skip != 2:
-            ok &= x_sv[:, 0] >= b[2]
-        if skip != 3:
-            ok &= x_sv[:, 1] >= b[4]
+        ok = near[key].copy()
+        for j, t in enumerate(tests[key]):
+            if j != skip:
+                ok &= t
         return ok
 
     min_count = max(1, int(MIN_COMPETING * bg.shape[0]))
@@ -434,6 +464,8 @@ def _refine(crop, bg, band, h0, body, *, cfg: SideConfig):
                 b[2 + 2 * c] = _mixture_bound(sv["crop"][:, c], sv["bg"][:, c], sv["mix"][:, c],
                                               cp, bp, mp, "lo", b[2 + 2 * c], min_count, floor,
                                               guard=True)
+            for k in keys:
+                tests[k][j] = bound_test(k, j)
     b[0], b[1] = (h0 + off[0]) % 180, (h0 + off[1]) % 180
     b[4] = max(b[4], MIN_V_LO)
     return b, _level(crop, bg, b, h0)
@@ -570,6 +602,7 @@ def estimate_band(frames: np.ndarray, *, cfg: SideConfig, ground_row_px: float |
                          f"got {frames.dtype} {frames.shape}")
     # colour statistics of the working level, every second row and column of it
     # (pixels as the step sees them, a quarter of them), the line at that coarse level
+    frames = _aligned(frames)
     lvl = _level_frames(len(frames)) if cfg.band_refine else np.zeros(0, int)
     hsv_w = _chunked(_hsv_working, frames[lvl], cfg=cfg) if lvl.size else None
     hsv = _chunked(_hsv_coarse, frames, cfg=cfg,

@@ -180,7 +180,11 @@ def test_read_frames_matches_h5py(tmp_path, monkeypatch, env):
     idx = [6, 0, 3, 3, 5]
     with SeasonFile(p) as s:
         sess = s.sessions["s"]
-        np.testing.assert_array_equal(sess.read_frames(idx), frames[idx])
+        got = sess.read_frames(idx)
+        np.testing.assert_array_equal(got, frames[idx])
+        # aligned: jitted CPU calls on the samples take them without a copy
+        from cropheight_jax.io.season import BUFFER_ALIGN
+        assert got.ctypes.data % BUFFER_ALIGN == 0
         assert sess.read_frames([]).shape == (0,) + HW + (3,)
         with pytest.raises(SeasonFormatError, match="frame 7 is out of range"):
             sess.read_frames([1, 7])
