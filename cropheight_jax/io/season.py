@@ -42,37 +42,15 @@ OPTIONAL_ATTRS = {
     "depth": ("row_distance_m",),
 }
 
+from cropheight_jax.buffers import BUFFER_ALIGN, aligned_zeros  # noqa: F401 - the reader's buffers
+
 try:  # optional: lets h5py read blosc/zstd/lz4-compressed files written elsewhere
     import hdf5plugin  # noqa: F401
 except ImportError:  # pragma: no cover - depends on the environment
     hdf5plugin = None
 
-#: Byte alignment of the frame buffers the reader fills. XLA's CPU client takes a
-#: NumPy array aligned to 64 bytes as the jitted call's input in place; NumPy's own
-#: allocations are 16-byte aligned and get copied at every call (~0.7 ms for a batch
-#: of 8 depth frames, ~5 ms for 8 side frames).
-BUFFER_ALIGN = 64
 #: Groups of frames a prefetching reader keeps decoding beyond the one it hands out.
 READ_AHEAD_GROUPS = 1
-
-
-def aligned_zeros(shape: tuple[int, ...], dtype, *, align: int = BUFFER_ALIGN) -> np.ndarray:
-    """A C-contiguous zero-filled array whose data starts on an ``align``-byte boundary.
-
-    Args:
-      shape: array shape.
-      dtype: NumPy dtype.
-      align: alignment in bytes (a power of two).
-
-    Returns:
-      ``np.zeros(shape, dtype)`` placed at an aligned address (a view into a
-      slightly larger byte buffer).
-    """
-    dtype = np.dtype(dtype)
-    nbytes = int(np.prod(shape, dtype=np.int64)) * dtype.itemsize
-    raw = np.zeros(nbytes + align, np.uint8)
-    off = (-raw.ctypes.data) % align
-    return raw[off:off + nbytes].view(dtype).reshape(shape)
 
 
 def decode_str(value: Any) -> str:

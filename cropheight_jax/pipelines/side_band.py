@@ -36,6 +36,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from cropheight_jax import buffers
 from cropheight_jax.config.side import SideConfig
 from cropheight_jax.kernels import color, contours, filters, morphology, pyramid
 from cropheight_jax.pipelines.side_rgb import MIN_V_LO, HueBand, _large_transition_top, _planes
@@ -59,8 +60,6 @@ LEVEL_RANGE = (0.2, 0.8)
 #: Crop body rows: from ``BODY_ROWS[0]`` to ``BODY_ROWS[1]`` of the frame height above
 #: the ground row (or the frame's bottom edge, whichever is higher).
 BODY_ROWS = (0.08, 0.02)
-#: Byte alignment of a NumPy buffer that JAX's CPU client uses without a copy.
-BUFFER_ALIGN = 64
 #: Sample frames on which the binarisation level is measured at the working level.
 LEVEL_FRAMES = 4
 #: Depth below the line (fraction of the frame height) of the crop whose saturation and
@@ -177,20 +176,6 @@ def _single_frame_columns(hsv, band: HueBand, *, cfg: SideConfig):
     edges = contours.rising_edges(closed) & (filters.sobel_dy(closed) > 0)
     t = _large_transition_top(closed, edges, cfg=cfg)
     return jnp.where((t > 0) & (t < h), t, -1)
-
-
-def _aligned(frames: np.ndarray) -> np.ndarray:
-    """``frames`` (C-contiguous), copied once to a :data:`BUFFER_ALIGN`-byte boundary unless
-    every frame already starts on one: JAX's CPU client takes an aligned NumPy frame as is
-    and copies a misaligned one on every call (1.6 of 1.8 ms per 720x1280 frame here)."""
-    frames = np.ascontiguousarray(frames)
-    if frames.ctypes.data % BUFFER_ALIGN == 0 or frames[0].nbytes % BUFFER_ALIGN:
-        return frames
-    buf = np.empty(frames.nbytes + BUFFER_ALIGN, np.uint8)
-    off = (-buf.ctypes.data) % BUFFER_ALIGN
-    out = buf[off:off + frames.nbytes].view(frames.dtype).reshape(frames.shape)
-    out[...] = frames
-    return out
 
 
 def _chunked(fn, frames, *args, cfg: SideConfig, given=None):
@@ -480,10 +465,7 @@ def _level(crop, bg, band, h0) -> float:
 
 def _columns(hsv, band, level, cfg):
     """Single-frame boundary columns (S, w) of the (small, coarse) sample planes at once."""
-    # NumPy scalars (HueBand.make's jnp scalars cost a dispatch each): same jitted call
-    i = lambda x: np.int32(int(round(float(x))))
-    coarse = HueBand(*(i(x) for x in band[:4]), i(max(float(band[4]), MIN_V_LO)), i(band[5]),
-                     np.float32(level))
+    coarse = HueBand.make(*band, level=level)
     hue_cfg = dataclasses.replace(cfg, segmentation="hue")
     return np.asarray(_single_frame_columns(hsv[:, :3], coarse, cfg=hue_cfg))
 
@@ -530,9 +512,9 @@ def _working_level(hsv, band, level, h0, cfg: SideConfig) -> float:
     On the working-level planes ``hsv`` (:func:`_hsv_working`) of the
     :func:`_level_frames` the line is found with ``band`` (and the coarse estimate
     ``level``), and the level is the midpoint of the acceptance rates of the crop and
-    background pairs next to it (:func:`_level`). The coarse line is up to a working row off, which shifts the pairs
-    towards the mixed rows and the level by ~0.01, i.e. ~0.1 % of the height on the
-    synthetic scenes. Returns ``level`` unchanged with too few pairs.
+    background pairs next to it (:func:`_level`). The coarse line is up to a working row
+    off, which shifts the pairs towards the mixed rows and the level by ~0.01 (~0.04 % of
+    the height on the wheat scene). Returns ``level`` unchanged with too few pairs.
     """
     pr = _pairs(hsv, _columns(hsv, band, level, cfg), cfg)
     return level if pr is None else _level(pr[0], pr[1], band, h0)
@@ -602,7 +584,7 @@ def estimate_band(frames: np.ndarray, *, cfg: SideConfig, ground_row_px: float |
                          f"got {frames.dtype} {frames.shape}")
     # colour statistics of the working level, every second row and column of it
     # (pixels as the step sees them, a quarter of them), the line at that coarse level
-    frames = _aligned(frames)
+    frames = buffers.aligned(frames)     # else JAX copies each frame at every call
     lvl = _level_frames(len(frames)) if cfg.band_refine else np.zeros(0, int)
     hsv_w = _chunked(_hsv_working, frames[lvl], cfg=cfg) if lvl.size else None
     hsv = _chunked(_hsv_coarse, frames, cfg=cfg,

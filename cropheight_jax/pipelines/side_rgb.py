@@ -71,7 +71,9 @@ MIN_FRAME_OCCUPANCY = 0.01
 class HueBand(NamedTuple):
     """Crop colour band in OpenCV 8-bit HSV (inclusive bounds) and the binarisation level.
 
-    All fields are jnp scalars (traced: a new band does not recompile).
+    All fields are 0-d arrays, traced by the jitted step (a new band does not recompile);
+    :meth:`make` and a resumed run's saved band give NumPy ones (no device dispatch per
+    field; the jitted call takes them as it takes jnp scalars).
 
     Attributes:
       h_lo, h_hi: int32 hue bounds in [0, 180); ``h_lo > h_hi`` wraps around 180.
@@ -90,9 +92,9 @@ class HueBand(NamedTuple):
     @classmethod
     def make(cls, h_lo, h_hi, s_lo, s_hi, v_lo, v_hi, level=0.5) -> "HueBand":
         """Builds a band from Python/NumPy numbers (``v_lo`` is raised to :data:`MIN_V_LO`)."""
-        i = lambda x: jnp.asarray(int(round(float(x))), jnp.int32)
+        i = lambda x: np.asarray(int(round(float(x))), np.int32)
         return cls(i(h_lo), i(h_hi), i(s_lo), i(s_hi), i(max(float(v_lo), MIN_V_LO)), i(v_hi),
-                   jnp.asarray(float(level), jnp.float32))
+                   np.asarray(float(level), np.float32))
 
     def bounds(self):
         """``(lo (3,), hi (3,))`` int32 arrays for :func:`color.hue_band_mask`."""

@@ -199,6 +199,22 @@ def test_aligned_zeros_is_aligned_zero_and_contiguous(shape, dtype):
         assert not a.any()
 
 
+def test_aligned_copies_only_where_needed(rng):
+    from cropheight_jax.buffers import BUFFER_ALIGN, aligned
+    frames = rng.integers(0, 256, (3, 16, 24, 3), dtype=np.uint8)    # 1152 bytes a frame
+    buf = np.empty(frames.nbytes + BUFFER_ALIGN + 1, np.uint8)
+    off = (-buf.ctypes.data) % BUFFER_ALIGN + 1                      # misaligned on purpose
+    mis = buf[off:off + frames.nbytes].reshape(frames.shape)
+    mis[...] = frames
+    got = aligned(mis)
+    assert got.ctypes.data % BUFFER_ALIGN == 0 and got is not mis
+    np.testing.assert_array_equal(got, frames)
+    assert aligned(got) is got
+    # 105 bytes a frame: later frames could not all be aligned, so no copy is made
+    odd = buf[off:off + 3 * 105].reshape(3, 5, 7, 3)
+    assert odd.ctypes.data % BUFFER_ALIGN and aligned(odd) is odd
+
+
 @pytest.mark.parametrize("prefetch", [0, 2])
 def test_batches_are_aligned_and_taken_in_place_by_jax(tmp_path, prefetch):
     """The reader's batch buffers are used by a jitted CPU call without a copy."""

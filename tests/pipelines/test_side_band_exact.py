@@ -86,15 +86,3 @@ def test_coarse_planes_are_every_second_working_pixel(levels, rng):
                                   work[:, :, ::2, ::2])
     mixed = sb._chunked(sb._hsv_coarse, frames, cfg=cfg, given={1: work[1, :, ::2, ::2]})
     np.testing.assert_array_equal(mixed, work[:, :, ::2, ::2])
-
-
-def test_aligned_copy_only_where_needed(rng):
-    frames = rng.integers(0, 256, (3, 16, 24, 3), dtype=np.uint8)    # 1152 bytes a frame
-    buf = np.empty(frames.nbytes + 64 + 1, np.uint8)
-    off = (-buf.ctypes.data) % 64 + 1                                  # misaligned on purpose
-    mis = buf[off:off + frames.nbytes].reshape(frames.shape)
-    mis[...] = frames
-    got = sb._aligned(mis)
-    assert got.ctypes.data % sb.BUFFER_ALIGN == 0 and got is not mis
-    np.testing.assert_array_equal(got, frames)
-    assert sb._aligned(got) is got
