@@ -111,7 +111,7 @@ def plot_errors(res: dict, plot_index, truth: dict, cfg: DepthConfig, *,
         cx = res["contour_x_m"] if res["contour_x_m"].ndim == 1 else res["contour_x_m"][fr]
         rp = P.register_plot(res["contour_m"][fr], cx, res["shift_m"][fr], cfg=cfg)
         fp = P.frames_plot(res["peak_height_m"][fr], res["peak_x_m"][fr], res["contour_m"][fr],
-                           cx, res["shift_m"][fr], cfg=cfg)
+                           cx, res["shift_m"][fr], cfg=cfg, gaps_m=rp.gaps_m)
         e1.append(f(fp.mean_height_m / th.mean() - 1) if fp.peak_height_m.size else np.inf)
         e2.append(f(rp.mean_height_m / th.mean() - 1) if rp.plant_height_m.size else np.inf)
         ec.append(f(rp.plant_count / th.size - 1))
@@ -186,10 +186,14 @@ def depth_accuracy(cfg: DepthConfig, *, seeds: Sequence[int] = SEEDS,
 
 
 # ----------------------------------------------------------------------------- random rigs
-#: Seeds of the random rigs that parameters and QA thresholds were chosen on. Never reported.
+#: Seeds of the random rigs that parameters and QA thresholds were chosen on (the second
+#: round of choices also used 916-931; docs/measurements.md). Never reported as held out.
 TUNE_SEEDS = tuple(range(900, 916))
-#: Seeds of the random rigs the README reports (never used to choose anything).
+#: Seeds of the random rigs the README reports (no parameter was chosen on them; their
+#: summaries were seen in the second round, docs/measurements.md).
 REPORT_SEEDS = tuple(range(1, 17))
+#: Further report seeds, run once after the second round's choices (README).
+FRESH_SEEDS = tuple(range(101, 117))
 #: Plots per random rig and frames per plot.
 RIG_PLOTS = 4
 #: A plot whose mean is more than this far off (either method) must carry a QA flag.
@@ -198,7 +202,7 @@ WRONG_FRAC = 0.10
 
 def random_rig_accuracy(config, *, seeds: Sequence[int] = REPORT_SEEDS,
                         frames_per_plot: int = FRAMES_PER_PLOT, n_plots: int = RIG_PLOTS,
-                        workdir: str | None = None,
+                        workdir: str | None = None, tops: str = "in_view",
                         progress: Callable[[dict], None] | None = None) -> dict:
     """The engine's accuracy and QA flags on random rigs (one session per seed).
 
@@ -215,6 +219,9 @@ def random_rig_accuracy(config, *, seeds: Sequence[int] = REPORT_SEEDS,
       workdir: where the field and the results go (kept; default a temporary
         directory, removed). A field already there for the same seeds and sizes is
         reused.
+      tops: :func:`cropheight_jax.synth.depth.random_session`'s ``tops``: ``"in_view"``
+        (default: each rig sees the tops of the plots it measures) or ``"any"`` (tall
+        plots may reach out of the view, where the ``near_camera`` flag must say so).
       progress: called with each rig's row.
 
     Returns:
@@ -242,13 +249,15 @@ def random_rig_accuracy(config, *, seeds: Sequence[int] = REPORT_SEEDS,
     try:
         os.makedirs(wd, exist_ok=True)
         tag = f"rigs_{'_'.join(map(str, seeds))}_p{n_plots}_f{frames_per_plot}"
+        if tops != "in_view":
+            tag += f"_{tops}"
         if len(tag) > 80:
             import hashlib
             tag = "rigs_" + hashlib.sha256(tag.encode()).hexdigest()[:16]
         field = os.path.join(wd, tag + ".h5")
         if not os.path.exists(field):
             make_random_depth_field(field, seeds=seeds, n_plots=n_plots,
-                                    frames_per_plot=frames_per_plot)
+                                    frames_per_plot=frames_per_plot, tops=tops)
         res = process_season(field, os.path.join(wd, tag + "_results"), config=config,
                              progress=False)
         with h5py.File(field, "r") as f:

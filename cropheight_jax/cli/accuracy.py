@@ -48,7 +48,11 @@ def cmd_accuracy(argv: Sequence[str], prog: str = "cropheight accuracy") -> int:
                    "report seeds 1..16; 0 = none)")
     p.add_argument("--rig-seeds", type=int, nargs="+", metavar="SEED",
                    help="seeds of the random rigs (default 1..N; the parameters were chosen "
-                   "on seeds 900-915, so report others)")
+                   "on seeds 900-931, so report others, e.g. the README's 101-116)")
+    p.add_argument("--rig-tops", choices=("in_view", "any"), default="in_view",
+                   help="the random rigs' measured plots: in_view (default: each rig sees "
+                   "the tops of the plants it measures) or any (tall plots may reach out of "
+                   "the view; every plot cut off must be flagged near_camera)")
     p.add_argument("--workdir", help="keep the random rigs' field and results here (reused "
                    "when the same rigs are asked again; default a temporary directory)")
     p.add_argument("--frames-per-plot", type=positive_int,
@@ -106,7 +110,7 @@ def cmd_accuracy(argv: Sequence[str], prog: str = "cropheight accuracy") -> int:
                 cfg, seeds=rig_seeds,
                 frames_per_plot=args.frames_per_plot or accuracy.FRAMES_PER_PLOT,
                 n_plots=args.plots or accuracy.RIG_PLOTS, workdir=args.workdir,
-                progress=show_rig)
+                tops=args.rig_tops, progress=show_rig)
             r = rr["summary"]
             u = r["unflagged"]
             print(f"RIGS {len(rr['rigs'])} random rigs, {r['plots']} plots, mean over plots: "

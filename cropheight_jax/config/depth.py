@@ -175,10 +175,12 @@ class DepthConfig:
     registered plants holds round(d / plant_spacing_m) - 1 of them, each end of the run's
     stretch of row round(d / plant_spacing_m - 1/2). They count in ``plant_count``; their
     heights are unknown and stay out of ``plant_height_m`` (see registered_mean)."""
-    hidden_min_frac: float = 0.95
+    hidden_min_frac: float = 0.88
     """A plant inferred hidden in a gap (hidden_plants, frames_mean = "censored") is kept
-    only where the contour over it reaches this fraction of the median height of the
-    plants seen; lower, the gap is empty row. In [0, 1); 0 keeps every gap's plants."""
+    only where the contour's median right over it (within a quarter plant spacing) reaches
+    this fraction of the median height of the plants seen; lower, the contour dips between
+    the neighbours' panicles and the gap is empty row (a missing plant). In [0, 1); 0 keeps
+    every gap's plants. Chosen on the random rigs' tuning seeds (docs/measurements.md)."""
     registered_mean: PlotMean = "censored"
     """Plot mean of the registered method (``RegisteredPlot.mean_height_m``): "censored"
     (maximum-likelihood normal mean of the registered plants' heights with the hidden
@@ -209,8 +211,9 @@ class DepthConfig:
     methods."""
     gap_low_z: float = 1.0
     """A run of a plot's plants (registered method) or peaks (frames method, for its
-    mean) spanning two plant spacings or more, all lower than the median by more than this
-    many scales of the heights above the median, is an empty stretch of row with leaves
+    mean) spanning two plant spacings or more, all lower than the plants' level (the
+    median of the upper half of the heights) by more than this many scales of the heights
+    above the median and by 10 % of it, is an empty stretch of row with leaves
     arching over it: its heights are dropped and no hidden plant is inferred there
     (``pipelines.depth_plots.leaf_gaps``). >= 0; 0 = off."""
 

@@ -275,6 +275,8 @@ class DepthRunner:
     def plot_results(self, parts: Iterable[dict], plot_index: np.ndarray) -> PlotResults:
         peaks: dict[int, list[np.ndarray]] = {}
         plants: dict[int, list[np.ndarray]] = {}
+        # method 1's plants: its peaks outside the stretches of row taken for gaps
+        frame_plants: dict[int, list[np.ndarray]] = {}
         counts: dict[int, int] = {}
         gaps: dict[int, list[int]] = {}
         # per-frame QA evidence per plot: frame index, row used, band coverage, has contour
@@ -298,7 +300,9 @@ class DepthRunner:
                                        np.concatenate(run["peak_x_m"]),
                                        np.concatenate(run["contour_m"]), contour_x,
                                        np.concatenate(run["shift_m"]), cfg=self.cfg,
-                                       fit_mean=False)
+                                       fit_mean=False, gaps_m=res.gaps_m)
+            frame_plants.setdefault(run_plot, []).append(
+                np.asarray(fp.plant_height_m, np.float64))
             bounds["frames"].setdefault(run_plot, []).append(fp.hidden_bound_m)
             bounds["registered"].setdefault(run_plot, []).append(res.hidden_bound_m)
             plants.setdefault(run_plot, []).append(np.asarray(res.plant_height_m, np.float64))
@@ -352,7 +356,8 @@ class DepthRunner:
             p = int(plot)
             pk = np.concatenate(peaks.get(p, [np.zeros(0)]))
             pl = np.concatenate(plants.get(p, [np.zeros(0)]))
-            m1 = plot_mean("frames", self.pipe.frames_plot_mean, p, pk)
+            fpl = np.concatenate(frame_plants.get(p, [np.zeros(0)]))
+            m1 = plot_mean("frames", self.pipe.frames_plot_mean, p, fpl)
             m2 = plot_mean("registered", self.pipe.registered_plot_mean, p, pl)
             fq = frame_qa.get(p, [])
             fidx = np.concatenate([q[0] for q in fq]) if fq else np.zeros(0, np.int64)

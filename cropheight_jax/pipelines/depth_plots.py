@@ -60,6 +60,9 @@ class RegisteredPlot(NamedTuple):
         plant seen, and ``low_samples`` those of them lower than
         :data:`GAP_LOW_FRAC` of the plants' median height (empty row: the ground
         or low leaves show; the ``row_gaps`` QA flag).
+      gaps_m: (G, 2) float64 the stretches of row taken for gaps (:func:`leaf_gaps`),
+        [start, end] at registered positions; method 1 drops its peaks there
+        (:func:`frames_plot`'s ``gaps_m``).
     """
     plant_height_m: np.ndarray
     plant_x_m: np.ndarray
@@ -72,13 +75,25 @@ class RegisteredPlot(NamedTuple):
     mean_height_m: float = math.nan
     gap_samples: int = 0
     low_samples: int = 0
+    gaps_m: np.ndarray = np.zeros((0, 2))
 
 
-#: A gap's heights lie at least this fraction of the median under it (leaves arch a fifth or
+#: A gap's heights lie at least this fraction under the plants' level (leaves arch a fifth or
 #: so under the plants' tops; trends along a row are a few %).
-GAP_MIN_DROP = 0.05
+GAP_MIN_DROP = 0.1
+#: Half-width of the stretch of contour, as a fraction of the plant spacing, whose median
+#: tells a hidden plant (covered: the contour stays high over it) from a missing one (the
+#: contour dips between the neighbours' panicles).
+HIDDEN_TEST_HALF_FRAC = 0.25
+#: Half-width, as a fraction of the plant spacing, of the stretch of contour whose maximum
+#: bounds a hidden plant's height from above (its position is inferred, not seen).
+HIDDEN_BOUND_HALF_FRAC = 0.5
 #: Fewest heights in a gap's run (it spans GAP_MIN_PLANTS - 1 plant spacings or more).
 GAP_MIN_PLANTS = 4
+#: A shorter run is a gap when all its heights lie this fraction under the plants' level
+#: (a 3-sigma drop for plants) and it spans GAP_DEEP_MIN_PLANTS - 1 plant spacings or more.
+GAP_DEEP_DROP = 0.2
+GAP_DEEP_MIN_PLANTS = 3
 #: A global-contour sample lower than this fraction of a plot's median plant height is empty row.
 GAP_LOW_FRAC = 0.3
 
@@ -140,15 +155,19 @@ def leaf_gaps(h, x, *, cfg: DepthConfig) -> tuple[np.ndarray, np.ndarray]:
     Where plants are missing, the leaves of the plants on either side arch into the
     gap a fifth or so under the plants' tops, and their bumps pass for a run of
     short plants. Plant heights vary independently along a row, so a run of
-    consecutive heights (by position) all lower than the median by more than
-    ``cfg.gap_low_z`` scales and by at least :data:`GAP_MIN_DROP` of it, spanning
-    at least ``GAP_MIN_PLANTS - 1`` plant spacings, is taken for such a gap: its
-    heights are not plants, and no hidden plant is inferred in it. (A slow trend
-    of a few % along the row is no gap.)
-    The scale is that of the heights above the median (their median distance to
-    it / 0.6745, at least ``cfg.outlier_mad_floor`` of the median), which the
-    gap's bumps do not widen. ``gap_low_z = 0`` or fewer than
-    ``cfg.outlier_min_ref`` heights: no gap.
+    consecutive heights (by position) all lower than the plants' level by more
+    than ``cfg.gap_low_z`` scales and by at least :data:`GAP_MIN_DROP` of it,
+    spanning at least ``GAP_MIN_PLANTS - 1`` plant spacings (or a run of
+    :data:`GAP_DEEP_MIN_PLANTS` heights all :data:`GAP_DEEP_DROP` under the level,
+    spanning ``GAP_DEEP_MIN_PLANTS - 1`` spacings), is taken for such a
+    gap: its heights are not plants, and no hidden plant is inferred in it. (A
+    slow trend of a few % along the row is no gap.)
+    The plants' level is the median of the upper half of the heights, which a gap
+    holding fewer than half of them does not pull down (the plain median does,
+    and then misses the gap); the scale is that of the heights above the median
+    (their median distance to it / 0.6745, at least ``cfg.outlier_mad_floor`` of
+    the median). ``gap_low_z = 0`` or fewer than ``cfg.outlier_min_ref`` heights:
+    no gap.
 
     Args:
       h: (N,) heights (m); x: (N,) their positions along the row (m).
@@ -168,16 +187,19 @@ def leaf_gaps(h, x, *, cfg: DepthConfig) -> tuple[np.ndarray, np.ndarray]:
     up = h[h >= med] - med
     scale = max(float(np.median(up)) / 0.6745 if up.size else 0.0,
                 cfg.outlier_mad_floor * med)
+    top = float(np.median(h[h >= med]))
     o = np.argsort(x, kind="stable")
-    low = h[o] < med - max(cfg.gap_low_z * scale, GAP_MIN_DROP * med)
-    # maximal runs of low heights in position order
-    edges = np.flatnonzero(np.diff(np.concatenate([[0], low.astype(np.int8), [0]])))
+    low = h[o] < top - max(cfg.gap_low_z * scale, GAP_MIN_DROP * top)
+    deep = h[o] < (1 - GAP_DEEP_DROP) * top
     gaps = []
-    for a, b in zip(edges[0::2], edges[1::2]):
-        x0, x1 = x[o[a]], x[o[b - 1]]
-        if x1 - x0 >= (GAP_MIN_PLANTS - 1) * cfg.plant_spacing_m - 1e-9:
-            keep[o[a:b]] = False
-            gaps.append((x0 - cfg.plant_spacing_m / 2, x1 + cfg.plant_spacing_m / 2))
+    for mask, n_min in ((low, GAP_MIN_PLANTS), (deep, GAP_DEEP_MIN_PLANTS)):
+        # maximal runs of low heights in position order
+        edges = np.flatnonzero(np.diff(np.concatenate([[0], mask.astype(np.int8), [0]])))
+        for a, b in zip(edges[0::2], edges[1::2]):
+            x0, x1 = x[o[a]], x[o[b - 1]]
+            if x1 - x0 >= (n_min - 1) * cfg.plant_spacing_m - 1e-9 and keep[o[a:b]].any():
+                keep[o[a:b]] = False
+                gaps.append((x0 - cfg.plant_spacing_m / 2, x1 + cfg.plant_spacing_m / 2))
     return keep, np.array(gaps).reshape(-1, 2)
 
 
@@ -189,14 +211,27 @@ def _outside(pos: np.ndarray, gaps: np.ndarray) -> np.ndarray:
     return pos[~inside]
 
 
-def _drop_empty_gaps(hx: np.ndarray, bound: np.ndarray, seen: np.ndarray, *,
-                     cfg: DepthConfig) -> tuple[np.ndarray, np.ndarray]:
-    """Keeps the hidden plants whose bound reaches ``cfg.hidden_min_frac`` of the median
-    of the heights seen (or is unknown): lower, the gap is empty row, not a hidden plant."""
+def _drop_empty_gaps(hx: np.ndarray, bound: np.ndarray, level: np.ndarray, seen: np.ndarray,
+                     *, cfg: DepthConfig) -> tuple[np.ndarray, np.ndarray]:
+    """Keeps the hidden plants whose ``level`` (the contour's median right over them,
+    :func:`_contour_level`) reaches ``cfg.hidden_min_frac`` of the median of the heights
+    seen (or is unknown): lower, the contour dips there, so the gap is empty row (a
+    missing plant), not a plant under a neighbour's panicle."""
     if cfg.hidden_min_frac <= 0 or hx.size == 0 or seen.size == 0:
         return hx, bound
-    keep = ~(bound < cfg.hidden_min_frac * float(np.median(seen)))
+    keep = ~(level < cfg.hidden_min_frac * float(np.median(seen)))
     return hx[keep], bound[keep]
+
+
+def _contour_level(vals: np.ndarray, d: np.ndarray, *, cfg: DepthConfig) -> np.ndarray:
+    """Median of the finite ``vals`` within :data:`HIDDEN_TEST_HALF_FRAC` plant spacings
+    (``|d|``, m) of each hidden plant (rows of (Q, n) arrays); NaN where none."""
+    near = (np.abs(d) <= HIDDEN_TEST_HALF_FRAC * cfg.plant_spacing_m + 1e-9) & np.isfinite(vals)
+    out = np.full(vals.shape[0], np.nan)
+    some = near.any(axis=1)
+    if some.any():                                   # rows without a value stay NaN
+        out[some] = np.nanmedian(np.where(near[some], vals[some], np.nan), axis=1)
+    return out
 
 
 def hidden_plant_positions(plant_x_m, *, spacing_m: float, lo_m: float = -np.inf,
@@ -415,12 +450,17 @@ def register_plot(contour_m, contour_x_m, shift_m, *, cfg: DepthConfig,
                                                  hi_m=hi_m), gaps)
         # upper bound of a hidden apex: the highest contour within half a spacing
         if hx.size:
-            r = max(int(round(0.5 * cfg.plant_spacing_m / step)), 0)
+            r = max(int(round(max(HIDDEN_BOUND_HALF_FRAC, HIDDEN_TEST_HALF_FRAC)
+                              * cfg.plant_spacing_m / step)), 0)
             gi = np.rint((hx - origin) / step).astype(np.int64)
             win = gi[:, None] + np.arange(-r, r + 1)[None, :]
             inside = (win >= 0) & (win < G)
-            bound = _row_max(np.where(inside, gmed[np.clip(win, 0, G - 1)], np.nan))
-            hx, bound = _drop_empty_gaps(hx, bound, h, cfg=cfg)
+            vals = np.where(inside, gmed[np.clip(win, 0, G - 1)], np.nan)
+            dist = (win - (hx[:, None] - origin) / step) * step
+            bound = _row_max(np.where(np.abs(dist) <= HIDDEN_BOUND_HALF_FRAC * cfg.plant_spacing_m
+                                      + 1e-9, vals, np.nan))
+            level = _contour_level(vals, dist, cfg=cfg)
+            hx, bound = _drop_empty_gaps(hx, bound, level, h, cfg=cfg)
     if _registered_censored(cfg):
         estimator += " + censored mean"
     mean = registered_plot_mean(h, bound, cfg=cfg) if fit_mean else math.nan
@@ -435,7 +475,7 @@ def register_plot(contour_m, contour_x_m, shift_m, *, cfg: DepthConfig,
                           global_contour_m=gmed.astype(np.float32), estimator=estimator,
                           hidden_x_m=hx.astype(np.float32),
                           hidden_bound_m=bound.astype(np.float32), mean_height_m=mean,
-                          gap_samples=n_gap, low_samples=n_low)
+                          gap_samples=n_gap, low_samples=n_low, gaps_m=gaps)
 
 
 # ---------------------------------------------------------------------------------------
@@ -457,6 +497,8 @@ class FramesPlot(NamedTuple):
       mean_height_m: the run's method-1 mean (:func:`frames_plot_mean`), NaN
         without peaks or when not fitted (``fit_mean=False``).
       estimator: :func:`frames_estimator` of the config (recorded in run.json).
+      plant_height_m: (N',) float32 the peaks the mean takes for plants: those
+        outside the stretches of row taken for gaps (leaves arching into empty row).
     """
     peak_height_m: np.ndarray
     peak_x_m: np.ndarray
@@ -464,6 +506,7 @@ class FramesPlot(NamedTuple):
     hidden_bound_m: np.ndarray
     mean_height_m: float
     estimator: str
+    plant_height_m: np.ndarray = np.zeros(0, np.float32)
 
 
 def frames_estimator(cfg: DepthConfig) -> str:
@@ -499,7 +542,7 @@ def _median_contours(contour, *, cfg: DepthConfig):
 
 
 def frames_plot(peak_height_m, peak_x_m, contour_m, contour_x_m, shift_m, *,
-                cfg: DepthConfig, fit_mean: bool = True) -> FramesPlot:
+                cfg: DepthConfig, fit_mean: bool = True, gaps_m=None) -> FramesPlot:
     """Method 1's plot mean for one contiguous run of frames of one plot.
 
     A frame's peaks are the plants that stand out of its height profile, the
@@ -526,6 +569,10 @@ def frames_plot(peak_height_m, peak_x_m, contour_m, contour_x_m, shift_m, *,
       cfg: the method's config.
       fit_mean: compute the run's ``mean_height_m`` (:func:`frames_plot_mean`);
         False leaves it NaN (see :func:`register_plot`).
+      gaps_m: (G, 2) stretches of row already known to be gaps (the same run's
+        :attr:`RegisteredPlot.gaps_m`, from the registered contour, which sees
+        more of the row than a frame's strip), added to the gaps the peaks
+        themselves show (:func:`leaf_gaps`); default none.
 
     Returns:
       :class:`FramesPlot`.
@@ -542,6 +589,11 @@ def frames_plot(peak_height_m, peak_x_m, contour_m, contour_x_m, shift_m, *,
     h = ph[fin]
     x = (px.astype(np.float64) + offset[:, None])[fin]
     keep, gaps = leaf_gaps(h, x, cfg=cfg)
+    if gaps_m is not None and np.size(gaps_m):
+        known = np.asarray(gaps_m, np.float64).reshape(-1, 2)
+        inside = ((x[:, None] >= known[None, :, 0]) & (x[:, None] <= known[None, :, 1])).any(1)
+        keep &= ~inside
+        gaps = np.concatenate([gaps, known])
     hm, xm = h[keep], x[keep]                   # the mean's plants (the samples stay h)
     hx = np.zeros(0)
     bound = np.zeros(0)
@@ -558,13 +610,15 @@ def frames_plot(peak_height_m, peak_x_m, contour_m, contour_x_m, shift_m, *,
         med = np.asarray(_median_contours(cpad, cfg=cfg))[:F]
         near = np.argmin(np.abs(hx[:, None] - offset[None, :]), axis=1)     # (Q,) frame
         d = contour_x[near].astype(np.float64) + offset[near, None] - hx[:, None]  # (Q, K)
-        bound = _row_max(np.where(np.abs(d) <= 0.5 * cfg.plant_spacing_m + 1e-9, med[near],
-                                  np.nan))
-        hx, bound = _drop_empty_gaps(hx, bound, hm, cfg=cfg)
+        vals = med[near]
+        bound = _row_max(np.where(np.abs(d) <= HIDDEN_BOUND_HALF_FRAC * cfg.plant_spacing_m
+                                  + 1e-9, vals, np.nan))
+        hx, bound = _drop_empty_gaps(hx, bound, _contour_level(vals, d, cfg=cfg), hm, cfg=cfg)
     mean = frames_plot_mean(hm, bound, cfg=cfg) if fit_mean else math.nan
     return FramesPlot(peak_height_m=h.astype(np.float32), peak_x_m=x.astype(np.float32),
                       hidden_x_m=hx.astype(np.float32), hidden_bound_m=bound.astype(np.float32),
-                      mean_height_m=mean, estimator=frames_estimator(cfg))
+                      mean_height_m=mean, estimator=frames_estimator(cfg),
+                      plant_height_m=hm.astype(np.float32))
 
 
 # ---------------------------------------------------------------------------------------

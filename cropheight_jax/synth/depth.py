@@ -880,6 +880,31 @@ def _row_in_view(rig: Rig, frame_shape, top_m: float) -> bool:
     return True
 
 
+#: How the measured row's plot heights relate to the camera's view (``random_session(tops=)``):
+#: "in_view" keeps the tallest plant's top inside the frame at the measured row, as a rig
+#: is set up for the crop it measures; "any" lets tall plots reach out of the view's top
+#: (only kept under the camera), the case the ``near_camera`` QA flag is for.
+TOPS = ("in_view", "any")
+#: The tallest measured plant's top stays this far (m) under the view's top edge, which is
+#: taken this far (m) beyond the row's centre line (plants lean, panicles have a width).
+VIEW_TOP_MARGIN_M = 0.05
+VIEW_TOP_BEYOND_M = 0.05
+
+
+def view_top_m(rig: Rig, frame_shape, z_m: float) -> float:
+    """Height (m) at which the frame's top edge looks at horizontal distance ``z_m``.
+
+    The ray through the top edge of the image (row -0.5) leaves the camera
+    ``pitch - atan((cy + 0.5) / fy)`` below the horizontal; inf when that ray
+    looks level or upwards.
+    """
+    intr = rig.intrinsics(frame_shape)
+    down = math.radians(rig.camera_pitch_deg) - math.atan2(intr["cy"] + 0.5, intr["fy"])
+    if down <= 0:
+        return math.inf
+    return rig.mast_height_m - z_m * math.tan(down)
+
+
 def random_rig(rng: np.random.Generator, *, frame_shape=(480, 640)) -> Rig:
     """A rig drawn uniformly from :data:`RIG_RANGES` that sees its measured row.
 
@@ -901,7 +926,8 @@ def random_rig(rng: np.random.Generator, *, frame_shape=(480, 640)) -> Rig:
             return rig
 
 
-def random_session(seed: int, *, n_plots: int = 4, frame_shape=(480, 640)) -> RandomSession:
+def random_session(seed: int, *, n_plots: int = 4, frame_shape=(480, 640),
+                   tops: str = "in_view") -> RandomSession:
     """The conditions of a random depth session: a rig and a season, deterministic in ``seed``.
 
     One plot is short (:data:`SHORT_PLOT_M`) in front of rows
@@ -909,22 +935,34 @@ def random_session(seed: int, *, n_plots: int = 4, frame_shape=(480, 640)) -> Ra
     the others are drawn from the season stage's range (:data:`STAGE_HEIGHT_M`)
     with rows behind of any height; plots may have a stretch without plants
     (:data:`GAP_P`, :data:`GAP_M`); heights are capped so the plants stay 0.2 m
-    under the camera. Half the sessions carry the nominal ``row_distance_m``.
+    under the camera and, with ``tops="in_view"`` (default, :data:`TOPS`), so the
+    measured row's tallest plant stays inside the view at its row
+    (:func:`view_top_m`, :data:`VIEW_TOP_MARGIN_M`). The draws do not depend on
+    ``tops``: the same seed gives the same rig either way. Half the sessions carry
+    the nominal ``row_distance_m``.
     """
     if n_plots < 2:
         raise ValueError("n_plots must be >= 2 (a short and a tall plot)")
+    if tops not in TOPS:
+        raise ValueError(f"tops must be one of {TOPS}, got {tops!r}")
     rng = np.random.default_rng(np.random.SeedSequence([int(seed), 0x416]))
     rig = random_rig(rng, frame_shape=frame_shape)
-    hmax = (rig.mast_height_m - 0.25) / (1 + 2.5 * PLANT_HEIGHT_CV)
+    grow = 1 + 2.5 * PLANT_HEIGHT_CV
+    hmax = (rig.mast_height_m - 0.25) / grow
+    hfront = hmax
+    if tops == "in_view":
+        top = view_top_m(rig, frame_shape, rig.row_distance_m + VIEW_TOP_BEYOND_M)
+        hfront = min(hmax, (top - VIEW_TOP_MARGIN_M) / grow)
     stage = "early" if rng.random() < 0.5 else "late"
     lo, hi = STAGE_HEIGHT_M[stage]
-    front = rng.uniform(lo, min(hi, hmax), n_plots)
+    # a stage's range above what the rig sees is squeezed under it (still varied)
+    front = rng.uniform(min(lo, 0.6 * hfront), min(hi, hfront), n_plots)
     back = rng.uniform(0.3, hmax, (rig.n_rows - 1, n_plots))
     k_short, k_tall = rng.choice(n_plots, 2, replace=False)
-    front[k_short] = rng.uniform(*SHORT_PLOT_M)
+    front[k_short] = min(rng.uniform(*SHORT_PLOT_M), hfront)
     back[:, k_short] = np.minimum(front[k_short] * rng.uniform(*SHORT_BEHIND_FACTOR,
                                                               rig.n_rows - 1), hmax)
-    front[k_tall] = rng.uniform(min(1.2, hmax), hmax)
+    front[k_tall] = rng.uniform(min(1.2, hfront), hfront)
     back[:, k_tall] = front[k_tall] * rng.uniform(0.25, 0.5, rig.n_rows - 1)
     back = np.maximum(back, 0.25)
     gaps = np.where(rng.random(n_plots) < GAP_P, rng.uniform(*GAP_M, n_plots), 0.0)

@@ -123,15 +123,16 @@ def make_synthetic_field(path: str | os.PathLike, *, modality: str = "both", n_p
 
 def make_random_depth_field(path: str | os.PathLike, *, seeds, n_plots: int = 4,
                             frames_per_plot: int = 30, depth_shape=(480, 640),
-                            compression: str = "lzf") -> str:
+                            compression: str = "lzf", tops: str = "in_view") -> str:
     """Writes a season file of random depth rigs (one session per seed) and returns its path.
 
     Session ``rig_<seed>`` is :func:`cropheight_jax.synth.depth.random_session` of that
     seed (a random rig, season stage, short and tall plots before rows of other
     heights, gaps and missing plants), with its own ``n_plots`` plots
     ``R<seed>-P<k>`` in ``/plots``; half the sessions carry the nominal
-    ``row_distance_m``. The rig's conditions are in the session's
-    ``synthetic_rig`` attribute (JSON). Written atomically.
+    ``row_distance_m``; ``tops`` is :func:`~cropheight_jax.synth.depth.random_session`'s
+    (``"any"``: tall plots may reach out of the view). The rig's conditions are in the
+    session's ``synthetic_rig`` attribute (JSON). Written atomically.
     """
     import json
 
@@ -145,7 +146,8 @@ def make_random_depth_field(path: str | os.PathLike, *, seeds, n_plots: int = 4,
     with _atomic_h5(path) as f:
         write_root(f, plot_ids, None, field=f"random depth rigs (seeds {seeds})")
         for j, s in enumerate(seeds):
-            rs = sd.random_session(s, n_plots=n_plots, frame_shape=tuple(depth_shape))
+            rs = sd.random_session(s, n_plots=n_plots, frame_shape=tuple(depth_shape),
+                                   tops=tops)
             name = f"rig_{s}"
             sd.write_depth_session(
                 f, name, plot_order=list(range(j * n_plots, (j + 1) * n_plots)),

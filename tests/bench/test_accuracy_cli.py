@@ -100,3 +100,22 @@ def test_set_up_b_keeps_its_seed_whatever_is_asked():
     assert both[1]["method2_pct"] == alone[0]["method2_pct"]
     with pytest.raises(ValueError, match="unknown set-up"):
         accuracy.depth_accuracy(DepthConfig(), setups=["C"], **kw)
+
+
+def test_rig_tops_reaches_the_generator(monkeypatch, capsys):
+    """``--rig-tops any`` asks the random rigs for plots that may reach out of the view
+    (default ``in_view``); anything else is refused by the parser."""
+    seen = []
+
+    def fake(config, **kw):
+        seen.append(kw["tops"])
+        raise SystemExit(0)                               # stop before any rendering
+    monkeypatch.setattr(accuracy, "random_rig_accuracy", fake)
+    base = ["accuracy", "--setups", "--rig-seeds", "5", "--plots", "2"]
+    for extra, want in (([], "in_view"), (["--rig-tops", "any"], "any")):
+        with pytest.raises(SystemExit):
+            main(base + extra)
+        assert seen[-1] == want
+    with pytest.raises(SystemExit) as e:
+        main(base + ["--rig-tops", "sky"])
+    assert e.value.code == 2 and "invalid choice" in capsys.readouterr().err

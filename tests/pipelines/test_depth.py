@@ -442,6 +442,36 @@ def test_hidden_plants_and_censored_mean_beat_the_seen_plants(default_errors, fi
         assert e2.mean() < s2.mean(), (e2, s2)
 
 
+def test_leaf_gaps_finds_a_gap_that_pulls_the_median_down():
+    """A random rig's short plot (heights of its registered plants, m, by position): five
+    leaf bumps arch into 0.35 m of empty row and drag the plain median down to where the
+    old rule missed the gap; the plants' level (upper half) still shows it."""
+    cfg = DepthConfig()
+    x = np.array([-0.012, 0.075, 0.139, 0.232, 0.340, 0.414, 0.511, 0.572, 0.656, 0.733,
+                  0.804, 0.914, 1.023, 1.072, 1.153, 1.287])
+    h = np.array([0.46, 0.47, 0.50, 0.41, 0.34, 0.33, 0.40, 0.38, 0.45, 0.40, 0.41, 0.46,
+                  0.46, 0.38, 0.45, 0.51])
+    keep, gaps = DP.leaf_gaps(h, x, cfg=cfg)
+    assert gaps.shape == (1, 2)
+    assert gaps[0, 0] == pytest.approx(0.232 - 0.03) and gaps[0, 1] == pytest.approx(0.572 + 0.03)
+    np.testing.assert_array_equal(np.flatnonzero(~keep), [3, 4, 5, 6, 7])
+    # shuffled input: the same heights dropped
+    o = np.random.default_rng(0).permutation(h.size)
+    k2, g2 = DP.leaf_gaps(h[o], x[o], cfg=cfg)
+    np.testing.assert_array_equal(k2, keep[o])
+    np.testing.assert_allclose(g2, gaps)
+    # two or three plants 17 % low in a row, or a slow trend of a few %, are no gap;
+    # three heights 26 % low (past DP.GAP_DEEP_DROP) over two spacings are
+    for hh in (np.where(np.isin(np.arange(16), [9, 10]), 0.40, 0.46),
+               np.where(np.isin(np.arange(16), [4, 5, 6]), 0.38, 0.46),
+               0.46 * (1 + 0.04 * np.linspace(-1, 1, 16))):
+        k, g = DP.leaf_gaps(hh, x, cfg=cfg)
+        assert k.all() and g.size == 0
+    k, g = DP.leaf_gaps(np.where(np.isin(np.arange(16), [4, 5, 6]), 0.34, 0.46), x, cfg=cfg)
+    np.testing.assert_array_equal(np.flatnonzero(~k), [4, 5, 6])
+    assert DP.leaf_gaps(h, x, cfg=dataclasses.replace(cfg, gap_low_z=0.0))[0].all()    # off
+
+
 def _hidden_profile_frames(cfg):
     """Frames cut from a known profile (every third plant under a canopy plateau at 0.97 m)
     and the frames' method-1 peaks: the seen plants within half a travel of each camera."""
@@ -477,6 +507,50 @@ def test_frames_plot_infers_the_plants_hidden_between_peaks():
     assert s.hidden_x_m.size == 0 and s.estimator.startswith("samples")
     assert s.mean_height_m == pytest.approx(float(np.mean(hts[seen])), abs=1e-6)
     np.testing.assert_array_equal(s.peak_height_m, fp.peak_height_m)
+
+
+def test_frames_plot_drops_its_peaks_in_known_gaps():
+    """Peaks inside a stretch the registered method took for a gap are not plants for
+    method 1's mean (they stay its samples) and no hidden plant is inferred there."""
+    cfg = DepthConfig()
+    frames, grid, shifts, ph, px, plants, hts, hidden, cams = _hidden_profile_frames(cfg)
+    base = P.frames_plot(ph, px, frames, grid, shifts, cfg=cfg)
+    np.testing.assert_array_equal(np.sort(base.plant_height_m), np.sort(base.peak_height_m))
+    gap = np.array([[0.40, 0.80]])
+    fp = P.frames_plot(ph, px, frames, grid, shifts, cfg=cfg, gaps_m=gap)
+    inside = (fp.peak_x_m >= 0.40) & (fp.peak_x_m <= 0.80)
+    assert inside.sum() >= 4
+    np.testing.assert_array_equal(fp.peak_height_m, base.peak_height_m)        # samples kept
+    np.testing.assert_allclose(np.sort(fp.plant_height_m), np.sort(fp.peak_height_m[~inside]))
+    assert not np.any((fp.hidden_x_m >= 0.40) & (fp.hidden_x_m <= 0.80))
+    assert np.any((base.hidden_x_m >= 0.40) & (base.hidden_x_m <= 0.80))
+    assert fp.mean_height_m == pytest.approx(P.censored_mean(fp.plant_height_m,
+                                                             fp.hidden_bound_m), abs=1e-6)
+
+
+def test_hidden_plant_under_cover_counted_missing_one_not():
+    """A plant under a neighbour's cover (the contour stays high over it) is counted; a
+    missing plant (the contour dips to the leaves between the neighbours) is not."""
+    cfg = DepthConfig()
+    n = _exact_run(cfg)[1].size
+    gone = np.arange(n) % 5 == 2
+    _, plants, hts, prof, grid, cams, frames, shifts = _exact_run(cfg, hidden=gone)
+    rp = P.register_plot(frames, grid, shifts, cfg=cfg)
+    inside = (plants >= -0.025) & (plants <= cams[-1] + 0.025)
+    assert rp.plant_count == inside.sum()                # under the 0.97 m cover: counted
+    # the same plants missing: the contour dips to the leaves (0.8 m) right over their place
+    x_world = np.arange(-3.0, 5.0, cfg.grid_step_m)
+    dip = np.full(x_world.size, 0.5)
+    for p, h, g in zip(plants, hts, gone):
+        if not g:
+            dip = np.maximum(dip, h - 10.0 * (x_world - p) ** 2)
+    for p in plants[gone]:
+        dip = np.where(np.abs(x_world - p) <= 0.015, 0.8, dip)
+    fd = np.stack([np.interp(grid + c, x_world, dip) for c in cams]).astype(np.float32)
+    fd[:, np.abs(grid) > 1.2] = np.nan
+    rq = P.register_plot(fd, grid, shifts, cfg=cfg)
+    assert rq.plant_count == (inside & ~gone).sum()
+    assert rq.hidden_x_m.size == 0
 
 
 def test_fit_mean_false_skips_only_the_runs_mean(monkeypatch):

@@ -35,6 +35,46 @@ def test_random_sessions_cover_the_ranges_and_see_their_row():
     assert sum(rs.gap_m.max() > 0 for rs in got) > 10
 
 
+def _image_row(rig, frame_shape, Y, Z):
+    """Image row (v) of the point at height Y, horizontal distance Z (pinhole, pitched down)."""
+    i = rig.intrinsics(frame_shape)
+    p = math.radians(rig.camera_pitch_deg)
+    dY = Y - rig.mast_height_m
+    y, z = dY * math.cos(p) + Z * math.sin(p), -dY * math.sin(p) + Z * math.cos(p)
+    return i["cy"] - i["fy"] * y / z
+
+
+def test_view_top_is_where_the_top_edge_looks():
+    for s in range(20):
+        rig = sd.random_session(s).rig
+        for z in (0.5, 1.0, rig.row_distance_m):
+            top = sd.view_top_m(rig, (480, 640), z)
+            if math.isfinite(top):
+                assert _image_row(rig, (480, 640), top, z) == pytest.approx(-0.5, abs=1e-6)
+    level = sd.Rig(mast_height_m=2.0, camera_pitch_deg=20, row_distance_m=1.0, hfov_deg=90.0)
+    assert sd.view_top_m(level, (480, 640), 1.0) == math.inf       # top edge looks upwards
+
+
+def test_measured_plots_stay_in_view_unless_asked():
+    """tops="in_view" (default) keeps the tallest measured plant inside the frame at its row;
+    "any" draws the same rig and lets tall plots out of the view's top."""
+    grow = 1 + 2.5 * sd.PLANT_HEIGHT_CV
+    out = 0
+    for s in range(60):
+        rs, anyt = sd.random_session(s), sd.random_session(s, tops="any")
+        assert rs.rig == anyt.rig and rs.stage == anyt.stage
+        np.testing.assert_array_equal(rs.gap_m, anyt.gap_m)
+        z = rs.rig.row_distance_m + sd.VIEW_TOP_BEYOND_M
+        top = sd.view_top_m(rs.rig, rs.frame_shape, z) - sd.VIEW_TOP_MARGIN_M
+        assert rs.plot_height_m.max() * grow <= top + 1e-9, s
+        # the tallest plant's top seen from the camera lies inside the frame (row >= 0)
+        assert _image_row(rs.rig, rs.frame_shape, rs.plot_height_m.max() * grow, z) >= 0
+        out += anyt.plot_height_m.max() * grow > top + 1e-9
+    assert out >= 5                      # "any" does reach out of the view on some rigs
+    with pytest.raises(ValueError, match="tops"):
+        sd.random_session(1, tops="all")
+
+
 def test_random_session_is_deterministic():
     a, b = sd.random_session(7), sd.random_session(7)
     assert a.rig == b.rig and a.describe() == b.describe()
@@ -81,7 +121,22 @@ def test_random_field_file(tmp_path):
             g = f["sessions"][name]
             rs = sd.random_session(s, n_plots=2, frame_shape=(48, 64))
             assert json.loads(g.attrs["synthetic_rig"])["seed"] == s
+            assert json.loads(g.attrs["synthetic_rig"])["plot_height_m"] == \
+                rs.describe()["plot_height_m"]
             assert ("row_distance_m" in g.attrs) == rs.write_row_distance
             assert g.attrs["mast_height_m"] == rs.rig.mast_height_m
             pp = g["truth/plant_plot_index"][:]
             assert set(np.unique(pp)) <= {2 * (s - 3), 2 * (s - 3) + 1}
+
+
+def test_random_field_file_out_of_view(tmp_path):
+    """``tops="any"`` reaches the sessions: their plots are random_session(tops="any")'s."""
+    seeds = [6, 11]                     # rigs whose view tops cut the measured row's plots
+    p = make_random_depth_field(tmp_path / "any.h5", seeds=seeds, n_plots=4,
+                                frames_per_plot=2, depth_shape=(48, 64), tops="any")
+    with h5py.File(p, "r") as f:
+        for s in seeds:
+            got = json.loads(f["sessions"][f"rig_{s}"].attrs["synthetic_rig"])["plot_height_m"]
+            want = sd.random_session(s, frame_shape=(48, 64), tops="any")
+            assert got == want.describe()["plot_height_m"]
+            assert got != sd.random_session(s, frame_shape=(48, 64)).describe()["plot_height_m"]
