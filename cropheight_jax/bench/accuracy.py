@@ -200,6 +200,27 @@ RIG_PLOTS = 4
 WRONG_FRAC = 0.10
 
 
+def _field_matches(path: str, seeds, *, n_plots: int, tops: str) -> bool:
+    """Whether the random-rig field at ``path`` holds exactly the sessions the generator
+    draws now for ``seeds`` (a field left by another version of the generator does not)."""
+    import json
+    import os
+
+    import h5py
+
+    from cropheight_jax.synth import depth as sd
+    if not os.path.exists(path):
+        return False
+    try:
+        with h5py.File(path, "r") as f:
+            got = {n: json.loads(g.attrs["synthetic_rig"]) for n, g in f["sessions"].items()}
+    except (OSError, KeyError, ValueError):
+        return False
+    want = {f"rig_{s}": json.loads(json.dumps(
+        sd.random_session(s, n_plots=n_plots, tops=tops).describe())) for s in seeds}
+    return got == want
+
+
 def random_rig_accuracy(config, *, seeds: Sequence[int] = REPORT_SEEDS,
                         frames_per_plot: int = FRAMES_PER_PLOT, n_plots: int = RIG_PLOTS,
                         workdir: str | None = None, tops: str = "in_view",
@@ -218,7 +239,7 @@ def random_rig_accuracy(config, *, seeds: Sequence[int] = REPORT_SEEDS,
       frames_per_plot, n_plots: size of each session.
       workdir: where the field and the results go (kept; default a temporary
         directory, removed). A field already there for the same seeds and sizes is
-        reused.
+        reused; one the generator would no longer draw is rendered again.
       tops: :func:`cropheight_jax.synth.depth.random_session`'s ``tops``: ``"in_view"``
         (default: each rig sees the tops of the plots it measures) or ``"any"`` (tall
         plots may reach out of the view, where the ``near_camera`` flag must say so).
@@ -255,11 +276,12 @@ def random_rig_accuracy(config, *, seeds: Sequence[int] = REPORT_SEEDS,
             import hashlib
             tag = "rigs_" + hashlib.sha256(tag.encode()).hexdigest()[:16]
         field = os.path.join(wd, tag + ".h5")
-        if not os.path.exists(field):
+        out = os.path.join(wd, tag + "_results")
+        if not _field_matches(field, seeds, n_plots=n_plots, tops=tops):
+            shutil.rmtree(out, ignore_errors=True)       # results of another field
             make_random_depth_field(field, seeds=seeds, n_plots=n_plots,
                                     frames_per_plot=frames_per_plot, tops=tops)
-        res = process_season(field, os.path.join(wd, tag + "_results"), config=config,
-                             progress=False)
+        res = process_season(field, out, config=config, progress=False)
         with h5py.File(field, "r") as f:
             rigs = {n: json.loads(g.attrs["synthetic_rig"]) for n, g in f["sessions"].items()}
     finally:

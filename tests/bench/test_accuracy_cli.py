@@ -119,3 +119,26 @@ def test_rig_tops_reaches_the_generator(monkeypatch, capsys):
     with pytest.raises(SystemExit) as e:
         main(base + ["--rig-tops", "sky"])
     assert e.value.code == 2 and "invalid choice" in capsys.readouterr().err
+
+
+def test_a_stale_rig_field_is_rendered_again(tmp_path, capsys):
+    """A field in --workdir that the generator would no longer draw (another version's
+    plot heights) is not reused: it is rendered again and its old results dropped."""
+    import h5py
+    out, wd = tmp_path / "rigs.json", tmp_path / "wd"
+    argv = ["accuracy", "--setups", "--rig-seeds", "5", "--plots", "2",
+            "--frames-per-plot", "4", "--workdir", str(wd), "--json", str(out), "--quiet"]
+    assert main(argv) == 0
+    first = json.loads(out.read_text())["random_rigs"]["plots"]
+    (field,) = wd.glob("*.h5")
+    with h5py.File(field, "r+") as f:
+        g = f["sessions/rig_5"]
+        rig = json.loads(g.attrs["synthetic_rig"])
+        rig["plot_height_m"] = [h + 0.1 for h in rig["plot_height_m"]]
+        g.attrs["synthetic_rig"] = json.dumps(rig)
+    # _field_matches (private) is the reuse test itself; no public name states it
+    assert not accuracy._field_matches(str(field), [5], n_plots=2, tops="in_view")
+    assert main(argv) == 0
+    assert accuracy._field_matches(str(field), [5], n_plots=2, tops="in_view")
+    assert json.loads(out.read_text())["random_rigs"]["plots"] == first
+    capsys.readouterr()
