@@ -187,7 +187,7 @@ def leaf_gaps(h, x, *, cfg: DepthConfig) -> tuple[np.ndarray, np.ndarray]:
     up = h[h >= med] - med
     scale = max(float(np.median(up)) / 0.6745 if up.size else 0.0,
                 cfg.outlier_mad_floor * med)
-    top = float(np.median(h[h >= med]))
+    top = med + float(np.median(up))           # the median of the upper half
     o = np.argsort(x, kind="stable")
     low = h[o] < top - max(cfg.gap_low_z * scale, GAP_MIN_DROP * top)
     deep = h[o] < (1 - GAP_DEEP_DROP) * top
@@ -203,12 +203,17 @@ def leaf_gaps(h, x, *, cfg: DepthConfig) -> tuple[np.ndarray, np.ndarray]:
     return keep, np.array(gaps).reshape(-1, 2)
 
 
+def _in_gaps(pos: np.ndarray, gaps: np.ndarray) -> np.ndarray:
+    """(N,) bool: the positions that lie in one of the (G, 2) intervals."""
+    gaps = np.asarray(gaps, np.float64).reshape(-1, 2)
+    return ((pos[:, None] >= gaps[None, :, 0]) & (pos[:, None] <= gaps[None, :, 1])).any(1)
+
+
 def _outside(pos: np.ndarray, gaps: np.ndarray) -> np.ndarray:
     """The positions that lie in none of the (G, 2) intervals."""
     if gaps.size == 0 or pos.size == 0:
         return pos
-    inside = ((pos[:, None] >= gaps[None, :, 0]) & (pos[:, None] <= gaps[None, :, 1])).any(1)
-    return pos[~inside]
+    return pos[~_in_gaps(pos, gaps)]
 
 
 def _drop_empty_gaps(hx: np.ndarray, bound: np.ndarray, level: np.ndarray, seen: np.ndarray,
@@ -591,8 +596,7 @@ def frames_plot(peak_height_m, peak_x_m, contour_m, contour_x_m, shift_m, *,
     keep, gaps = leaf_gaps(h, x, cfg=cfg)
     if gaps_m is not None and np.size(gaps_m):
         known = np.asarray(gaps_m, np.float64).reshape(-1, 2)
-        inside = ((x[:, None] >= known[None, :, 0]) & (x[:, None] <= known[None, :, 1])).any(1)
-        keep &= ~inside
+        keep &= ~_in_gaps(x, known)
         gaps = np.concatenate([gaps, known])
     hm, xm = h[keep], x[keep]                   # the mean's plants (the samples stay h)
     hx = np.zeros(0)
