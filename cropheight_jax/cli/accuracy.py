@@ -3,6 +3,7 @@ scripts/side_accuracy.py): accuracy on synthetic data of known truth."""
 from __future__ import annotations
 
 import argparse
+import math
 import os
 from typing import Sequence
 
@@ -103,6 +104,7 @@ def cmd_accuracy(argv: Sequence[str], prog: str = "cropheight accuracy") -> int:
                     print(f"rig {r['seed']:4d}: mast {r['mast_height_m']:.2f} m pitch "
                           f"{r['camera_pitch_deg']:4.1f} deg hfov {r['hfov_deg']:4.1f} deg row "
                           f"{r['row_distance_m']:.2f} m spacing {r['row_spacing_m']:.2f} m "
+                          f"plants {r.get('plant_spacing_m', math.nan):.3f} m "
                           f"{r['stage']:5s}: method 1 {r['method1_pct']:5.2f} %  method 2 "
                           f"{r['method2_pct']:5.2f} %  count {r['count_pct']:5.2f} %  worst plot "
                           f"{r['worst_plot_pct']:5.1f} %  flagged {r['flagged']}", flush=True)

@@ -44,9 +44,11 @@ class DepthConfig:
     """Distance between crop rows (m), > 0. Sets the front-row band. Default: the paper's
     field."""
     plant_spacing_m: float = 0.06
-    """Nominal (seeding) distance between plants along a row (m), > 0. Sets the metric
-    peak window, the plant clusters and the hidden-plant gap rule; it is not estimated from
-    the data. Default: biomass sorghum, ~6 cm."""
+    """Nominal (seeding) distance between plants along a row (m), > 0. Sets the plant
+    clusters and the hidden-plant and gap rules (the per-plot estimators); it is not
+    estimated from the data (a plot's top profile does not tell it reliably): a depth
+    session's ``plant_spacing_m`` attribute, where the file has one, replaces it for that
+    session. Default: biomass sorghum, ~6 cm; set your trial's."""
     front_row: FrontRow = "session"
     """How the front (measured) row's distance Z is found: "session" (one row per
     session from ``row_sample_frames`` sampled frames, the nearest prominent mode of their

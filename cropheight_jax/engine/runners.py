@@ -10,6 +10,7 @@ disk and are streamed back for aggregation.
 """
 from __future__ import annotations
 
+import dataclasses
 from typing import Iterable
 
 import numpy as np
@@ -178,6 +179,11 @@ class DepthRunner:
         self.pipe = depth
         self.session = session
         self.cfg = config.depth
+        #: the per-plot estimators' config: the session's plant_spacing_m attribute, where
+        #: it has one, replaces the config's (the jitted per-frame step does not use it)
+        spacing = session.plant_spacing_m
+        self.plot_cfg = self.cfg if spacing is None else dataclasses.replace(
+            self.cfg, plant_spacing_m=float(spacing))
         self.qa = config.qa
         self.calib = depth.DepthCalib.from_attrs(session.calibration)
         self._layout = None
@@ -220,7 +226,10 @@ class DepthRunner:
         d = {"calibration": dict(self.session.calibration)}
         if self.row is not None:
             d["measured_row"] = self.row.describe()
-        d["frames_estimator"] = self.pipe.frames_estimator(self.cfg)
+        d["frames_estimator"] = self.pipe.frames_estimator(self.plot_cfg)
+        d["plant_spacing_m"] = {
+            "value": self.plot_cfg.plant_spacing_m,
+            "source": "config" if self.session.plant_spacing_m is None else "session attribute"}
         return d
 
     def init_state(self):
@@ -293,13 +302,13 @@ class DepthRunner:
             contour_x = np.concatenate(run["contour_x_m"])
             # the plot's means are fitted once from its pooled runs (plot_mean below)
             res = self.pipe.register_plot(np.concatenate(run["contour_m"]), contour_x,
-                                          np.concatenate(run["shift_m"]), cfg=self.cfg,
+                                          np.concatenate(run["shift_m"]), cfg=self.plot_cfg,
                                           fit_mean=False)
             estimator[:] = [res.estimator]
             fp = self.pipe.frames_plot(np.concatenate(run["peak_height_m"]),
                                        np.concatenate(run["peak_x_m"]),
                                        np.concatenate(run["contour_m"]), contour_x,
-                                       np.concatenate(run["shift_m"]), cfg=self.cfg,
+                                       np.concatenate(run["shift_m"]), cfg=self.plot_cfg,
                                        fit_mean=False, gaps_m=res.gaps_m)
             frame_plants.setdefault(run_plot, []).append(
                 np.asarray(fp.plant_height_m, np.float64))
@@ -342,7 +351,7 @@ class DepthRunner:
         def plot_mean(method, mean_fn, p, samples):
             """The method's plot mean over all runs of the plot (None: no sample)."""
             b = np.concatenate(bounds[method].get(p, [np.zeros(0)]))
-            m = mean_fn(samples, b, cfg=self.cfg)
+            m = mean_fn(samples, b, cfg=self.plot_cfg)
             return m if np.isfinite(m) else None
 
         # the session's row per frame: the followed row, else the median row used

@@ -35,11 +35,13 @@ CALIBRATION_ATTRS = {
 #: Optional session attributes per modality (each a finite number > 0 where present),
 #: kept apart from the required CALIBRATION_ATTRS: ``row_distance_m`` is the rig's
 #: nominal horizontal distance Z (m) from the camera to the measured (nearest) row, a
-#: prior, not a per-frame constraint. Read them with :attr:`Session.optional_attrs` or
-#: :attr:`Session.row_distance_m`.
+#: prior, not a per-frame constraint; ``plant_spacing_m`` is the trial's nominal (seeding)
+#: distance between plants along the measured row (m). Read them with
+#: :attr:`Session.optional_attrs`, :attr:`Session.row_distance_m` or
+#: :attr:`Session.plant_spacing_m`.
 OPTIONAL_ATTRS = {
     "side_rgb": (),
-    "depth": ("row_distance_m",),
+    "depth": ("row_distance_m", "plant_spacing_m"),
 }
 
 from cropheight_jax.buffers import BUFFER_ALIGN, aligned_zeros  # noqa: F401 - the reader's buffers
@@ -172,6 +174,14 @@ class Session:
         > 0; a prior for finding the row, not a per-frame constraint. None when the file
         does not give it (and for side_rgb sessions)."""
         return self.optional_attrs.get("row_distance_m")
+
+    @property
+    def plant_spacing_m(self) -> float | None:
+        """The optional ``plant_spacing_m`` attribute of a depth session: the trial's nominal
+        (seeding) distance between plants along the measured row (m), finite and > 0; the
+        depth method uses it instead of ``DepthConfig.plant_spacing_m``. None when the
+        file does not give it (and for side_rgb sessions)."""
+        return self.optional_attrs.get("plant_spacing_m")
 
     @property
     def plot_index(self) -> np.ndarray:

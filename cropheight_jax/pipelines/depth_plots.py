@@ -23,6 +23,7 @@ Estimation of Biomass Sorghum in the Field", IS&T Electronic Imaging 2018.
 """
 from __future__ import annotations
 
+import dataclasses
 import functools
 import math
 from typing import NamedTuple
@@ -99,6 +100,17 @@ GAP_LOW_FRAC = 0.3
 
 
 # ---------------------------------------------------------------------------------------
+def _jit_cfg(cfg: DepthConfig) -> DepthConfig:
+    """``cfg`` as the jitted cores see it: they take no plant spacing (the cluster radius
+    is passed in samples), so sessions of other spacings share their compiled code."""
+    if cfg.plant_spacing_m == _DEFAULT_SPACING_M:
+        return cfg
+    return dataclasses.replace(cfg, plant_spacing_m=_DEFAULT_SPACING_M)
+
+
+_DEFAULT_SPACING_M = DepthConfig.plant_spacing_m
+
+
 def _bucket(n: int, lo: int = 8) -> int:
     b = lo
     while b < n:
@@ -429,7 +441,7 @@ def register_plot(contour_m, contour_x_m, shift_m, *, cfg: DepthConfig,
     spad = np.zeros(Fb, np.int32)
     spad[:F] = start
     radius = max(int(round(cfg.cluster_radius_frac * cfg.plant_spacing_m / step)), 1)
-    gmed, gpk, cl = _register(cpad, spad, cfg=cfg, G=G, radius=radius)
+    gmed, gpk, cl = _register(cpad, spad, cfg=_jit_cfg(cfg), G=G, radius=radius)
     origin = x_first + g_lo * step          # position of global sample 0
     gpos = (origin + np.arange(G) * step).astype(np.float32)
     gmed = np.asarray(gmed)
@@ -611,7 +623,7 @@ def frames_plot(peak_height_m, peak_x_m, contour_m, contour_x_m, shift_m, *,
         Fb = _bucket(F)
         cpad = np.full((Fb, k), np.nan, np.float32)
         cpad[:F] = contour
-        med = np.asarray(_median_contours(cpad, cfg=cfg))[:F]
+        med = np.asarray(_median_contours(cpad, cfg=_jit_cfg(cfg)))[:F]
         near = np.argmin(np.abs(hx[:, None] - offset[None, :]), axis=1)     # (Q,) frame
         d = contour_x[near].astype(np.float64) + offset[near, None] - hx[:, None]  # (Q, K)
         vals = med[near]

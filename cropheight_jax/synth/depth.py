@@ -20,8 +20,10 @@ coordinates ``x = X - xc``, ``y = (Y - h) cos t + Z sin t``,
 Scene: a plant is a (slightly leaning) stalk, drooping curved leaves
 (alternating sides, any azimuth, reaching at most ``LEAF_REACH_MAX_M`` from the
 stalk) and an ellipsoidal panicle on top; the plant's height, the truth, is the
-apex of its panicle. Plant heights are ``plot mean * (1 + PLANT_HEIGHT_CV * n)``,
-``n`` standard normal clipped to +-2.5. The rendering splats points sampled on
+apex of its panicle. Plant heights are ``plot mean * (1 + cv * n)``, ``n`` standard
+normal clipped to +-2.5 (``cv`` the plot's height CV, default :data:`PLANT_HEIGHT_CV`);
+plants stand every ``plant_spacing_m`` along a row (default :data:`PLANT_SPACING_M`),
+jittered in proportion (:data:`PLANT_JITTER_M` at the default). The rendering splats points sampled on
 every surface (spacing ``SAMPLE_SPACING_PX`` pixels at the point's depth) into a
 z-buffer over the analytically intersected ground; only the camera's X changes
 between frames, so each point's row ``v`` and depth ``z`` are computed once.
@@ -237,7 +239,7 @@ class DepthScene:
 
 
 def _check_args(plot_order, plot_height_m, rig, frames_per_plot, alley_frames, frame_shape,
-                back_height_m):
+                back_height_m, height_cv, plant_spacing_m):
     order = np.asarray(list(plot_order), dtype=np.int64)
     heights = np.asarray(plot_height_m, dtype=np.float64)
     if order.ndim != 1 or order.size == 0:
@@ -246,8 +248,16 @@ def _check_args(plot_order, plot_height_m, rig, frames_per_plot, alley_frames, f
         raise ValueError(f"plot_order entries must index plot_height_m (P={heights.size})")
     if not np.all(np.isfinite(heights)) or heights[order].min() <= 0.1:
         raise ValueError("plot heights of the plots in plot_order must be finite and > 0.1 m")
+    cv = np.asarray(height_cv, np.float64)
+    if cv.shape not in ((), heights.shape) or not np.all(np.isfinite(cv)) or cv.min() < 0 \
+            or cv.max() > 0.3:
+        raise ValueError(f"height_cv must be a scalar or ({heights.size},) in [0, 0.3], got "
+                         f"{np.array2string(cv, precision=3)}")
+    cv = np.broadcast_to(cv, heights.shape)
+    if not (np.isfinite(plant_spacing_m) and 0.01 <= plant_spacing_m <= 1.0):
+        raise ValueError(f"plant_spacing_m must be in [0.01, 1] m, got {plant_spacing_m!r}")
     # the tallest plant (2.5 sd) stays 0.2 m under the camera, 0.1 m in the rows behind
-    grow = 1 + 2.5 * PLANT_HEIGHT_CV
+    grow = 1 + 2.5 * float(cv[order].max())
     tops = [(heights[order].max() * grow, 0.2, "measured row")]
     if back_height_m is not None:
         back = np.asarray(back_height_m, np.float64)
@@ -272,7 +282,9 @@ def build_scene(*, plot_order: Sequence[int], plot_height_m, setup: "str | Rig",
                 frames_per_plot: int, alley_frames: int = 4,
                 frame_shape: Sequence[int] = (480, 640), back_height_m=None,
                 gap_m: Sequence[float] | None = None,
-                missing_plant_p: float = MISSING_PLANT_P) -> DepthScene:
+                missing_plant_p: float = MISSING_PLANT_P,
+                plant_spacing_m: float = PLANT_SPACING_M,
+                height_cv: "float | Sequence[float]" = PLANT_HEIGHT_CV) -> DepthScene:
     """Lays out the plots, plants and camera path of a depth session.
 
     Args:
@@ -290,13 +302,21 @@ def build_scene(*, plot_order: Sequence[int], plot_height_m, setup: "str | Rig",
       gap_m: (S,) length of a stretch without plants in each plot of the measured
         row (m, at a random place inside the plot; default none).
       missing_plant_p: probability that a plant is missing.
+      plant_spacing_m: nominal distance between plants along a row (m), jittered in
+        proportion (:data:`PLANT_JITTER_M` s.d. at :data:`PLANT_SPACING_M`).
+      height_cv: relative standard deviation of the plant heights around their plot's
+        mean: a scalar or one per plot row (P,), like ``plot_height_m``; a plot's value
+        holds for its segment of every row.
 
     Returns:
       A :class:`DepthScene`.
     """
     rig = Rig.from_setup(setup)
     order, heights = _check_args(plot_order, plot_height_m, rig, frames_per_plot,
-                                 alley_frames, frame_shape, back_height_m)
+                                 alley_frames, frame_shape, back_height_m, height_cv,
+                                 float(plant_spacing_m))
+    seg_cv = np.broadcast_to(np.asarray(height_cv, np.float64), heights.shape)[order]
+    spacing = float(plant_spacing_m)
     fpp, alley = int(frames_per_plot), int(alley_frames)
     H, W = int(frame_shape[0]), int(frame_shape[1])
     n_rows = rig.n_rows
@@ -336,10 +356,11 @@ def build_scene(*, plot_order: Sequence[int], plot_height_m, setup: "str | Rig",
     for r in range(n_rows):
         for k in range(S):
             lo, hi = plot_x[k]
-            m = max(1, int(round((hi - lo) / PLANT_SPACING_M)))
+            m = max(1, int(round((hi - lo) / spacing)))
             x = lo + (np.arange(m) + 0.5) * (hi - lo) / m
             pitch = (hi - lo) / m
-            x = x + np.clip(PLANT_JITTER_M * rng.standard_normal(m), -0.4 * pitch, 0.4 * pitch)
+            x = x + np.clip(PLANT_JITTER_M * (spacing / PLANT_SPACING_M) * rng.standard_normal(m),
+                            -0.4 * pitch, 0.4 * pitch)
             keep = rng.random(m) >= missing_plant_p
             if r == 0 and gaps[k] > 0:
                 g0 = rng_opt.uniform(lo, max(hi - gaps[k], lo))
@@ -354,7 +375,7 @@ def build_scene(*, plot_order: Sequence[int], plot_height_m, setup: "str | Rig",
     pseg = np.concatenate(segs)
     M = px.size
     noise = np.clip(rng.standard_normal(M), -2.5, 2.5)
-    ph = seg_mean[prow, pseg] * (1 + PLANT_HEIGHT_CV * noise)
+    ph = seg_mean[prow, pseg] * (1 + seg_cv[pseg] * noise)
     plants = {
         "x": px, "row": prow, "segment": pseg,
         "plot": np.where(prow == 0, order[pseg], -1),
@@ -796,7 +817,10 @@ def write_depth_session(f: h5py.File, name: str, *, plot_order: Sequence[int], p
                         compression: str | None = "lzf", back_height_m=None,
                         gap_m: Sequence[float] | None = None,
                         missing_plant_p: float = MISSING_PLANT_P,
-                        write_row_distance: bool = False) -> None:
+                        plant_spacing_m: float = PLANT_SPACING_M,
+                        height_cv: "float | Sequence[float]" = PLANT_HEIGHT_CV,
+                        write_row_distance: bool = False,
+                        write_plant_spacing: bool = False) -> None:
     """Renders and writes ``/sessions/<name>`` (modality ``depth``) with truth.
 
     Frames are rendered and written in chunks (memory does not grow with the
@@ -810,12 +834,14 @@ def write_depth_session(f: h5py.File, name: str, *, plot_order: Sequence[int], p
       (see :func:`cropheight_jax.io.season_writer.write_root`), ``date``
       ISO 8601, ``compression`` a filter name of ``season_writer``;
       ``write_row_distance`` also writes the rig's nominal ``row_distance_m``
-      attribute (the optional prior of SEASON_FORMAT.md).
+      attribute (the optional prior of SEASON_FORMAT.md), ``write_plant_spacing`` the
+      trial's ``plant_spacing_m`` (the nominal seeding distance along the row).
     """
     scene = build_scene(plot_order=plot_order, plot_height_m=plot_height_m, setup=setup,
                         seed=seed, frames_per_plot=frames_per_plot, alley_frames=alley_frames,
                         frame_shape=frame_shape, back_height_m=back_height_m, gap_m=gap_m,
-                        missing_plant_p=missing_plant_p)
+                        missing_plant_p=missing_plant_p, plant_spacing_m=plant_spacing_m,
+                        height_cv=height_cv)
     ds = create_session(f, name, modality="depth", date=date, n_frames=scene.n_frames,
                         frame_shape=scene.frame_shape, plot_index=scene.plot_index,
                         calibration=scene.calibration, timestamp_s=scene.timestamp_s,
@@ -825,6 +851,8 @@ def write_depth_session(f: h5py.File, name: str, *, plot_order: Sequence[int], p
         ds[a:b] = render_depth_frames(scene, np.arange(a, b))
     if write_row_distance:
         f["sessions"][name].attrs["row_distance_m"] = float(scene.row_z_m[0])
+    if write_plant_spacing:
+        f["sessions"][name].attrs["plant_spacing_m"] = float(plant_spacing_m)
     write_truth(f, name, scene.truth)
 
 
@@ -843,6 +871,10 @@ SHORT_BEHIND_FACTOR = (2.0, 5.0)
 GAP_P = 0.35
 GAP_M = (0.15, 0.5)
 MISSING_P_RANGE = (0.02, 0.12)
+#: A session's plant spacing along the row (m; sorghum is sown 4-12 cm apart) and a
+#: plot's plant-height CV (genotypes and stands differ), both uniform.
+PLANT_SPACING_RANGE_M = (0.04, 0.14)
+PLANT_HEIGHT_CV_RANGE = (0.03, 0.12)
 
 
 @dataclass(frozen=True)
@@ -857,10 +889,14 @@ class RandomSession:
     missing_plant_p: float
     write_row_distance: bool
     frame_shape: tuple[int, int] = (480, 640)
+    plant_spacing_m: float = PLANT_SPACING_M
+    height_cv: np.ndarray = field(default_factory=lambda: np.zeros(0))   # (P,)
 
     def describe(self) -> dict:
         return {"seed": self.seed, **self.rig.describe(), "stage": self.stage,
                 "plot_height_m": [round(float(v), 3) for v in self.plot_height_m],
+                "plant_spacing_m": round(self.plant_spacing_m, 4),
+                "height_cv": [round(float(v), 4) for v in self.height_cv],
                 "row_distance_prior": self.write_row_distance}
 
 
@@ -938,8 +974,12 @@ def random_session(seed: int, *, n_plots: int = 4, frame_shape=(480, 640),
     under the camera and, with ``tops="in_view"`` (default, :data:`TOPS`), so the
     measured row's tallest plant stays inside the view at its row
     (:func:`view_top_m`, :data:`VIEW_TOP_MARGIN_M`). The draws do not depend on
-    ``tops``: the same seed gives the same rig either way. Half the sessions carry
-    the nominal ``row_distance_m``.
+    ``tops``: the same seed gives the same rig either way. The planting is drawn too:
+    the session's plant spacing (:data:`PLANT_SPACING_RANGE_M`) and each plot's
+    plant-height CV (:data:`PLANT_HEIGHT_CV_RANGE`), from a stream of their own (the
+    rig does not depend on them). Half the sessions carry the nominal
+    ``row_distance_m``; :func:`cropheight_jax.synth.field.make_random_depth_field`
+    writes every session's ``plant_spacing_m`` (a trial's seeding is known).
     """
     if n_plots < 2:
         raise ValueError("n_plots must be >= 2 (a short and a tall plot)")
@@ -947,7 +987,11 @@ def random_session(seed: int, *, n_plots: int = 4, frame_shape=(480, 640),
         raise ValueError(f"tops must be one of {TOPS}, got {tops!r}")
     rng = np.random.default_rng(np.random.SeedSequence([int(seed), 0x416]))
     rig = random_rig(rng, frame_shape=frame_shape)
-    grow = 1 + 2.5 * PLANT_HEIGHT_CV
+    # the planting's draws come from a stream of their own (the same seed, the same rig)
+    rng_plant = np.random.default_rng(np.random.SeedSequence([int(seed), 0x416, 1]))
+    spacing = round(float(rng_plant.uniform(*PLANT_SPACING_RANGE_M)), 4)
+    cv = np.round(rng_plant.uniform(*PLANT_HEIGHT_CV_RANGE, n_plots), 4)
+    grow = 1 + 2.5 * float(cv.max())
     hmax = (rig.mast_height_m - 0.25) / grow
     hfront = hmax
     if tops == "in_view":
@@ -970,7 +1014,8 @@ def random_session(seed: int, *, n_plots: int = 4, frame_shape=(480, 640),
                          back_height_m=back, gap_m=gaps,
                          missing_plant_p=float(rng.uniform(*MISSING_P_RANGE)),
                          write_row_distance=bool(rng.random() < 0.5),
-                         frame_shape=tuple(frame_shape))
+                         frame_shape=tuple(frame_shape), plant_spacing_m=spacing,
+                         height_cv=cv)
 
 
 def build_random_scene(rs: RandomSession, *, frames_per_plot: int = 30,
@@ -980,4 +1025,5 @@ def build_random_scene(rs: RandomSession, *, frames_per_plot: int = 30,
                        plot_height_m=rs.plot_height_m, setup=rs.rig, seed=rs.seed,
                        frames_per_plot=frames_per_plot, alley_frames=alley_frames,
                        frame_shape=rs.frame_shape, back_height_m=rs.back_height_m,
-                       gap_m=rs.gap_m, missing_plant_p=rs.missing_plant_p)
+                       gap_m=rs.gap_m, missing_plant_p=rs.missing_plant_p,
+                       plant_spacing_m=rs.plant_spacing_m, height_cv=rs.height_cv)

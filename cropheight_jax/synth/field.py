@@ -130,7 +130,7 @@ def make_random_depth_field(path: str | os.PathLike, *, seeds, n_plots: int = 4,
     seed (a random rig, season stage, short and tall plots before rows of other
     heights, gaps and missing plants), with its own ``n_plots`` plots
     ``R<seed>-P<k>`` in ``/plots``; half the sessions carry the nominal
-    ``row_distance_m``; ``tops`` is :func:`~cropheight_jax.synth.depth.random_session`'s
+    ``row_distance_m``, every session its drawn ``plant_spacing_m``; ``tops`` is :func:`~cropheight_jax.synth.depth.random_session`'s
     (``"any"``: tall plots may reach out of the view). The rig's conditions are in the
     session's ``synthetic_rig`` attribute (JSON). Written atomically.
     """
@@ -155,8 +155,10 @@ def make_random_depth_field(path: str | os.PathLike, *, seeds, n_plots: int = 4,
                 setup=rs.rig, seed=s, date="2026-08-01", frames_per_plot=frames_per_plot,
                 frame_shape=tuple(depth_shape), compression=compression,
                 back_height_m=rs.back_height_m, gap_m=rs.gap_m,
-                missing_plant_p=rs.missing_plant_p,
-                write_row_distance=rs.write_row_distance)
+                missing_plant_p=rs.missing_plant_p, plant_spacing_m=rs.plant_spacing_m,
+                height_cv=np.concatenate([np.full(j * n_plots, sd.PLANT_HEIGHT_CV),
+                                          rs.height_cv]),
+                write_row_distance=rs.write_row_distance, write_plant_spacing=True)
             f["sessions"][name].attrs["synthetic_rig"] = json.dumps(rs.describe())
     return path
 

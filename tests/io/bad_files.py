@@ -240,6 +240,11 @@ MUTATIONS: dict[str, tuple[Callable, Callable[[h5py.File], None]]] = {
     "row_distance_zero": (make_valid_depth, _set(DEPTH, "row_distance_m", 0.0)),
     "row_distance_nan": (make_valid_depth, _set(DEPTH, "row_distance_m", np.nan)),
     "row_distance_inf": (make_valid_depth, _set(DEPTH, "row_distance_m", np.inf)),
+    # the optional depth attribute plant_spacing_m (absent is valid; present: finite, > 0)
+    "plant_spacing_string": (make_valid_depth, _set(DEPTH, "plant_spacing_m", "0.06")),
+    "plant_spacing_negative": (make_valid_depth, _set(DEPTH, "plant_spacing_m", -0.06)),
+    "plant_spacing_zero": (make_valid_depth, _set(DEPTH, "plant_spacing_m", 0.0)),
+    "plant_spacing_nan": (make_valid_depth, _set(DEPTH, "plant_spacing_m", np.nan)),
     # frames
     "missing_rgb": (make_valid_side, _delete(f"{SIDE}/rgb")),
     "rgb_wrong_dtype": (make_valid_side, _dataset(f"{SIDE}/rgb",
@@ -372,6 +377,14 @@ _EXPECT = {
                                 "got nan"),
     "row_distance_inf": (DEPTH, "attribute 'row_distance_m': expected a finite number > 0, "
                                 "got inf"),
+    "plant_spacing_string": (DEPTH, "attribute 'plant_spacing_m': expected a finite number > 0, "
+                                    "got the string '0.06'"),
+    "plant_spacing_negative": (DEPTH, "attribute 'plant_spacing_m': expected a finite number "
+                                      "> 0, got -0.06"),
+    "plant_spacing_zero": (DEPTH, "attribute 'plant_spacing_m': expected a finite number > 0, "
+                                  "got 0.0"),
+    "plant_spacing_nan": (DEPTH, "attribute 'plant_spacing_m': expected a finite number > 0, "
+                                 "got nan"),
     "missing_rgb": (f"{SIDE}/rgb", "missing dataset: expected uint8 (N, H, W, 3)"),
     "rgb_wrong_dtype": (f"{SIDE}/rgb", "expected dtype uint8, got uint16"),
     "rgb_wrong_rank": (f"{SIDE}/rgb", "expected shape (N, H, W, 3) (rank 4), got (5, 32, 40)"),

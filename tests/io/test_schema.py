@@ -54,7 +54,8 @@ def test_catalogue_is_large_enough():
                 "rgb_wrong_dtype", "rgb_wrong_rank", "depth_wrong_dtype", "plot_index_out_of_range",
                 "plot_index_wrong_length", "frames_too_small", "external_link", "virtual_outside",
                 "row_distance_string", "row_distance_negative", "row_distance_zero",
-                "row_distance_nan", "row_distance_inf"}
+                "row_distance_nan", "row_distance_inf", "plant_spacing_string",
+                "plant_spacing_negative", "plant_spacing_zero", "plant_spacing_nan"}
     assert required <= set(B.CASES)
 
 

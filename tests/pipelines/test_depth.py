@@ -629,7 +629,7 @@ def test_engine_pools_a_plots_runs_into_one_plot_mean():
     plot_index = np.zeros(2 * F, np.int32)
     plot_index[F - 1] = -1                               # an alley frame ends the first run
     runner = DepthRunner.__new__(DepthRunner)             # only plot_results is exercised
-    runner.pipe, runner.cfg = P, cfg
+    runner.pipe, runner.cfg, runner.plot_cfg = P, cfg, cfg
     runner.qa = QAConfig()
     runner.session = types.SimpleNamespace(calibration={       # QA reads the view geometry
         "mast_height_m": 3.2, "fy": 384.6, "cy": 237.7, "camera_pitch_deg": 45.0})

@@ -821,12 +821,20 @@ def _finish_args(case: Case, d: Path, args: list[str], debug: bool) -> tuple[lis
     return args, out
 
 
-def run_case(case: Case, d: Path, *, inprocess: bool | None = None, debug: bool = False,
-             env: dict | None = None) -> Outcome:
-    """Makes the case's inputs in the (empty) directory ``d`` and runs the CLI on them."""
+def make_case(case: Case, d: Path, *, debug: bool = False) -> tuple[list[str], Path]:
+    """Makes the case's inputs in the (empty) directory ``d``: the CLI's arguments and
+    its output directory."""
     d = Path(d)
     d.mkdir(parents=True, exist_ok=True)
-    args, out = _finish_args(case, d, case.make(d), debug)
+    return _finish_args(case, d, case.make(d), debug)
+
+
+def run_case(case: Case, d: Path, *, inprocess: bool | None = None, debug: bool = False,
+             env: dict | None = None, made: tuple[list[str], Path] | None = None) -> Outcome:
+    """Makes the case's inputs in the (empty) directory ``d`` (unless ``made``, what
+    :func:`make_case` returned for ``d``) and runs the CLI on them."""
+    d = Path(d)
+    args, out = made if made is not None else make_case(case, d, debug=debug)
     inp = args[0] if args and not args[0].startswith("-") else None
     cfg = args[args.index("--config") + 1] if "--config" in args else None
     inprocess = case.inprocess if inprocess is None else inprocess

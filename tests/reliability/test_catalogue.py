@@ -26,8 +26,13 @@ def subprocess_outcomes(request, tmp_path_factory):
     todo = [c for c in selected if not c.inprocess and not c.known_issue
             and not C.missing_pipelines(c.needs)]
     root = tmp_path_factory.mktemp("catalogue")
+    # every input is written before the first child starts: a child forked while a
+    # thread holds an HDF5 file open inherits its descriptor (and its lock) until it
+    # closes its descriptors, and the thread's next open of that file fails (EAGAIN)
+    made = {c.name: C.make_case(c, root / c.name) for c in todo}
     with ThreadPoolExecutor(max_workers=min(2, os.cpu_count() or 1)) as pool:
-        futures = {c.name: pool.submit(C.run_case, c, root / c.name) for c in todo}
+        futures = {c.name: pool.submit(C.run_case, c, root / c.name, made=made[c.name])
+                   for c in todo}
         return {name: f.result() for name, f in futures.items()}
 
 

@@ -23,7 +23,11 @@ def test_random_sessions_cover_the_ranges_and_see_their_row():
         # _row_in_view (private) is what random_session promises; no public function states it
         assert sd._row_in_view(rig, rs.frame_shape, min(1.0, rig.mast_height_m - 0.6))
         h, b = rs.plot_height_m, rs.back_height_m
-        top = (rig.mast_height_m - 0.25) / (1 + 2.5 * sd.PLANT_HEIGHT_CV)
+        assert sd.PLANT_SPACING_RANGE_M[0] <= rs.plant_spacing_m <= sd.PLANT_SPACING_RANGE_M[1]
+        cv = rs.height_cv
+        assert cv.shape == h.shape and np.all((cv >= sd.PLANT_HEIGHT_CV_RANGE[0])
+                                              & (cv <= sd.PLANT_HEIGHT_CV_RANGE[1]))
+        top = (rig.mast_height_m - 0.25) / (1 + 2.5 * cv.max())
         assert h.max() <= top + 1e-9 and b.max() <= top + 1e-9
         short = np.flatnonzero(h <= sd.SHORT_PLOT_M[1] + 1e-9)
         assert short.size and any(b[:, k].min() >= min(2 * h[k], top) - 1e-9 for k in short)
@@ -32,6 +36,10 @@ def test_random_sessions_cover_the_ranges_and_see_their_row():
     assert {rs.write_row_distance for rs in got} == {True, False}
     pitch = [rs.rig.camera_pitch_deg for rs in got]
     assert min(pitch) < 40 and max(pitch) > 62
+    spacing = [rs.plant_spacing_m for rs in got]
+    assert min(spacing) < 0.06 and max(spacing) > 0.11
+    cvs = np.concatenate([rs.height_cv for rs in got])
+    assert cvs.min() < 0.05 and cvs.max() > 0.1
     assert sum(rs.gap_m.max() > 0 for rs in got) > 10
 
 
@@ -58,11 +66,12 @@ def test_view_top_is_where_the_top_edge_looks():
 def test_measured_plots_stay_in_view_unless_asked():
     """tops="in_view" (default) keeps the tallest measured plant inside the frame at its row;
     "any" draws the same rig and lets tall plots out of the view's top."""
-    grow = 1 + 2.5 * sd.PLANT_HEIGHT_CV
     out = 0
     for s in range(60):
         rs, anyt = sd.random_session(s), sd.random_session(s, tops="any")
+        grow = 1 + 2.5 * rs.height_cv.max()
         assert rs.rig == anyt.rig and rs.stage == anyt.stage
+        assert rs.plant_spacing_m == anyt.plant_spacing_m
         np.testing.assert_array_equal(rs.gap_m, anyt.gap_m)
         z = rs.rig.row_distance_m + sd.VIEW_TOP_BEYOND_M
         top = sd.view_top_m(rs.rig, rs.frame_shape, z) - sd.VIEW_TOP_MARGIN_M
@@ -103,6 +112,32 @@ def test_gap_removes_the_measured_rows_plants():
     assert np.diff(x).max() > 0.35
 
 
+@pytest.mark.parametrize("spacing", [0.04, 0.14])
+def test_planting_follows_spacing_and_height_cv(spacing):
+    """The truth's plants stand ``plant_spacing_m`` apart and their heights spread by each
+    plot's ``height_cv`` (no missing plants: every gap is one spacing)."""
+    cv = np.array([0.03, 0.12])
+    sc = sd.build_scene(plot_order=[0, 1], plot_height_m=[0.8, 1.2], setup="A", seed=4,
+                        frames_per_plot=60, missing_plant_p=0.0, plant_spacing_m=spacing,
+                        height_cv=cv)
+    h, pp, x = (sc.truth[k] for k in ("plant_height_m", "plant_plot_index", "plant_x_m"))
+    for p, mean in enumerate([0.8, 1.2]):
+        xs = np.sort(x[pp == p])
+        # apexes lean by ~1-2 cm: the median gap is the spacing within 15 %
+        assert np.median(np.diff(xs)) == pytest.approx(spacing, rel=0.15)
+        rel = h[pp == p] / mean - 1
+        n = rel.size
+        assert n >= 0.9 * 60 * sd.TRAVEL_M / spacing
+        # the sample s.d. of n clipped normals: within 4 standard errors of cv
+        assert abs(rel.std(ddof=1) / cv[p] - 1) < 4 / np.sqrt(2 * (n - 1)) + 0.03, (p, n)
+    with pytest.raises(ValueError, match="height_cv"):
+        sd.build_scene(plot_order=[0], plot_height_m=[1.0], setup="A", seed=0,
+                       frames_per_plot=2, height_cv=[0.05, 0.5])
+    with pytest.raises(ValueError, match="plant_spacing_m"):
+        sd.build_scene(plot_order=[0], plot_height_m=[1.0], setup="A", seed=0,
+                       frames_per_plot=2, plant_spacing_m=0.0)
+
+
 def test_plants_may_not_reach_the_camera():
     rig = sd.Rig(mast_height_m=1.9, camera_pitch_deg=50, row_distance_m=0.8)
     with pytest.raises(ValueError, match="rows behind would reach the camera"):
@@ -124,6 +159,7 @@ def test_random_field_file(tmp_path):
             assert json.loads(g.attrs["synthetic_rig"])["plot_height_m"] == \
                 rs.describe()["plot_height_m"]
             assert ("row_distance_m" in g.attrs) == rs.write_row_distance
+            assert g.attrs["plant_spacing_m"] == rs.plant_spacing_m
             assert g.attrs["mast_height_m"] == rs.rig.mast_height_m
             pp = g["truth/plant_plot_index"][:]
             assert set(np.unique(pp)) <= {2 * (s - 3), 2 * (s - 3) + 1}
