@@ -17,9 +17,9 @@ from cropheight_jax.cli.reporting import run_reporting_errors
 from cropheight_jax.errors import ConfigError
 from cropheight_jax.io.ingest import (REALSENSE_EXTRA, DepthPngSource, FrameSource, PlotAssignment,
                                       RealSenseBagSource, SideImagesSource, SideVideoSource,
-                                      _finite, _shape_str, check_date, check_row_distance,
-                                      check_session_name, ingest_session, read_calibration_json,
-                                      read_plots_csv, side_calibration)
+                                      _finite, _shape_str, check_date, check_plant_spacing,
+                                      check_row_distance, check_session_name, ingest_session,
+                                      read_calibration_json, read_plots_csv, side_calibration)
 
 
 def build_ingest_parser(prog: str = "cropheight ingest") -> argparse.ArgumentParser:
@@ -59,6 +59,11 @@ def build_ingest_parser(prog: str = "cropheight ingest") -> argparse.ArgumentPar
                      "the measured (nearest) row, metres, finite and > 0; written as the "
                      "session attribute row_distance_m (a prior for finding the row, not a "
                      "per-frame constraint); left out when not given")
+    dep.add_argument("--plant-spacing-m", metavar="S",
+                     help="optional: the trial's seeding distance between plants along the "
+                     "row, metres, finite and > 0; written as the session attribute "
+                     "plant_spacing_m, which the depth method's plant count and hidden plants "
+                     "use instead of its configured spacing; left out when not given")
     pl = p.add_argument_group("plots (exactly one)")
     pl.add_argument("--plots-csv", metavar="FILE",
                     help="CSV: plot_id, genotype (optional) and frame_start, frame_end "
@@ -139,7 +144,8 @@ def source_from_args(args) -> FrameSource:
         raise ConfigError(f"--every must be a positive integer, got {args.every}")
     is_side = kind in ("side_video", "side_images")
     wrong = ([("--pitch-deg", args.pitch_deg), ("--mast-height-m", args.mast_height_m),
-              ("--intrinsics", args.intrinsics), ("--row-distance-m", args.row_distance_m)]
+              ("--intrinsics", args.intrinsics), ("--row-distance-m", args.row_distance_m),
+              ("--plant-spacing-m", args.plant_spacing_m)]
              if is_side else
              [("--calibration", args.calibration), ("--mm-per-px", args.mm_per_px),
               ("--ground-row-px", args.ground_row_px)])
@@ -170,14 +176,16 @@ def source_from_args(args) -> FrameSource:
         if v is None:
             raise ConfigError(f"depth sources need {name}")
     row = None if args.row_distance_m is None else check_row_distance(args.row_distance_m)
+    spacing = (None if args.plant_spacing_m is None
+               else check_plant_spacing(args.plant_spacing_m))
     if kind == "depth_png":
         return DepthPngSource(args.depth_png, pitch_deg=args.pitch_deg,
                               mast_height_m=args.mast_height_m, intrinsics=args.intrinsics,
                               every=args.every, timestamps=args.timestamps,
-                              row_distance_m=row)
+                              row_distance_m=row, plant_spacing_m=spacing)
     return RealSenseBagSource(args.realsense_bag, pitch_deg=args.pitch_deg,
                               mast_height_m=args.mast_height_m, every=args.every,
-                              row_distance_m=row)
+                              row_distance_m=row, plant_spacing_m=spacing)
 
 
 def plots_from_args(args) -> PlotAssignment:

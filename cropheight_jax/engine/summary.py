@@ -7,7 +7,9 @@ import numpy as np
 
 
 def format_summary(res) -> str:
-    """Per session: frames, plots, missing, time, frames/s (steady), compile time."""
+    """Per session: frames, plots, missing, time, frames/s (steady), compile time; then a
+    note for each depth session whose plant spacing is the configuration's rather than
+    the session's ``plant_spacing_m`` attribute (its plant counts depend on it)."""
     head = f"{'session':<18}{'modality':<10}{'frames':>8}{'plots':>7}{'no result':>10}" \
            f"{'time s':>9}{'frames/s':>10}{'steady/s':>10}{'compile s':>10}"
     lines = [head, "-" * len(head)]
@@ -15,6 +17,13 @@ def format_summary(res) -> str:
         lines.append(f"{s.name[:17]:<18}{s.modality:<10}{s.frames:>8}{s.plots:>7}"
                      f"{s.missing_frames:>10}{s.seconds:>9.2f}{s.fps:>10.1f}"
                      f"{s.steady_fps:>10.1f}{s.compile_seconds:>10.2f}")
+    for s in res.sessions:
+        sp = (s.details or {}).get("plant_spacing_m")
+        if isinstance(sp, dict) and sp.get("source") == "config":
+            lines.append(f"note: {s.name}: no plant_spacing_m attribute; its plant counts and "
+                         f"hidden plants assume the configured {sp['value']:g} m between "
+                         f"plants (give the trial's: ingest.py --plant-spacing-m, or "
+                         f"depth.plant_spacing_m in the config)")
     return "\n".join(lines)
 
 

@@ -529,7 +529,8 @@ class FramesPlot(NamedTuple):
 def frames_estimator(cfg: DepthConfig) -> str:
     """How the method-1 (``frames``) plot mean is computed under ``cfg`` (for run.json)."""
     if cfg.frames_mean == "samples":
-        return "samples (mean of the frames' peak heights)"
+        return ("samples (mean of the frames' peak heights, those in the registered "
+                "method's gaps left out)")
     return (f"censored (frames' peaks + plants hidden between them, spacing "
             f"{cfg.plant_spacing_m:g} m, bounded by the frames' contours; censored-normal "
             "ML mean)")

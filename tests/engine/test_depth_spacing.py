@@ -48,3 +48,9 @@ def test_session_spacing_reaches_the_plot_estimators_and_run_json(tmp_path):
         # default infers a hidden plant in most 12 cm gaps: 40 % or more too many
         assert abs(n_with / truth[p] - 1) <= 0.25, (plot_id, n_with, truth[p])
         assert n_without >= 1.4 * truth[p] and n_without > n_with, (plot_id, n_without, n_with)
+    # the run's summary says which session assumed the configured spacing, and only that one
+    from cropheight_jax.engine.summary import format_summary
+    notes = [ln for ln in format_summary(res).splitlines() if ln.startswith("note:")]
+    assert len(notes) == 1 and notes[0].startswith(
+        "note: without: no plant_spacing_m attribute"), notes
+    assert "ingest.py --plant-spacing-m" in notes[0]

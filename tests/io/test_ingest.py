@@ -164,26 +164,30 @@ def test_depth_png_round_trip_is_exact(tmp_path):
         assert s.group.attrs["frame_stride"] == 1
 
 
-def test_row_distance_is_written_only_when_given(tmp_path):
+@pytest.mark.parametrize("attr,value", [("row_distance_m", 1.35), ("plant_spacing_m", 0.11)])
+def test_optional_depth_attribute_is_written_only_when_given(tmp_path, attr, value):
     d = write_depth_dir(tmp_path / "png", depth_frames(2))
     out = tmp_path / "field.h5"
-    ing.ingest_session(out, depth_source(d, row_distance_m=1.35), session="with",
+    ing.ingest_session(out, depth_source(d, **{attr: value}), session="with",
                        date="2024-06-03", plots=ing.PlotAssignment.constant("P1"), progress=False)
     ing.ingest_session(out, depth_source(d), session="without", date="2024-06-03",
                        plots=ing.PlotAssignment.constant("P1"), progress=False)
     with SeasonFile(out) as sf:
         w, wo = sf.sessions["with"], sf.sessions["without"]
-        assert w.group.attrs["row_distance_m"] == 1.35 and w.row_distance_m == 1.35
-        assert "row_distance_m" not in wo.group.attrs and wo.row_distance_m is None
-        assert "row_distance_m" not in w.calibration  # the required set is unchanged
+        assert w.group.attrs[attr] == value and getattr(w, attr) == value
+        assert attr not in wo.group.attrs and getattr(wo, attr) is None
+        assert attr not in w.calibration  # the required set is unchanged
         assert w.calibration == wo.calibration
+        assert set(w.optional_attrs) == {attr}  # the other optional attribute stays out
 
 
 @pytest.mark.parametrize("bad", [0, -1.0, float("nan"), float("inf"), "x", True])
-def test_row_distance_source_argument_is_checked(tmp_path, bad):
+@pytest.mark.parametrize("attr", ["row_distance_m", "plant_spacing_m"])
+def test_optional_depth_source_argument_is_checked(tmp_path, bad, attr):
     d = write_depth_dir(tmp_path / "png", depth_frames(1))
-    with pytest.raises(ing.ConfigError, match="--row-distance-m must be a finite number > 0"):
-        depth_source(d, row_distance_m=bad)
+    flag = "--" + attr.replace("_", "-")
+    with pytest.raises(ing.ConfigError, match=f"{flag} must be a finite number > 0"):
+        depth_source(d, **{attr: bad})
 
 
 def test_depth_png_every_and_intrinsics_elsewhere(tmp_path):
@@ -569,41 +573,49 @@ def test_cli_side_video_with_calibration_json_then_depth(tmp_path, capsys):
         assert sf.plots.plot_id == ["P1"]
 
 
-def test_cli_row_distance_is_written(tmp_path, capsys):
+def test_cli_row_distance_and_plant_spacing_are_written(tmp_path, capsys):
     d = write_depth_dir(tmp_path / "png", depth_frames(2))
     out = tmp_path / "f.h5"
     rc, err = run_cli([out, "--session", "d1", "--date", "2024-07-01", "--depth-png", d,
                        "--pitch-deg", "40", "--mast-height-m", "2.1", "--row-distance-m", "1.2",
-                       "--plot", "P1", "--quiet"], capsys)
+                       "--plant-spacing-m", " 0.095", "--plot", "P1", "--quiet"], capsys)
     assert rc == 0 and err == ""
     with SeasonFile(out) as sf:
         s = sf.sessions["d1"]
         assert s.row_distance_m == 1.2 and s.group.attrs["row_distance_m"] == 1.2
+        assert s.plant_spacing_m == 0.095 and s.group.attrs["plant_spacing_m"] == 0.095
     from cropheight_jax.io.schema import validate
     assert validate(out) == []
-    assert "--row-distance-m" in ing.build_ingest_parser().format_help()
+    helptext = ing.build_ingest_parser().format_help()
+    assert "--row-distance-m" in helptext and "--plant-spacing-m" in helptext
+
+
+#: the optional depth flags and what their error line says is expected
+OPTIONAL_DEPTH_FLAGS = {
+    "--row-distance-m": "metres, horizontally from the camera to the measured row",
+    "--plant-spacing-m": "metres between plants along the row, the seeding distance"}
 
 
 @pytest.mark.parametrize("bad", ["0", "-1.2", "nan", "inf", "-inf", "1.2m", ""])
-def test_cli_bad_row_distance_is_refused_and_nothing_written(tmp_path, capsys, bad):
+@pytest.mark.parametrize("flag", sorted(OPTIONAL_DEPTH_FLAGS))
+def test_cli_bad_optional_depth_flag_is_refused_and_nothing_written(tmp_path, capsys, bad,
+                                                                    flag):
     d = write_depth_dir(tmp_path / "png", depth_frames(2))
     out = tmp_path / "f.h5"
-    rc, err = run_cli([out, "--session", "d1", "--date", "2024-07-01", "--depth-png", d,
-                       "--pitch-deg", "40", "--mast-height-m", "2.1", f"--row-distance-m={bad}",
-                       "--plot", "P1"], capsys)
+    argv = [out, "--session", "d1", "--date", "2024-07-01", "--depth-png", d, "--pitch-deg",
+            "40", "--mast-height-m", "2.1", f"{flag}={bad}", "--plot", "P1"]
+    rc, err = run_cli(argv, capsys)
     assert rc == 2
     assert err.strip().splitlines() == [
-        f"error: --row-distance-m must be a finite number > 0 (metres, horizontally from the "
-        f"camera to the measured row), got {bad!r}"]
+        f"error: {flag} must be a finite number > 0 ({OPTIONAL_DEPTH_FLAGS[flag]}), "
+        f"got {bad!r}"]
     assert sorted(os.listdir(tmp_path)) == ["png"]  # no file, no temporary, no lock
     # an existing file is left byte for byte as it was
     assert run_cli([out, "--session", "d0", "--date", "2024-07-01", "--depth-png", d,
                     "--pitch-deg", "40", "--mast-height-m", "2.1", "--plot", "P1", "--quiet"],
                    capsys)[0] == 0
     h = sha(out)
-    rc, _ = run_cli([out, "--session", "d1", "--date", "2024-07-01", "--depth-png", d,
-                     "--pitch-deg", "40", "--mast-height-m", "2.1", f"--row-distance-m={bad}",
-                     "--plot", "P1"], capsys)
+    rc, _ = run_cli(argv, capsys)
     assert rc == 2 and sha(out) == h
 
 
@@ -696,6 +708,10 @@ def _bad_cases(tmp):
          "--row-distance-m does not apply to --side-images"),
         (base + ["--depth-png", good, "--row-distance-m", "0"] + dep,
          "--row-distance-m must be a finite number > 0"),
+        (base + ["--side-video", junk, "--plant-spacing-m", "0.06"] + side,
+         "--plant-spacing-m does not apply to --side-video"),
+        (base + ["--depth-png", good, "--plant-spacing-m", "-0.06"] + dep,
+         "--plant-spacing-m must be a finite number > 0"),
     ]
 
 

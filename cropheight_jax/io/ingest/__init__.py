@@ -11,7 +11,8 @@ Sources (one per session):
   depth_scale`` in metres per unit), or a RealSense ``.bag`` recording
   (through the optional ``pyrealsense2``); both with the camera pitch and
   mast height, and optionally the rig's nominal horizontal distance to the
-  measured row (``row_distance_m``, a prior, not a per-frame constraint).
+  measured row (``row_distance_m``, a prior, not a per-frame constraint) and the
+  trial's seeding distance between plants (``plant_spacing_m``).
 
 Files in a directory are taken in natural order (``img2`` before ``img10``);
 ``every`` keeps every N-th frame, and all frame numbers (plot ranges) count
@@ -44,9 +45,10 @@ from __future__ import annotations
 from cropheight_jax.errors import ConfigError, CropHeightError, SeasonFormatError
 from cropheight_jax.io.atomic import fsync_path
 from cropheight_jax.io.ingest.bag import REALSENSE_EXTRA, RealSenseBagSource, _import_realsense
-from cropheight_jax.io.ingest.calibration import (INTRINSICS_KEYS, check_row_distance,
-                                                  depth_calibration, read_calibration_json,
-                                                  read_intrinsics_json, side_calibration)
+from cropheight_jax.io.ingest.calibration import (INTRINSICS_KEYS, check_plant_spacing,
+                                                  check_row_distance, depth_calibration,
+                                                  read_calibration_json, read_intrinsics_json,
+                                                  side_calibration)
 from cropheight_jax.io.ingest.common import (FrameSource, _check_every, _DirSource, _finite,
                                              _need_dir, _need_file, _read_csv, _read_json,
                                              check_date, check_session_name, natural_key,
@@ -67,9 +69,9 @@ __all__ = ["CHUNK_BYTES", "CHUNK_FRAMES", "INTRINSICS_KEYS", "REALSENSE_EXTRA",
            "SIDE_IMAGE_EXTENSIONS", "ConfigError", "CropHeightError", "DepthPngSource",
            "FrameSource", "IngestResult", "PlotAssignment", "PlotRange", "RealSenseBagSource",
            "SeasonFormatError", "SideImagesSource", "SideVideoSource", "check_date",
-           "check_row_distance", "check_session_name", "depth_calibration", "ingest_session",
-           "natural_key", "read_calibration_json", "read_intrinsics_json", "read_plots_csv",
-           "read_timestamps_csv", "side_calibration", "ingest_lock"]
+           "check_plant_spacing", "check_row_distance", "check_session_name",
+           "depth_calibration", "ingest_session", "natural_key", "read_calibration_json",
+           "read_intrinsics_json", "read_plots_csv", "read_timestamps_csv", "side_calibration", "ingest_lock"]
 
 #: the command line moved to :mod:`cropheight_jax.cli.ingest`; these names still resolve here
 _CLI_NAMES = ("add_gis_arguments", "build_ingest_parser", "geo_options_from_args",

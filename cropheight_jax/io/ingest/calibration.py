@@ -66,12 +66,9 @@ def read_intrinsics_json(path: str) -> dict:
     return out
 
 
-def check_row_distance(value) -> float:
-    """Checks ``--row-distance-m``: the rig's nominal horizontal distance Z (m) from the
-    camera to the measured row, a finite number > 0 (a string from the command line is
-    converted)."""
-    expect = ("--row-distance-m must be a finite number > 0 (metres, horizontally from the "
-              "camera to the measured row)")
+def _check_positive(value, expect: str) -> float:
+    """A finite number > 0 (a string from the command line is converted), else
+    :class:`ConfigError` with ``expect``."""
     if isinstance(value, bool):
         raise ConfigError(f"{expect}, got {value!r}")
     try:
@@ -83,8 +80,25 @@ def check_row_distance(value) -> float:
     return v
 
 
+def check_row_distance(value) -> float:
+    """Checks ``--row-distance-m``: the rig's nominal horizontal distance Z (m) from the
+    camera to the measured row, a finite number > 0 (a string from the command line is
+    converted)."""
+    return _check_positive(value, "--row-distance-m must be a finite number > 0 (metres, "
+                           "horizontally from the camera to the measured row)")
+
+
+def check_plant_spacing(value) -> float:
+    """Checks ``--plant-spacing-m``: the trial's nominal (seeding) distance between plants
+    along the row, metres, a finite number > 0 (a string from the command line is
+    converted)."""
+    return _check_positive(value, "--plant-spacing-m must be a finite number > 0 (metres "
+                           "between plants along the row, the seeding distance)")
+
+
 def depth_calibration(intr: Mapping, *, pitch_deg: float, mast_height_m: float,
                       row_distance_m: float | str | None = None,
+                      plant_spacing_m: float | str | None = None,
                       file: str | None = None) -> tuple[dict[str, float], dict]:
     """Session attributes of a depth session from RealSense intrinsics.
 
@@ -93,10 +107,13 @@ def depth_calibration(intr: Mapping, *, pitch_deg: float, mast_height_m: float,
       pitch_deg, mast_height_m: the rig (``--pitch-deg``, ``--mast-height-m``).
       row_distance_m: optional nominal horizontal distance to the measured row
         (``--row-distance-m``), finite and > 0; None leaves the attribute out.
+      plant_spacing_m: optional nominal distance between plants along the row
+        (``--plant-spacing-m``), finite and > 0; None leaves the attribute out.
       file: the intrinsics file, for error messages.
 
     Returns:
-      (calibration attrs of format v1, plus ``row_distance_m`` when given;
+      (calibration attrs of format v1, plus ``row_distance_m`` and
+      ``plant_spacing_m`` when given;
       extra attrs: distortion model/coeffs).
     """
     pitch = _finite(pitch_deg, "--pitch-deg", None)
@@ -109,6 +126,8 @@ def depth_calibration(intr: Mapping, *, pitch_deg: float, mast_height_m: float,
            "camera_pitch_deg": pitch, "mast_height_m": mast}
     if row_distance_m is not None:
         cal["row_distance_m"] = check_row_distance(row_distance_m)
+    if plant_spacing_m is not None:
+        cal["plant_spacing_m"] = check_plant_spacing(plant_spacing_m)
     extra = {}
     if "model" in intr:
         extra["distortion_model"] = str(intr["model"])

@@ -6,8 +6,8 @@ import os
 import numpy as np
 
 from cropheight_jax.errors import CropHeightError
-from cropheight_jax.io.ingest.calibration import (check_row_distance, depth_calibration,
-                                                  read_intrinsics_json)
+from cropheight_jax.io.ingest.calibration import (check_plant_spacing, check_row_distance,
+                                                  depth_calibration, read_intrinsics_json)
 from cropheight_jax.io.ingest.common import _DirSource
 
 
@@ -19,16 +19,20 @@ class DepthPngSource(_DirSource):
 
     def __init__(self, directory: str, *, pitch_deg: float, mast_height_m: float,
                  intrinsics: str | None = None, every: int = 1,
-                 timestamps: str | None = None, row_distance_m: float | None = None):
+                 timestamps: str | None = None, row_distance_m: float | None = None,
+                 plant_spacing_m: float | None = None):
         if row_distance_m is not None:
             check_row_distance(row_distance_m)
+        if plant_spacing_m is not None:
+            check_plant_spacing(plant_spacing_m)
         self._list(directory, every, timestamps)
         self.intrinsics_path = os.fspath(intrinsics) if intrinsics is not None else \
             os.path.join(self.directory, "intrinsics.json")
         self.intrinsics = read_intrinsics_json(self.intrinsics_path)
         self.calibration, self.extra_attrs = depth_calibration(
             self.intrinsics, pitch_deg=pitch_deg, mast_height_m=mast_height_m,
-            row_distance_m=row_distance_m, file=self.intrinsics_path)
+            row_distance_m=row_distance_m, plant_spacing_m=plant_spacing_m,
+            file=self.intrinsics_path)
 
     def _read(self, path: str) -> np.ndarray:
         import cv2
