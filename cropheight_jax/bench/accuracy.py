@@ -19,6 +19,7 @@ first, compiling batch): run two configurations to compare what an option costs.
 """
 from __future__ import annotations
 
+import os
 import time
 from typing import Callable, Sequence
 
@@ -221,9 +222,119 @@ def _field_matches(path: str, seeds, *, n_plots: int, tops: str) -> bool:
     return got == want
 
 
+#: A registered plant is the true plant nearest to it within this fraction of the plant
+#: spacing (:func:`registered_floor`; sowing jitter is 0.2 spacings s.d.).
+MATCH_FRAC = 0.35
+
+
+def match_plants(seen_x, true_x, *, tol_m: float) -> tuple[np.ndarray, np.ndarray]:
+    """One-to-one matching of plants seen to true plants, nearest pairs first.
+
+    Args:
+      seen_x: (M,) positions of the plants seen (m); true_x: (N,) the true plants' (m),
+        in the same frame of reference.
+      tol_m: no pair farther apart than this.
+
+    Returns:
+      ``(i, j)``: indices into ``seen_x`` and ``true_x`` of the matched pairs.
+    """
+    seen_x = np.asarray(seen_x, np.float64).reshape(-1)
+    true_x = np.asarray(true_x, np.float64).reshape(-1)
+    d = np.abs(seen_x[:, None] - true_x[None, :])
+    i_used = np.zeros(seen_x.size, bool)
+    j_used = np.zeros(true_x.size, bool)
+    pairs = []
+    for k in np.argsort(d, axis=None, kind="stable"):
+        i, j = np.unravel_index(k, d.shape)
+        if d[i, j] > tol_m:
+            break
+        if not (i_used[i] or j_used[j]):
+            i_used[i] = j_used[j] = True
+            pairs.append((i, j))
+    ij = np.array(pairs, np.int64).reshape(-1, 2)
+    return ij[:, 0], ij[:, 1]
+
+
+def registered_floor(true_x, true_h, seen_x, *, spacing_m: float) -> float:
+    """Method 2's plot mean had it measured every plant it saw exactly (an oracle).
+
+    The true plants matched to the plants seen (:func:`match_plants`, within
+    :data:`MATCH_FRAC` spacings) give their true heights; every other true plant counts
+    as hidden, bounded above by the tallest matched plant within one spacing of it (a
+    hidden plant lies under a taller neighbour; none there: left out); the mean is the
+    registered method's censored-normal mean (:func:`~cropheight_jax.pipelines.depth.censored_mean`).
+    Its error against the truth is what the plants that no top-down profile shows leave,
+    whatever the measurement: the floor of a method that sees the tops only.
+
+    Args:
+      true_x, true_h: (N,) the plot's true plant positions and heights (m).
+      seen_x: (M,) positions of the plants the method saw (m, the same frame of reference).
+      spacing_m: the plot's plant spacing (m).
+
+    Returns:
+      The mean (m); NaN when no plant was matched.
+    """
+    true_x = np.asarray(true_x, np.float64).reshape(-1)
+    true_h = np.asarray(true_h, np.float64).reshape(-1)
+    _, j = match_plants(seen_x, true_x, tol_m=MATCH_FRAC * spacing_m)
+    if j.size == 0:
+        return float("nan")
+    hidden = np.setdiff1d(np.arange(true_x.size), j)
+    near = np.abs(true_x[hidden, None] - true_x[None, j]) <= spacing_m + 1e-9
+    bounds = np.where(near, true_h[None, j], -np.inf).max(axis=1) if hidden.size else \
+        np.zeros(0)
+    bounds = np.where(np.isfinite(bounds), bounds, np.nan)
+    return P.censored_mean(true_h[j], bounds)
+
+
+def random_rig_floor(field: str, results_dir: str, config) -> dict[tuple[str, str], float]:
+    """:func:`registered_floor` of each plot of a random-rig field the engine has run.
+
+    The registered plants are those of :func:`~cropheight_jax.pipelines.depth.register_plot`
+    on the run's per-frame outputs (``frames.h5``) with the session's plant spacing, in
+    the frame of reference of the plot's first camera (the true camera track places the
+    true plants there).
+
+    Returns:
+      ``{(session, plot_id): error %}`` (signed), NaN for a plot whose frames are not one
+      contiguous run or where no plant was matched.
+    """
+    import h5py
+
+    from cropheight_jax.engine.runners import make_method
+    from cropheight_jax.io.season import SeasonFile
+    out = {}
+    with SeasonFile(field) as sf, h5py.File(os.path.join(results_dir, "frames.h5"), "r") as fr:
+        ids = sf.plots.plot_id
+        for name, s in sf.sessions.items():
+            if s.modality != "depth" or name not in fr["sessions"]:
+                continue
+            cfg = make_method(s, config).plot_cfg
+            g = fr["sessions"][name]
+            pi = s.plot_index
+            cam, px = s.truth("camera_x_m"), s.truth("plant_x_m")
+            ph, pp = s.truth("plant_height_m"), s.truth("plant_plot_index")
+            for p in np.unique(pi[pi >= 0]):
+                idx = np.flatnonzero(pi == p)
+                key = (name, ids[int(p)])
+                if idx[-1] - idx[0] + 1 != idx.size or not np.any(pp == p):
+                    out[key] = float("nan")
+                    continue
+                run = {k: g[k][idx[0]:idx[-1] + 1] for k in ("contour_m", "contour_x_m",
+                                                             "shift_m")}
+                res = P.register_plot(run["contour_m"], run["contour_x_m"], run["shift_m"],
+                                      cfg=cfg, fit_mean=False)
+                sel = pp == p
+                m = registered_floor(px[sel] - cam[idx[0]], ph[sel], res.plant_x_m,
+                                     spacing_m=cfg.plant_spacing_m)
+                out[key] = 100 * (m / float(np.mean(ph[sel])) - 1)
+    return out
+
+
 def random_rig_accuracy(config, *, seeds: Sequence[int] = REPORT_SEEDS,
                         frames_per_plot: int = FRAMES_PER_PLOT, n_plots: int = RIG_PLOTS,
                         workdir: str | None = None, tops: str = "in_view",
+                        floor: bool = False,
                         progress: Callable[[dict], None] | None = None) -> dict:
     """The engine's accuracy and QA flags on random rigs (one session per seed).
 
@@ -243,6 +354,9 @@ def random_rig_accuracy(config, *, seeds: Sequence[int] = REPORT_SEEDS,
       tops: :func:`cropheight_jax.synth.depth.random_session`'s ``tops``: ``"in_view"``
         (default: each rig sees the tops of the plots it measures) or ``"any"`` (tall
         plots may reach out of the view, where the ``near_camera`` flag must say so).
+      floor: also give each plot method 2's floor (:func:`random_rig_floor`:
+        ``method2_floor_pct``, signed) and their mean |error| (the summary's
+        ``method2_floor_pct_mean``).
       progress: called with each rig's row.
 
     Returns:
@@ -282,6 +396,7 @@ def random_rig_accuracy(config, *, seeds: Sequence[int] = REPORT_SEEDS,
             make_random_depth_field(field, seeds=seeds, n_plots=n_plots,
                                     frames_per_plot=frames_per_plot, tops=tops)
         res = process_season(field, out, config=config, progress=False)
+        floors = random_rig_floor(field, out, config) if floor else {}
         with h5py.File(field, "r") as f:
             rigs = {n: json.loads(g.attrs["synthetic_rig"]) for n, g in f["sessions"].items()}
     finally:
@@ -303,6 +418,8 @@ def random_rig_accuracy(config, *, seeds: Sequence[int] = REPORT_SEEDS,
         ec = 100 * (d["count"] / d["truth_count"] - 1) if d.get("truth_count") else np.inf
         d.update(method1_pct=e1, method2_pct=e2, count_pct=ec,
                  wrong=bool(max(abs(e1), abs(e2)) > 100 * WRONG_FRAC))
+        if floor:
+            d["method2_floor_pct"] = floors.get((d["session"], d["plot_id"]), float("nan"))
         plots.append(d)
     rows = []
     for name, rig in rigs.items():
@@ -324,6 +441,9 @@ def random_rig_accuracy(config, *, seeds: Sequence[int] = REPORT_SEEDS,
                    wrong_flagged=sum(bool(p["qa_flags"]) for p in wrong),
                    flagged=sum(bool(p["qa_flags"]) for p in plots),
                    false_alarms=sum(bool(p["qa_flags"]) and not p["wrong"] for p in plots))
+    if floor:
+        fl = [abs(p["method2_floor_pct"]) for p in plots if np.isfinite(p["method2_floor_pct"])]
+        summary["method2_floor_pct_mean"] = float(np.mean(fl)) if fl else float("nan")
     good = [p for p in plots if not p["qa_flags"]]
     summary["unflagged"] = {k + "_mean": float(np.mean([abs(p[k]) for p in good])) if good
                             else float("nan") for k in ("method1_pct", "method2_pct",

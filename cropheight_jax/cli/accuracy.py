@@ -54,6 +54,11 @@ def cmd_accuracy(argv: Sequence[str], prog: str = "cropheight accuracy") -> int:
                    help="the random rigs' measured plots: in_view (default: each rig sees "
                    "the tops of the plants it measures) or any (tall plots may reach out of "
                    "the view; every plot cut off must be flagged near_camera)")
+    p.add_argument("--floor", action="store_true",
+                   help="also give method 2's floor on the random rigs: its plot means had it "
+                   "measured every plant it saw exactly (true heights; the plants hidden "
+                   "under taller neighbours bounded by them), i.e. the error the hidden "
+                   "plants alone leave")
     p.add_argument("--workdir", help="keep the random rigs' field and results here (reused "
                    "when the same rigs are asked again; default a temporary directory)")
     p.add_argument("--frames-per-plot", type=positive_int,
@@ -112,7 +117,7 @@ def cmd_accuracy(argv: Sequence[str], prog: str = "cropheight accuracy") -> int:
                 cfg, seeds=rig_seeds,
                 frames_per_plot=args.frames_per_plot or accuracy.FRAMES_PER_PLOT,
                 n_plots=args.plots or accuracy.RIG_PLOTS, workdir=args.workdir,
-                tops=args.rig_tops, progress=show_rig)
+                tops=args.rig_tops, floor=args.floor, progress=show_rig)
             r = rr["summary"]
             u = r["unflagged"]
             print(f"RIGS {len(rr['rigs'])} random rigs, {r['plots']} plots, mean over plots: "
@@ -123,6 +128,9 @@ def cmd_accuracy(argv: Sequence[str], prog: str = "cropheight accuracy") -> int:
                   f"{r['false_alarms']} false alarms; unflagged plots: method 1 "
                   f"{u['method1_pct_mean']:.2f} %, method 2 {u['method2_pct_mean']:.2f} %, "
                   f"count {u['count_pct_mean']:.2f} %")
+            if args.floor:
+                print(f"FLOOR method 2 with every plant it saw measured exactly: "
+                      f"{r['method2_floor_pct_mean']:.2f} % (mean over plots)")
             res["random_rigs"] = rr
         if args.json:
             from cropheight_jax.config.base import to_toml

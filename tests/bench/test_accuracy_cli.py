@@ -70,6 +70,17 @@ def test_random_rigs_through_the_engine(tmp_path, capsys):
     assert main(argv) == 0
     assert fields[0].stat().st_mtime_ns == mtime                 # reused, not re-rendered
     assert json.loads(out.read_text())["random_rigs"]["plots"] == rr["plots"]
+    # --floor: method 2's oracle floor per plot, and its mean
+    capsys.readouterr()
+    assert main(argv + ["--floor"]) == 0
+    assert capsys.readouterr().out.splitlines()[-1].startswith(
+        "FLOOR method 2 with every plant it saw measured exactly: ")
+    fr = json.loads(out.read_text())["random_rigs"]
+    floors = [p["method2_floor_pct"] for p in fr["plots"]]
+    assert all(np.isfinite(floors)) and all(abs(f) < 20 for f in floors)
+    assert fr["summary"]["method2_floor_pct_mean"] == pytest.approx(np.mean(np.abs(floors)))
+    assert [{k: v for k, v in p.items() if k != "method2_floor_pct"}
+            for p in fr["plots"]] == rr["plots"]                   # nothing else changes
 
 
 @pytest.mark.parametrize("bad, msg", [
