@@ -641,6 +641,14 @@ def _run_section(d: D.ReportData) -> str:
                           ("registered_estimator", "registered estimator")):
             if key in r:
                 par.append({"session": s.name, "what": what, "value": r[key]})
+        sp = r.get("plant_spacing_m")
+        if isinstance(sp, dict) and "value" in sp:
+            src = ("the session's plant_spacing_m attribute"
+                   if sp.get("source") == "session attribute" else
+                   "the configuration's (the session has no plant_spacing_m attribute: the "
+                   "plant counts assume it)")
+            par.append({"session": s.name, "what": "plant spacing",
+                        "value": f"{float(sp['value']):g} m, {src}"})
     if par:
         out.append("<h3>Session parameters</h3>" + H.table(
             [("session", "session"), ("what", "parameter"), ("value", "value")], par,

@@ -5,6 +5,7 @@ every figure is a valid PNG of sensible size, that the figures' data agree
 with the output tables, and the error paths of the CLI.
 """
 import csv
+import html
 import html.parser
 import json
 import math
@@ -520,3 +521,17 @@ def test_qa_helpers():
     pi = np.array([-1, 0, 0, 0, -1, 1, 1, 0, 0, 0, 0], np.int32)
     assert data.plot_frame(pi, 0) == 9 and data.plot_frame(pi, 1) == 6
     assert data.plot_frame(pi, 2) is None and data.plot_frame(None, 0) is None
+
+
+def test_session_parameters_name_the_plant_spacing_and_its_source(results, report):
+    """The depth session's plant spacing, and whether the file or the configuration gave it
+    (this field has no plant_spacing_m attribute: the counts assume the config's)."""
+    with open(os.path.join(results["out"], "run.json"), encoding="utf-8") as fh:
+        sessions = json.load(fh)["sessions"]
+    depth = [n for n, s in sessions.items() if "plant_spacing_m" in s]
+    assert depth and all(sessions[n]["plant_spacing_m"]["source"] == "config" for n in depth)
+    with open(report, encoding="utf-8") as fh:
+        page = fh.read()
+    value = sessions[depth[0]]["plant_spacing_m"]["value"]
+    assert html.escape(f"{value:g} m, the configuration's (the session has no "
+                       f"plant_spacing_m attribute: the plant counts assume it)") in page
