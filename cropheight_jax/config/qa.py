@@ -31,6 +31,10 @@ class QAConfig:
     """methods_disagree: |frames - registered| over their mean above this."""
     depth_min_plants: int = 5
     """few_plants: fewer plants seen on a plot by the registered method than this."""
+    depth_ground_offset_m: float = 0.02
+    """ground_offset: the ground plane fitted to the session's frames lies farther than
+    this (m) above or below the calibration's ground at the measured row (0: no check;
+    with exact calibrations the fit was within 4.7 mm on all 96 random rigs looked at)."""
     depth_max_gap_frac: float = 0.1
     """row_gaps: more than this fraction of a plot's registered contour, between its first
     and last plant, lower than 0.3 of its median plant height (empty row)."""
@@ -64,7 +68,8 @@ class QAConfig:
                   "depth_max_gap_frac"):
             if not 0.0 <= getattr(self, k) <= 1.0:
                 raise ValueError(f"{k} must be in [0, 1]")
-        for k in ("depth_row_moved_m", "depth_camera_margin_m", "depth_disagree_frac"):
+        for k in ("depth_row_moved_m", "depth_camera_margin_m", "depth_disagree_frac",
+                  "depth_ground_offset_m"):
             if not getattr(self, k) >= 0:
                 raise ValueError(f"{k} must be >= 0")
         # ---- side_rgb ----

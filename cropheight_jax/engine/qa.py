@@ -49,6 +49,12 @@ FLAGS: dict[str, QAFlag] = {f.name: f for f in (
            "pass for short plants, so the mean may be low and the count high",
            "more than qa.depth_max_gap_frac of the registered contour between the plot's first "
            "and last plant lower than 0.3 of its median plant height"),
+    QAFlag("ground_offset", "depth",
+           "the ground the camera sees lies above or below where the session's calibration "
+           "(mast height, pitch) puts it: every height of the session is off by about that",
+           "the height the calibration gives the ground plane fitted to the session's "
+           "sampled frames, at the measured row, above qa.depth_ground_offset_m or below "
+           "its negative"),
     QAFlag("few_plants", "depth",
            "few plants were resolved on the plot: its mean carries large sampling error",
            "fewer than qa.depth_min_plants plants seen by the method"),

@@ -11,6 +11,7 @@ disk and are streamed back for aggregation.
 from __future__ import annotations
 
 import dataclasses
+import math
 from typing import Iterable
 
 import numpy as np
@@ -23,6 +24,11 @@ from cropheight_jax.io.season import Session
 
 __all__ = ["DepthRunner", "RUNNERS", "SideRunner", "check_frame_shape", "make_method",
            "sample_indices", "PlotSamples"]
+
+
+#: points the session's ground check fits (``session_ground_fit``: one compiled fit for
+#: every frame shape)
+GROUND_CHECK_POINTS = 16384
 
 
 def sample_indices(n: int, k: int) -> np.ndarray:
@@ -195,17 +201,64 @@ class DepthRunner:
 
     def prepare(self, saved: dict | None = None) -> dict:
         """Estimates the session's measured row (``front_row="session"``) from frames
-        sampled over the whole session (:mod:`cropheight_jax.pipelines.depth_row`)."""
-        if self.cfg.front_row != "session":
-            return {}
-        from cropheight_jax.pipelines import depth_row
-        if saved is not None and "row__z_m" in saved:
-            self.row = depth_row.SessionRow.from_arrays(saved)
+        sampled over the whole session (:mod:`cropheight_jax.pipelines.depth_row`), and
+        checks its calibration against the ground those frames show (:meth:`_ground_check`,
+        the ``ground_offset`` flag)."""
+        out = {}
+        if self.cfg.front_row == "session":
+            from cropheight_jax.pipelines import depth_row
+            if saved is not None and "row__z_m" in saved:
+                self.row = depth_row.SessionRow.from_arrays(saved)
+            else:
+                self.row = depth_row.session_row(self._read_samples, self.session.n_frames,
+                                                 self.calib, cfg=self.cfg,
+                                                 prior_m=self.session.row_distance_m)
+            out.update(self.row.to_arrays())
+        if saved is not None and "ground__fit" in saved:
+            self.ground = np.asarray(saved["ground__fit"], np.float64)
         else:
-            self.row = depth_row.session_row(self._read_samples, self.session.n_frames,
-                                             self.calib, cfg=self.cfg,
-                                             prior_m=self.session.row_distance_m)
-        return self.row.to_arrays()
+            self.ground = self._ground_check()
+        out["ground__fit"] = self.ground
+        return out
+
+    #: the ground check of prepare(): (pitch, mast height, offset at the row, inlier
+    #: fraction, row distance) from the fit, all NaN when unchecked or no plane was found
+    ground = np.full(5, np.nan)
+
+    def _ground_check(self) -> np.ndarray:
+        """The ground plane fitted to frames sampled over the session
+        (:func:`~cropheight_jax.pipelines.depth_calibration.estimate_pitch_and_height`, as
+        ``calibrate.py --depth``) and the height the session's calibration gives it at the
+        measured row (:func:`~cropheight_jax.pipelines.depth_calibration.ground_offset_at`);
+        NaN when the check is off (``qa.depth_ground_offset_m = 0``) or no plane is found."""
+        from cropheight_jax.calibrate import DEPTH_SAMPLE_FRAMES
+        from cropheight_jax.pipelines import depth_calibration as dc
+        none = np.full(5, np.nan)
+        if not self.qa.depth_ground_offset_m > 0 or self.session.n_frames == 0:
+            return none
+        c = self.session.calibration
+        stack = self._read_samples(sample_indices(self.session.n_frames, DEPTH_SAMPLE_FRAMES))
+        try:
+            fit = dc.session_ground_fit(stack, fx=c["fx"], fy=c["fy"], cx=c["cx"], cy=c["cy"],
+                                        depth_scale_m=c["depth_scale_m"],
+                                        n_points=GROUND_CHECK_POINTS)
+        except ValueError:           # no valid depth, or no plane: unknown, not flagged
+            return none
+        z = self._row_distance()
+        off = dc.ground_offset_at(c, camera_pitch_deg=fit.camera_pitch_deg,
+                                  mast_height_m=fit.mast_height_m, z_m=z)
+        return np.array([fit.camera_pitch_deg, fit.mast_height_m, off, fit.inlier_fraction, z])
+
+    def _row_distance(self) -> float:
+        """The measured row's distance (m) for the ground check: the session row, else the
+        ``row_distance_m`` attribute, else where the optical axis meets the ground."""
+        if self.row is not None and math.isfinite(self.row.z_m):
+            return float(self.row.z_m)
+        if self.session.row_distance_m is not None:
+            return float(self.session.row_distance_m)
+        c = self.session.calibration
+        t = math.radians(float(c["camera_pitch_deg"]))
+        return float(c["mast_height_m"]) / math.tan(t) if t > 0.05 else 1.0
 
     def _read_samples(self, idx: np.ndarray) -> np.ndarray:
         """The sampled frames for the row estimate; a damaged one counts as a frame without
@@ -230,6 +283,10 @@ class DepthRunner:
         d["plant_spacing_m"] = {
             "value": self.plot_cfg.plant_spacing_m,
             "source": "config" if self.session.plant_spacing_m is None else "session attribute"}
+        g = [float(v) if math.isfinite(v) else None for v in self.ground]
+        d["ground_check"] = {"fitted_camera_pitch_deg": g[0], "fitted_mast_height_m": g[1],
+                             "offset_at_row_m": g[2], "inlier_fraction": g[3],
+                             "row_distance_m": g[4]}
         return d
 
     def init_state(self):
@@ -384,7 +441,8 @@ class DepthRunner:
                 mast_height_m=float(self.session.calibration["mast_height_m"]),
                 view_top_m=self.pipe.view_top_height(
                     self.session.calibration, float(np.nanmedian(ref)) if np.isfinite(ref).any()
-                    else np.nan))
+                    else np.nan),
+                ground_offset_m=float(self.ground[2]))
             flags = self.pipe.plot_qa(ev, qa=self.qa)
             out.append(PlotSamples(p, "frames", pk, None, m1, qa_flags=flags))
             out.append(PlotSamples(p, "registered", pl, counts.get(p, 0), m2, qa_flags=flags))

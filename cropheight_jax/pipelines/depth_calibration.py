@@ -176,7 +176,8 @@ def pitch_height_from_plane(n, d) -> tuple[float, float, float]:
 
 def estimate_pitch_and_height(depth, *, fx: float, fy: float, cx: float, cy: float,
                               depth_scale_m: float, stride: int = 8, inlier_m: float = 0.03,
-                              n_hypotheses: int = 512, seed: int = 0) -> GroundFit:
+                              n_hypotheses: int = 512, seed: int = 0,
+                              n_points: int | None = None) -> GroundFit:
     """Estimates ``camera_pitch_deg`` and ``mast_height_m`` from depth frames showing ground.
 
     Args:
@@ -187,6 +188,9 @@ def estimate_pitch_and_height(depth, *, fx: float, fy: float, cx: float, cy: flo
       inlier_m: plane inlier distance (m), a few times the depth noise at the ground.
       n_hypotheses: RANSAC hypotheses.
       seed: PRNG seed (the result is deterministic given it).
+      n_points: fit exactly this many points: the valid ones evenly thinned, or padded
+        with invalid ones (one compiled fit for any frame shape and count); None: every
+        sampled point.
 
     Returns:
       :class:`GroundFit`.
@@ -203,6 +207,8 @@ def estimate_pitch_and_height(depth, *, fx: float, fy: float, cx: float, cy: flo
                          jnp.float32(cy), jnp.float32(depth_scale_m), stride=int(stride))
     if not bool(jnp.any(v)):
         raise ValueError("no valid depth in the calibration frames")
+    if n_points is not None:
+        p, v = _fixed_count(np.asarray(p), np.asarray(v), int(n_points))
     n, off, frac, rms = fit_ground_plane(p, v, jax.random.PRNGKey(seed), inlier_m=inlier_m,
                                          n_hypotheses=int(n_hypotheses))
     n = np.asarray(n, np.float64)
@@ -211,3 +217,80 @@ def estimate_pitch_and_height(depth, *, fx: float, fy: float, cx: float, cy: flo
     pitch, h, roll = pitch_height_from_plane(n, float(off))
     return GroundFit(camera_pitch_deg=pitch, mast_height_m=h, roll_deg=roll, normal=n,
                      offset_m=float(off), inlier_fraction=float(frac), rms_m=float(rms))
+
+
+#: (frames, rows, columns) of the canvas :func:`session_ground_fit` thins frames onto
+GROUND_CANVAS = (8, 128, 128)
+
+
+def session_ground_fit(frames, *, fx: float, fy: float, cx: float, cy: float,
+                       depth_scale_m: float, n_points: int = 16384) -> GroundFit:
+    """:func:`estimate_pitch_and_height` with one compiled program for every frame shape.
+
+    The frames are thinned by the smallest stride (8 or more) that fits them onto the
+    :data:`GROUND_CANVAS` (the intrinsics scaled to match: pixel ``u = stride * j``),
+    padded with "no measurement" to it, and the valid points thinned or padded to
+    ``n_points``: every session of a run, whatever its frames, reuses the same compiled
+    deprojection and fit (the engine's per-session ground check).
+
+    Args:
+      frames: (S, H, W) uint16 depth frames (the first GROUND_CANVAS[0] are used).
+      fx, fy, cx, cy, depth_scale_m: the session's intrinsics and depth scale.
+      n_points: points the fit sees.
+
+    Returns:
+      :class:`GroundFit` in the frames' own (full-resolution) terms.
+
+    Raises:
+      ValueError: as :func:`estimate_pitch_and_height`.
+    """
+    d = np.asarray(frames)
+    if d.ndim == 2:
+        d = d[None]
+    if d.ndim != 3 or d.dtype != np.uint16:
+        raise ValueError(f"frames must be (S, H, W) or (H, W) uint16, got {d.dtype} {d.shape}")
+    S, H, W = GROUND_CANVAS
+    stride = max(8, -(-d.shape[1] // H), -(-d.shape[2] // W))
+    small = d[:S, ::stride, ::stride]
+    canvas = np.zeros(GROUND_CANVAS, np.uint16)
+    canvas[:small.shape[0], :small.shape[1], :small.shape[2]] = small
+    return estimate_pitch_and_height(canvas, fx=fx / stride, fy=fy / stride, cx=cx / stride,
+                                     cy=cy / stride, depth_scale_m=depth_scale_m, stride=1,
+                                     n_points=n_points)
+
+
+def _fixed_count(p: np.ndarray, v: np.ndarray, n: int) -> tuple[np.ndarray, np.ndarray]:
+    """Exactly ``n`` points: the valid ones of ``p`` evenly thinned to ``n`` (in their
+    frame, row, column order), or all of them padded with invalid zeros."""
+    if n < 3:
+        raise ValueError(f"n_points must be >= 3, got {n}")
+    good = np.flatnonzero(v)
+    if good.size > n:
+        good = good[np.linspace(0, good.size - 1, n).round().astype(np.int64)]
+    out = np.zeros((n, 3), np.float32)
+    out[:good.size] = p[good]
+    return out, np.arange(n) < good.size
+
+
+def ground_offset_at(calibration, *, camera_pitch_deg: float, mast_height_m: float,
+                     z_m: float) -> float:
+    """Height the calibration gives the ground a fit found, at horizontal distance ``z_m``.
+
+    Args:
+      calibration: the session's ``camera_pitch_deg`` and ``mast_height_m`` (its file
+        attributes).
+      camera_pitch_deg, mast_height_m: the rig as the ground fitted to its frames gives it
+        (:func:`estimate_pitch_and_height`).
+      z_m: horizontal distance from the camera (m), e.g. the measured row's.
+
+    Returns:
+      ``Y`` (m) of the fitted ground's point at ``z_m`` under the calibration: 0 when the
+      two agree; a mast height set ``dh`` too high gives ``+dh`` (every height then reads
+      ``dh`` too high), a pitch set too steep a negative offset growing with ``z_m``.
+    """
+    tg, hg = math.radians(camera_pitch_deg), float(mast_height_m)
+    tf = math.radians(float(calibration["camera_pitch_deg"]))
+    hf = float(calibration["mast_height_m"])
+    y = -hg * math.cos(tg) + z_m * math.sin(tg)          # camera coords of (Y=0, Z=z_m)
+    z = hg * math.sin(tg) + z_m * math.cos(tg)
+    return hf + y * math.cos(tf) - z * math.sin(tf)

@@ -651,6 +651,8 @@ class PlotEvidence(NamedTuple):
       mean_frames_m, mean_registered_m: the two methods' plot means (NaN: none).
       gap_samples, low_samples: :attr:`RegisteredPlot.gap_samples` / ``low_samples``, summed.
       mast_height_m: the camera's height (m).
+      ground_offset_m: the height the calibration gives the ground fitted to the
+        session's frames, at the measured row (m; NaN: not checked).
       view_top_m: the highest point the camera sees at the measured row's distance
         (:func:`view_top_height`; inf when the frame's top edge looks upwards).
     """
@@ -665,6 +667,7 @@ class PlotEvidence(NamedTuple):
     low_samples: int
     mast_height_m: float
     view_top_m: float = math.inf
+    ground_offset_m: float = math.nan
 
 
 def view_top_height(calibration, z_row_m: float) -> float:
@@ -721,6 +724,8 @@ def plot_qa(ev: PlotEvidence, *, qa) -> tuple[str, ...]:
     a, b = ev.mean_frames_m, ev.mean_registered_m
     if math.isfinite(a) and math.isfinite(b) and abs(a - b) > qa.depth_disagree_frac * 0.5 * (a + b):
         flags.append("methods_disagree")
+    if qa.depth_ground_offset_m > 0 and abs(ev.ground_offset_m) > qa.depth_ground_offset_m:
+        flags.append("ground_offset")       # NaN (not checked) compares False
     if h.size < qa.depth_min_plants:
         flags.append("few_plants")
     if ev.gap_samples and ev.low_samples > qa.depth_max_gap_frac * ev.gap_samples:

@@ -83,6 +83,29 @@ def test_synthetic_field_setups(setup):
     assert abs(g.mast_height_m - c["mast_height_m"]) < 0.02
 
 
+@pytest.mark.parametrize("shape,pitch,h", [((120, 160), 45.0, 3.2), ((480, 640), 55.0, 3.6),
+                                           ((1080, 1920), 35.0, 2.0)])
+def test_session_ground_fit_on_any_frame_shape_with_one_program(shape, pitch, h):
+    """The engine's fit thins any frames onto one canvas (intrinsics scaled) and fits a
+    fixed number of points: the same rig as the full fit, from one compiled program."""
+    Hs, Ws = shape
+    f = 0.6 * Ws
+    intr = dict(fx=f, fy=f, cx=(Ws - 1) / 2, cy=(Hs - 1) / 2, depth_scale_m=0.001)
+    t = math.radians(pitch)
+    v, u = np.mgrid[0:Hs, 0:Ws].astype(np.float64)
+    den = math.sin(t) + (v - intr["cy"]) / f * math.cos(t)
+    z = np.where(den > 1e-3, h / np.where(den > 1e-3, den, 1.0), 0.0)
+    z = np.where(z < 8.0, z, 0.0)
+    z[Hs // 3:Hs // 2, Ws // 4:Ws // 2] *= 0.7                  # an object above the ground
+    d = np.where(z > 0.1, np.round(z * 1000), 0).astype(np.uint16)
+    frames = np.stack([d, np.roll(d, 7, axis=1)])
+    g = dc.session_ground_fit(frames, **intr)
+    assert abs(g.camera_pitch_deg - pitch) < 0.1 and abs(g.mast_height_m - h) < 0.005
+    n_before = dc.fit_ground_plane._cache_size()
+    dc.session_ground_fit(frames[:1, : Hs // 2 + 1], **intr)         # another shape
+    assert dc.fit_ground_plane._cache_size() == n_before
+
+
 def test_errors():
     with pytest.raises(ValueError):
         dc.estimate_pitch_and_height(np.zeros((2, 8, 8), np.uint16), **INTR)

@@ -1,0 +1,87 @@
+"""The ``ground_offset`` QA flag: a depth session whose calibration puts the ground
+where the camera does not see it.
+
+The same rendered plots in three sessions: the true calibration, a mast height set
+5 cm too high (every height reads ~5 cm high: +10 % on a 0.5 m plot, and no other
+flag says so), and a pitch set 1.5 degrees too steep. The engine fits the ground to
+frames sampled over each session (as ``calibrate.py --depth`` does) and flags every
+plot of the sessions whose calibration puts that ground more than
+``qa.depth_ground_offset_m`` off at the measured row.
+"""
+import h5py
+import numpy as np
+import pytest
+
+from cropheight_jax.config import QAConfig, RunConfig
+from cropheight_jax.engine.run import process_season
+from cropheight_jax.io.season_writer import write_root
+from cropheight_jax.pipelines.depth_calibration import ground_offset_at
+from cropheight_jax.synth import depth as sd
+
+WRONG = {"true": {}, "mast_high": {"mast_height_m": 0.05}, "pitch_steep": {"camera_pitch_deg": 1.5}}
+
+
+@pytest.fixture(scope="module")
+def run(tmp_path_factory):
+    d = tmp_path_factory.mktemp("ground")
+    path = d / "ground.h5"
+    with h5py.File(path, "w") as f:
+        write_root(f, ["P1", "P2"])
+        for name, delta in WRONG.items():
+            sd.write_depth_session(f, name, plot_order=[0, 1], plot_height_m=[0.5, 1.2],
+                                   setup="A", seed=3, date="2026-08-01", frames_per_plot=16,
+                                   alley_frames=3)
+            for k, v in delta.items():
+                f["sessions"][name].attrs[k] = float(f["sessions"][name].attrs[k]) + v
+    return process_season(str(path), str(d / "out"), config=RunConfig(), progress=False)
+
+
+def test_a_wrong_calibration_flags_every_plot_and_the_true_one_none(run):
+    flags = {(r["session"], r["plot_id"]): r["qa_flags"].split(";") for r in run.rows}
+    for (session, plot), f in flags.items():
+        assert ("ground_offset" in f) == (session != "true"), (session, plot, f)
+    checks = {n: s["ground_check"] for n, s in run.run_json["sessions"].items()}
+    assert abs(checks["true"]["offset_at_row_m"]) < 0.01
+    assert checks["mast_high"]["offset_at_row_m"] == pytest.approx(0.05, abs=0.01)
+    assert checks["pitch_steep"]["offset_at_row_m"] < -QAConfig().depth_ground_offset_m
+    # the fit finds the true rig whatever the file says
+    for n in WRONG:
+        assert checks[n]["fitted_mast_height_m"] == pytest.approx(
+            checks["true"]["fitted_mast_height_m"], abs=0.01)
+    # what the flag guards against: the heights move with the calibration
+    mean = {(r["session"], r["plot_id"]): r["mean_m"] for r in run.rows
+            if r["method"] == "registered"}
+    assert mean[("mast_high", "P1")] - mean[("true", "P1")] == pytest.approx(0.05, abs=0.015)
+
+
+def test_the_check_can_be_turned_off(tmp_path):
+    path = tmp_path / "g.h5"
+    with h5py.File(path, "w") as f:
+        write_root(f, ["P1"])
+        sd.write_depth_session(f, "s", plot_order=[0], plot_height_m=[0.6], setup="B", seed=1,
+                               date="2026-08-01", frames_per_plot=8, alley_frames=2)
+        f["sessions/s"].attrs["mast_height_m"] = float(f["sessions/s"].attrs["mast_height_m"]) + 0.1
+    cfg = RunConfig(qa=QAConfig(depth_ground_offset_m=0.0))
+    res = process_season(str(path), str(tmp_path / "out"), config=cfg, progress=False)
+    assert all("ground_offset" not in r["qa_flags"] for r in res.rows)
+    assert res.run_json["sessions"]["s"]["ground_check"]["offset_at_row_m"] is None
+
+
+def test_ground_offset_at_matches_a_deprojected_point():
+    """The offset is the height the file's calibration gives the fitted ground's point at
+    the row: deproject that point with the fitted rig, reproject it with the file's."""
+    rng = np.random.default_rng(0)
+    for _ in range(20):
+        tf, hf = rng.uniform(25, 75), rng.uniform(1.5, 4.0)
+        tg, hg = tf + rng.normal(0, 2), hf + rng.normal(0, 0.1)
+        z = rng.uniform(0.4, 2.0)
+        a, b = np.radians(tg), np.radians(tf)
+        cam_y = (0 - hg) * np.cos(a) + z * np.sin(a)
+        cam_z = (hg - 0) * np.sin(a) + z * np.cos(a)
+        want = hf + cam_y * np.cos(b) - cam_z * np.sin(b)
+        got = ground_offset_at({"camera_pitch_deg": tf, "mast_height_m": hf},
+                               camera_pitch_deg=tg, mast_height_m=hg, z_m=z)
+        assert got == pytest.approx(want, abs=1e-12)
+        assert ground_offset_at({"camera_pitch_deg": tf, "mast_height_m": hf},
+                                camera_pitch_deg=tf, mast_height_m=hf, z_m=z) == \
+            pytest.approx(0.0, abs=1e-12)
