@@ -201,7 +201,8 @@ RIG_PLOTS = 4
 WRONG_FRAC = 0.10
 
 
-def _field_matches(path: str, seeds, *, n_plots: int, tops: str) -> bool:
+def _field_matches(path: str, seeds, *, n_plots: int, tops: str,
+                   calibration_error: bool = False) -> bool:
     """Whether the random-rig field at ``path`` holds exactly the sessions the generator
     draws now for ``seeds`` (a field left by another version of the generator does not)."""
     import json
@@ -217,8 +218,13 @@ def _field_matches(path: str, seeds, *, n_plots: int, tops: str) -> bool:
             got = {n: json.loads(g.attrs["synthetic_rig"]) for n, g in f["sessions"].items()}
     except (OSError, KeyError, ValueError):
         return False
-    want = {f"rig_{s}": json.loads(json.dumps(
-        sd.random_session(s, n_plots=n_plots, tops=tops).describe())) for s in seeds}
+    want = {}
+    for s in seeds:
+        d = sd.random_session(s, n_plots=n_plots, tops=tops).describe()
+        if calibration_error:
+            dh, dp = sd.calibration_error(s)
+            d["calibration_error"] = {"mast_height_m": dh, "camera_pitch_deg": dp}
+        want[f"rig_{s}"] = json.loads(json.dumps(d))
     return got == want
 
 
@@ -334,7 +340,7 @@ def random_rig_floor(field: str, results_dir: str, config) -> dict[tuple[str, st
 def random_rig_accuracy(config, *, seeds: Sequence[int] = REPORT_SEEDS,
                         frames_per_plot: int = FRAMES_PER_PLOT, n_plots: int = RIG_PLOTS,
                         workdir: str | None = None, tops: str = "in_view",
-                        floor: bool = False,
+                        floor: bool = False, calibration_error: bool = False,
                         progress: Callable[[dict], None] | None = None) -> dict:
     """The engine's accuracy and QA flags on random rigs (one session per seed).
 
@@ -357,6 +363,9 @@ def random_rig_accuracy(config, *, seeds: Sequence[int] = REPORT_SEEDS,
       floor: also give each plot method 2's floor (:func:`random_rig_floor`:
         ``method2_floor_pct``, signed) and their mean |error| (the summary's
         ``method2_floor_pct_mean``).
+      calibration_error: the sessions' calibration attributes are off their rigs by
+        :func:`cropheight_jax.synth.depth.calibration_error` (mast +-6 cm, pitch +-1.5
+        degrees: what the ``ground_offset`` flag is for); the rig's row has it.
       progress: called with each rig's row.
 
     Returns:
@@ -386,15 +395,19 @@ def random_rig_accuracy(config, *, seeds: Sequence[int] = REPORT_SEEDS,
         tag = f"rigs_{'_'.join(map(str, seeds))}_p{n_plots}_f{frames_per_plot}"
         if tops != "in_view":
             tag += f"_{tops}"
+        if calibration_error:
+            tag += "_calerr"
         if len(tag) > 80:
             import hashlib
             tag = "rigs_" + hashlib.sha256(tag.encode()).hexdigest()[:16]
         field = os.path.join(wd, tag + ".h5")
         out = os.path.join(wd, tag + "_results")
-        if not _field_matches(field, seeds, n_plots=n_plots, tops=tops):
+        if not _field_matches(field, seeds, n_plots=n_plots, tops=tops,
+                              calibration_error=calibration_error):
             shutil.rmtree(out, ignore_errors=True)       # results of another field
             make_random_depth_field(field, seeds=seeds, n_plots=n_plots,
-                                    frames_per_plot=frames_per_plot, tops=tops)
+                                    frames_per_plot=frames_per_plot, tops=tops,
+                                    calibration_error=calibration_error)
         res = process_season(field, out, config=config, progress=False)
         floors = random_rig_floor(field, out, config) if floor else {}
         with h5py.File(field, "r") as f:

@@ -54,6 +54,10 @@ def cmd_accuracy(argv: Sequence[str], prog: str = "cropheight accuracy") -> int:
                    help="the random rigs' measured plots: in_view (default: each rig sees "
                    "the tops of the plants it measures) or any (tall plots may reach out of "
                    "the view; every plot cut off must be flagged near_camera)")
+    p.add_argument("--rig-calibration-error", action="store_true",
+                   help="the random rigs' calibration attributes are off the rig that "
+                   "rendered them (mast height +-6 cm, pitch +-1.5 deg, drawn per seed): "
+                   "what a wrong calibration costs and what the ground_offset flag catches")
     p.add_argument("--floor", action="store_true",
                    help="also give method 2's floor on the random rigs: its plot means had it "
                    "measured every plant it saw exactly (true heights; the plants hidden "
@@ -117,7 +121,8 @@ def cmd_accuracy(argv: Sequence[str], prog: str = "cropheight accuracy") -> int:
                 cfg, seeds=rig_seeds,
                 frames_per_plot=args.frames_per_plot or accuracy.FRAMES_PER_PLOT,
                 n_plots=args.plots or accuracy.RIG_PLOTS, workdir=args.workdir,
-                tops=args.rig_tops, floor=args.floor, progress=show_rig)
+                tops=args.rig_tops, floor=args.floor,
+                calibration_error=args.rig_calibration_error, progress=show_rig)
             r = rr["summary"]
             u = r["unflagged"]
             print(f"RIGS {len(rr['rigs'])} random rigs, {r['plots']} plots, mean over plots: "

@@ -875,6 +875,22 @@ MISSING_P_RANGE = (0.02, 0.12)
 #: plot's plant-height CV (genotypes and stands differ), both uniform.
 PLANT_SPACING_RANGE_M = (0.04, 0.14)
 PLANT_HEIGHT_CV_RANGE = (0.03, 0.12)
+#: A random rig's calibration error when one is asked for (:func:`calibration_error`): the
+#: file's mast height minus the rig's (m) and its pitch minus the rig's (degrees), each
+#: uniform in +- these (a mast measured to a few cm, a pitch read off an inclinometer).
+CALIBRATION_ERROR_MAST_M = 0.06
+CALIBRATION_ERROR_PITCH_DEG = 1.5
+
+
+def calibration_error(seed: int) -> tuple[float, float]:
+    """The calibration error of random rig ``seed``: ``(mast height m, pitch deg)`` that
+    :func:`cropheight_jax.synth.field.make_random_depth_field` adds to the session's
+    attributes when asked (``calibration_error=True``), from a stream of its own (the
+    rig and its planting do not depend on it)."""
+    rng = np.random.default_rng(np.random.SeedSequence([int(seed), 0x416, 2]))
+    return (round(float(rng.uniform(-CALIBRATION_ERROR_MAST_M, CALIBRATION_ERROR_MAST_M)), 4),
+            round(float(rng.uniform(-CALIBRATION_ERROR_PITCH_DEG,
+                                    CALIBRATION_ERROR_PITCH_DEG)), 3))
 
 
 @dataclass(frozen=True)

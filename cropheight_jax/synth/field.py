@@ -123,7 +123,8 @@ def make_synthetic_field(path: str | os.PathLike, *, modality: str = "both", n_p
 
 def make_random_depth_field(path: str | os.PathLike, *, seeds, n_plots: int = 4,
                             frames_per_plot: int = 30, depth_shape=(480, 640),
-                            compression: str = "lzf", tops: str = "in_view") -> str:
+                            compression: str = "lzf", tops: str = "in_view",
+                            calibration_error: bool = False) -> str:
     """Writes a season file of random depth rigs (one session per seed) and returns its path.
 
     Session ``rig_<seed>`` is :func:`cropheight_jax.synth.depth.random_session` of that
@@ -131,8 +132,12 @@ def make_random_depth_field(path: str | os.PathLike, *, seeds, n_plots: int = 4,
     heights, gaps and missing plants), with its own ``n_plots`` plots
     ``R<seed>-P<k>`` in ``/plots``; half the sessions carry the nominal
     ``row_distance_m``, every session its drawn ``plant_spacing_m``; ``tops`` is :func:`~cropheight_jax.synth.depth.random_session`'s
-    (``"any"``: tall plots may reach out of the view). The rig's conditions are in the
-    session's ``synthetic_rig`` attribute (JSON). Written atomically.
+    (``"any"``: tall plots may reach out of the view). ``calibration_error``: the
+    session's ``mast_height_m`` and ``camera_pitch_deg`` attributes are off the rig that
+    rendered it by :func:`cropheight_jax.synth.depth.calibration_error` of its seed (a
+    nominal calibration, as a real rig has). The rig's conditions are in the session's
+    ``synthetic_rig`` attribute (JSON, with ``calibration_error`` when drawn). Written
+    atomically.
     """
     import json
 
@@ -159,7 +164,14 @@ def make_random_depth_field(path: str | os.PathLike, *, seeds, n_plots: int = 4,
                 height_cv=np.concatenate([np.full(j * n_plots, sd.PLANT_HEIGHT_CV),
                                           rs.height_cv]),
                 write_row_distance=rs.write_row_distance, write_plant_spacing=True)
-            f["sessions"][name].attrs["synthetic_rig"] = json.dumps(rs.describe())
+            desc = rs.describe()
+            if calibration_error:
+                dh, dp = sd.calibration_error(s)
+                a = f["sessions"][name].attrs
+                a["mast_height_m"] = float(a["mast_height_m"]) + dh
+                a["camera_pitch_deg"] = float(a["camera_pitch_deg"]) + dp
+                desc["calibration_error"] = {"mast_height_m": dh, "camera_pitch_deg": dp}
+            f["sessions"][name].attrs["synthetic_rig"] = json.dumps(desc)
     return path
 
 

@@ -9,6 +9,7 @@ import pytest
 from cropheight_jax.bench import accuracy
 from cropheight_jax.cli import main
 from cropheight_jax.config.depth import DepthConfig
+from cropheight_jax.synth import depth as sd
 from cropheight_jax import cpu_pool
 
 TINY = ["--seeds", "1", "--setups", "A", "--frames-per-plot", "4", "--plots", "2", "--rigs", "0"]
@@ -81,6 +82,15 @@ def test_random_rigs_through_the_engine(tmp_path, capsys):
     assert fr["summary"]["method2_floor_pct_mean"] == pytest.approx(np.mean(np.abs(floors)))
     assert [{k: v for k, v in p.items() if k != "method2_floor_pct"}
             for p in fr["plots"]] == rr["plots"]                   # nothing else changes
+    # --rig-calibration-error: another field (the same frames, the calibration off by the
+    # seed's draw), kept beside the first; ground_offset is a session's flag
+    assert main(argv + ["--rig-calibration-error"]) == 0
+    ce = json.loads(out.read_text())["random_rigs"]
+    assert ce["rigs"][0]["calibration_error"] == dict(zip(
+        ("mast_height_m", "camera_pitch_deg"), sd.calibration_error(5)))
+    assert len(list(wd.glob("*.h5"))) == 2
+    g = {"ground_offset" in p["qa_flags"] for p in ce["plots"]}
+    assert len(g) == 1
 
 
 @pytest.mark.parametrize("bad, msg", [

@@ -165,6 +165,30 @@ def test_random_field_file(tmp_path):
             assert set(np.unique(pp)) <= {2 * (s - 3), 2 * (s - 3) + 1}
 
 
+def test_calibration_error_is_drawn_apart_and_written_when_asked(tmp_path):
+    errs = [sd.calibration_error(s) for s in range(1, 41)]
+    assert errs == [sd.calibration_error(s) for s in range(1, 41)]          # deterministic
+    dh, dp = np.array(errs).T
+    assert np.all(np.abs(dh) <= sd.CALIBRATION_ERROR_MAST_M)
+    assert np.all(np.abs(dp) <= sd.CALIBRATION_ERROR_PITCH_DEG)
+    assert dh.min() < -0.03 < 0.03 < dh.max() and dp.min() < -0.75 < 0.75 < dp.max()
+    plain = make_random_depth_field(tmp_path / "a.h5", seeds=[3], n_plots=2,
+                                    frames_per_plot=3, depth_shape=(48, 64))
+    off = make_random_depth_field(tmp_path / "b.h5", seeds=[3], n_plots=2,
+                                  frames_per_plot=3, depth_shape=(48, 64),
+                                  calibration_error=True)
+    assert validate(off) == []
+    with h5py.File(plain, "r") as a, h5py.File(off, "r") as b:
+        ga, gb = a["sessions/rig_3"], b["sessions/rig_3"]
+        e = sd.calibration_error(3)
+        assert gb.attrs["mast_height_m"] == pytest.approx(ga.attrs["mast_height_m"] + e[0])
+        assert gb.attrs["camera_pitch_deg"] == pytest.approx(ga.attrs["camera_pitch_deg"] + e[1])
+        np.testing.assert_array_equal(ga["depth"][...], gb["depth"][...])    # same frames
+        ra, rb = (json.loads(g.attrs["synthetic_rig"]) for g in (ga, gb))
+        assert rb.pop("calibration_error") == {"mast_height_m": e[0], "camera_pitch_deg": e[1]}
+        assert ra == rb                                                      # same rig
+
+
 def test_random_field_file_out_of_view(tmp_path):
     """``tops="any"`` reaches the sessions: their plots are random_session(tops="any")'s."""
     seeds = [6, 11]                     # rigs whose view tops cut the measured row's plots
