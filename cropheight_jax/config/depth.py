@@ -23,6 +23,7 @@ Estimator = Literal["clusters", "global"]
 Strip = Literal["travel", "full"]
 PlotMean = Literal["censored", "seen"]
 FramesMean = Literal["censored", "samples"]
+GroundPlane = Literal["calibration", "fitted", "auto"]
 
 
 def _odd_samples(length_m: float, step_m: float) -> int:
@@ -92,6 +93,16 @@ class DepthConfig:
     disparity_noise_px: float = 0.08
     """RMS sub-pixel disparity error (pixels, > 0). Default: typical of active stereo
     matching."""
+    ground_plane: GroundPlane = "calibration"
+    """The ground that heights are measured above: "calibration" (the plane the session's
+    ``mast_height_m`` and ``camera_pitch_deg`` give, as the paper; the engine checks it
+    against the ground fitted to the session's frames, the ``ground_offset`` flag),
+    "fitted" (the fitted plane's pitch and mast height replace the attributes wherever a
+    plane is found) or "auto" (the fitted plane where the calibration's ground lies more
+    than ``qa.depth_ground_offset_m`` off it at the measured row). The plots of a session
+    measured on the fitted plane keep the ``ground_offset`` flag (the file and the frames
+    disagree: check both); run.json's ``ground_check.ground_plane`` says which was used.
+    Default: the calibration (where the ground is covered, a fit may find another plane)."""
     ground_clearance_m: float = 0.1
     """Pixels at or below this height (m, >= 0) count as ground and stay out of the Z
     histogram."""
@@ -223,6 +234,9 @@ class DepthConfig:
         def need(cond, msg):
             if not cond:
                 raise ValueError(msg)
+        need(self.ground_plane in ("calibration", "fitted", "auto"),
+             "ground_plane must be 'calibration', 'fitted' or 'auto', "
+             f"got {self.ground_plane!r}")
         need(self.front_row in ("session", "mode", "radial", "none"),
              f"front_row must be 'session', 'mode', 'radial' or 'none', got {self.front_row!r}")
         need(self.row_sample_frames >= 1, "row_sample_frames must be >= 1")

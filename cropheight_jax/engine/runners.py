@@ -191,7 +191,10 @@ class DepthRunner:
         self.plot_cfg = self.cfg if spacing is None else dataclasses.replace(
             self.cfg, plant_spacing_m=float(spacing))
         self.qa = config.qa
-        self.calib = depth.DepthCalib.from_attrs(session.calibration)
+        #: the calibration heights are measured with: the session's, its pitch and mast
+        #: height replaced by the fitted ground's where ``ground_plane`` says (prepare())
+        self.calibration = dict(session.calibration)
+        self.calib = depth.DepthCalib.from_attrs(self.calibration)
         self._layout = None
         #: batch placement over several local devices (None: one device, nothing placed)
         self.sharding = frame_sharding(config.engine.devices)
@@ -203,23 +206,51 @@ class DepthRunner:
         """Estimates the session's measured row (``front_row="session"``) from frames
         sampled over the whole session (:mod:`cropheight_jax.pipelines.depth_row`), and
         checks its calibration against the ground those frames show (:meth:`_ground_check`,
-        the ``ground_offset`` flag)."""
+        the ``ground_offset`` flag); where ``ground_plane`` takes the fitted ground, its
+        pitch and mast height replace the calibration's and the row is estimated again
+        with them."""
+        from cropheight_jax.pipelines import depth_row
         out = {}
-        if self.cfg.front_row == "session":
-            from cropheight_jax.pipelines import depth_row
-            if saved is not None and "row__z_m" in saved:
+        resumed = saved is not None and "row__z_m" in saved
+
+        def estimate_row():
+            if self.cfg.front_row != "session":
+                return
+            if resumed:
                 self.row = depth_row.SessionRow.from_arrays(saved)
             else:
                 self.row = depth_row.session_row(self._read_samples, self.session.n_frames,
                                                  self.calib, cfg=self.cfg,
                                                  prior_m=self.session.row_distance_m)
-            out.update(self.row.to_arrays())
+
+        estimate_row()
         if saved is not None and "ground__fit" in saved:
             self.ground = np.asarray(saved["ground__fit"], np.float64)
         else:
             self.ground = self._ground_check()
+        if self.uses_fitted_ground:
+            self.calibration.update(camera_pitch_deg=float(self.ground[0]),
+                                    mast_height_m=float(self.ground[1]))
+            self.calib = self.pipe.DepthCalib.from_attrs(self.calibration)
+            if not resumed:     # a resumed row was saved after this replacement
+                estimate_row()
+        if self.row is not None:
+            out.update(self.row.to_arrays())
         out["ground__fit"] = self.ground
         return out
+
+    @property
+    def uses_fitted_ground(self) -> bool:
+        """Whether heights are measured above the fitted ground (``ground_plane``
+        "fitted", or "auto" with the calibration's ground off it by more than
+        ``qa.depth_ground_offset_m``), not the calibration's: never without a fit."""
+        g = self.ground
+        if not (np.isfinite(g[0]) and np.isfinite(g[1])):
+            return False
+        if self.cfg.ground_plane == "fitted":
+            return True
+        return (self.cfg.ground_plane == "auto" and self.qa.depth_ground_offset_m > 0
+                and abs(float(g[2])) > self.qa.depth_ground_offset_m)
 
     #: the ground check of prepare(): (pitch, mast height, offset at the row, inlier
     #: fraction, row distance) from the fit, all NaN when unchecked or no plane was found
@@ -230,11 +261,13 @@ class DepthRunner:
         (:func:`~cropheight_jax.pipelines.depth_calibration.estimate_pitch_and_height`, as
         ``calibrate.py --depth``) and the height the session's calibration gives it at the
         measured row (:func:`~cropheight_jax.pipelines.depth_calibration.ground_offset_at`);
-        NaN when the check is off (``qa.depth_ground_offset_m = 0``) or no plane is found."""
+        NaN when no plane is found, or when the check is off (``qa.depth_ground_offset_m
+        = 0``) and ``ground_plane`` is "calibration"."""
         from cropheight_jax.calibrate import DEPTH_SAMPLE_FRAMES
         from cropheight_jax.pipelines import depth_calibration as dc
         none = np.full(5, np.nan)
-        if not self.qa.depth_ground_offset_m > 0 or self.session.n_frames == 0:
+        wanted = self.qa.depth_ground_offset_m > 0 or self.cfg.ground_plane == "fitted"
+        if not wanted or self.session.n_frames == 0:
             return none
         c = self.session.calibration
         stack = self._read_samples(sample_indices(self.session.n_frames, DEPTH_SAMPLE_FRAMES))
@@ -286,7 +319,9 @@ class DepthRunner:
         g = [float(v) if math.isfinite(v) else None for v in self.ground]
         d["ground_check"] = {"fitted_camera_pitch_deg": g[0], "fitted_mast_height_m": g[1],
                              "offset_at_row_m": g[2], "inlier_fraction": g[3],
-                             "row_distance_m": g[4]}
+                             "row_distance_m": g[4],
+                             "ground_plane": "fitted" if self.uses_fitted_ground
+                             else "calibration"}
         return d
 
     def init_state(self):
@@ -438,9 +473,9 @@ class DepthRunner:
                 heights_m=pl, mean_frames_m=np.nan if m1 is None else m1,
                 mean_registered_m=np.nan if m2 is None else m2,
                 gap_samples=g[0], low_samples=g[1],
-                mast_height_m=float(self.session.calibration["mast_height_m"]),
+                mast_height_m=float(self.calibration["mast_height_m"]),
                 view_top_m=self.pipe.view_top_height(
-                    self.session.calibration, float(np.nanmedian(ref)) if np.isfinite(ref).any()
+                    self.calibration, float(np.nanmedian(ref)) if np.isfinite(ref).any()
                     else np.nan),
                 ground_offset_m=float(self.ground[2]))
             flags = self.pipe.plot_qa(ev, qa=self.qa)

@@ -9,7 +9,9 @@ import numpy as np
 def format_summary(res) -> str:
     """Per session: frames, plots, missing, time, frames/s (steady), compile time; then a
     note for each depth session whose plant spacing is the configuration's rather than
-    the session's ``plant_spacing_m`` attribute (its plant counts depend on it)."""
+    the session's ``plant_spacing_m`` attribute (its plant counts depend on it), and for
+    each depth session measured above the ground fitted to its frames rather than the
+    one its calibration gives (``depth.ground_plane``)."""
     head = f"{'session':<18}{'modality':<10}{'frames':>8}{'plots':>7}{'no result':>10}" \
            f"{'time s':>9}{'frames/s':>10}{'steady/s':>10}{'compile s':>10}"
     lines = [head, "-" * len(head)]
@@ -24,6 +26,11 @@ def format_summary(res) -> str:
                          f"hidden plants assume the configured {sp['value']:g} m between "
                          f"plants (give the trial's: ingest.py --plant-spacing-m, or "
                          f"depth.plant_spacing_m in the config)")
+        g = (s.details or {}).get("ground_check")
+        if isinstance(g, dict) and g.get("ground_plane") == "fitted":
+            lines.append(f"note: {s.name}: heights measured above the ground fitted to its "
+                         f"frames (pitch {g['fitted_camera_pitch_deg']:.2f} deg, mast "
+                         f"{g['fitted_mast_height_m']:.3f} m), not its calibration's")
     return "\n".join(lines)
 
 

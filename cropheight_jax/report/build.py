@@ -432,6 +432,30 @@ def _row(a: np.ndarray, i: int) -> np.ndarray:
     return a[i] if a.ndim == 2 else a
 
 
+def _measured_calibration(s: D.SessionInfo) -> dict:
+    """The depth calibration the session's heights were measured with: the session's, its
+    pitch and mast height the fitted ground's where run.json's ``ground_check`` says the
+    run used that (``depth.ground_plane``)."""
+    calib = dict(s.calibration or s.run.get("calibration") or {})
+    g = s.run.get("ground_check") or {}
+    if g.get("ground_plane") == "fitted" and calib:
+        calib.update(camera_pitch_deg=g["fitted_camera_pitch_deg"],
+                     mast_height_m=g["fitted_mast_height_m"])
+    return calib
+
+
+def _ground_text(g: dict) -> str | None:
+    """The session parameters' line for run.json's ``ground_check`` (None: not checked)."""
+    if not isinstance(g, dict) or g.get("offset_at_row_m") is None:
+        return None
+    used = ("heights measured above the fitted ground" if g.get("ground_plane") == "fitted"
+            else "heights measured above the calibration's ground")
+    return (f"fitted pitch {float(g['fitted_camera_pitch_deg']):.2f} deg, mast "
+            f"{float(g['fitted_mast_height_m']):.3f} m; the calibration puts that ground "
+            f"{100 * float(g['offset_at_row_m']):+.1f} cm off at the measured row "
+            f"({float(g['row_distance_m']):.2f} m); {used}")
+
+
 def _depth_qa(d: D.ReportData, s: D.SessionInfo, page: _Page) -> str:
     small = D.frame_summary(d.frames_path, s.name)
     if "contour_empty" not in small:
@@ -439,7 +463,7 @@ def _depth_qa(d: D.ReportData, s: D.SessionInfo, page: _Page) -> str:
     cfg = d.config.depth
     out = []
     pi = s.plot_index
-    calib = s.calibration or s.run.get("calibration") or {}
+    calib = _measured_calibration(s)
     truth_h, truth_x = s.truth.get("plant_height_m"), s.truth.get("plant_x_m")
     cam_x = s.truth.get("camera_x_m")
     runs = D.runs_of(pi) if pi is not None else []
@@ -641,6 +665,9 @@ def _run_section(d: D.ReportData) -> str:
                           ("registered_estimator", "registered estimator")):
             if key in r:
                 par.append({"session": s.name, "what": what, "value": r[key]})
+        gt = _ground_text(r.get("ground_check"))
+        if gt is not None:
+            par.append({"session": s.name, "what": "ground check", "value": gt})
         sp = r.get("plant_spacing_m")
         if isinstance(sp, dict) and "value" in sp:
             src = ("the session's plant_spacing_m attribute"

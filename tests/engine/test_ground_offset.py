@@ -6,13 +6,15 @@ The same rendered plots in three sessions: the true calibration, a mast height s
 flag says so), and a pitch set 1.5 degrees too steep. The engine fits the ground to
 frames sampled over each session (as ``calibrate.py --depth`` does) and flags every
 plot of the sessions whose calibration puts that ground more than
-``qa.depth_ground_offset_m`` off at the measured row.
+``qa.depth_ground_offset_m`` off at the measured row; ``depth.ground_plane`` "auto" or
+"fitted" measures the heights above that fitted ground instead.
 """
 import h5py
 import numpy as np
 import pytest
 
 from cropheight_jax.config import QAConfig, RunConfig
+from cropheight_jax.config.depth import DepthConfig
 from cropheight_jax.engine.run import process_season
 from cropheight_jax.io.season_writer import write_root
 from cropheight_jax.pipelines.depth_calibration import ground_offset_at
@@ -22,7 +24,7 @@ WRONG = {"true": {}, "mast_high": {"mast_height_m": 0.05}, "pitch_steep": {"came
 
 
 @pytest.fixture(scope="module")
-def run(tmp_path_factory):
+def field(tmp_path_factory):
     d = tmp_path_factory.mktemp("ground")
     path = d / "ground.h5"
     with h5py.File(path, "w") as f:
@@ -33,7 +35,20 @@ def run(tmp_path_factory):
                                    alley_frames=3)
             for k, v in delta.items():
                 f["sessions"][name].attrs[k] = float(f["sessions"][name].attrs[k]) + v
-    return process_season(str(path), str(d / "out"), config=RunConfig(), progress=False)
+    return path
+
+
+@pytest.fixture(scope="module")
+def run(field):
+    return process_season(str(field), str(field.parent / "out"), config=RunConfig(),
+                          progress=False)
+
+
+@pytest.fixture(scope="module")
+def run_auto(field):
+    cfg = RunConfig(depth=DepthConfig(ground_plane="auto"))
+    return process_season(str(field), str(field.parent / "out_auto"), config=cfg,
+                          progress=False)
 
 
 def test_a_wrong_calibration_flags_every_plot_and_the_true_one_none(run):
@@ -52,6 +67,54 @@ def test_a_wrong_calibration_flags_every_plot_and_the_true_one_none(run):
     mean = {(r["session"], r["plot_id"]): r["mean_m"] for r in run.rows
             if r["method"] == "registered"}
     assert mean[("mast_high", "P1")] - mean[("true", "P1")] == pytest.approx(0.05, abs=0.015)
+
+
+def _means(res):
+    return {(r["session"], r["plot_id"], r["method"]): r["mean_m"] for r in res.rows}
+
+
+def test_auto_measures_a_wrong_calibration_on_the_fitted_ground(run, run_auto):
+    """``ground_plane="auto"``: the sessions whose calibration is off are measured above
+    the fitted ground (their heights come back to the true session's, their plots keep
+    the flag); the true session is measured as before."""
+    plain, auto = _means(run), _means(run_auto)
+    used = {n: s["ground_check"]["ground_plane"] for n, s in run_auto.run_json["sessions"].items()}
+    assert used == {"true": "calibration", "mast_high": "fitted", "pitch_steep": "fitted"}
+    assert {s["ground_check"]["ground_plane"] for s in run.run_json["sessions"].values()} \
+        == {"calibration"}
+    for (session, plot, method), m in auto.items():
+        truth = plain[("true", plot, method)]
+        if session == "true":
+            assert m == plain[(session, plot, method)]
+        else:   # within 1.5 % of the true calibration's, which the file's missed by 4-10 %
+            assert m == pytest.approx(truth, rel=0.015), (session, plot, method)
+    assert abs(plain[("mast_high", "P1", "registered")] / plain[("true", "P1", "registered")]
+               - 1) > 0.05
+    assert [r["qa_flags"] for r in run_auto.rows] == [r["qa_flags"] for r in run.rows]
+    from cropheight_jax.engine.summary import format_summary
+    notes = [ln for ln in format_summary(run_auto).splitlines() if "fitted to its" in ln]
+    assert [n.split(":")[1].strip() for n in notes] == ["mast_high", "pitch_steep"]
+    assert not [ln for ln in format_summary(run).splitlines() if "fitted to its" in ln]
+    # the file's calibration is what run.json states; the check is the same
+    for n, s in run_auto.run_json["sessions"].items():
+        assert s["calibration"] == run.run_json["sessions"][n]["calibration"]
+        assert s["ground_check"]["offset_at_row_m"] == pytest.approx(
+            run.run_json["sessions"][n]["ground_check"]["offset_at_row_m"], abs=1e-9)
+
+
+def test_fitted_always_replaces_the_calibration(field, run):
+    """``ground_plane="fitted"`` measures every session above its fitted ground, the
+    exact one too (within the fit's few millimetres), even with the check off."""
+    cfg = RunConfig(depth=DepthConfig(ground_plane="fitted"),
+                    qa=QAConfig(depth_ground_offset_m=0.0))
+    res = process_season(str(field), str(field.parent / "out_fitted"), config=cfg,
+                         progress=False)
+    assert {s["ground_check"]["ground_plane"] for s in res.run_json["sessions"].values()} \
+        == {"fitted"}
+    plain = _means(run)
+    for (session, plot, method), m in _means(res).items():
+        assert m == pytest.approx(plain[("true", plot, method)], abs=0.012)
+    assert all("ground_offset" not in r["qa_flags"] for r in res.rows)     # check off
 
 
 def test_the_check_can_be_turned_off(tmp_path):

@@ -633,6 +633,7 @@ def test_engine_pools_a_plots_runs_into_one_plot_mean():
     runner.qa = QAConfig()
     runner.session = types.SimpleNamespace(calibration={       # QA reads the view geometry
         "mast_height_m": 3.2, "fy": 384.6, "cy": 237.7, "camera_pitch_deg": 45.0})
+    runner.calibration = runner.session.calibration      # what prepare() measures with
     reg = [s for s in runner.plot_results(iter([part]), plot_index).samples
            if s.method == "registered"]
     runs = [P.register_plot(frames[a:b], grid, part["shift_m"][a:b], cfg=cfg)

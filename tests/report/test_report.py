@@ -535,3 +535,41 @@ def test_session_parameters_name_the_plant_spacing_and_its_source(results, repor
     value = sessions[depth[0]]["plant_spacing_m"]["value"]
     assert html.escape(f"{value:g} m, the configuration's (the session has no "
                        f"plant_spacing_m attribute: the plant counts assume it)") in page
+
+
+def test_session_parameters_give_the_ground_check(results, report):
+    """The depth session's ground check: the fitted rig, the calibration's offset at the
+    row and which ground the heights were measured above."""
+    from cropheight_jax.report import build
+    with open(os.path.join(results["out"], "run.json"), encoding="utf-8") as fh:
+        sessions = json.load(fh)["sessions"]
+    depth = [n for n, s in sessions.items() if "ground_check" in s]
+    assert depth
+    with open(report, encoding="utf-8") as fh:
+        page = fh.read()
+    for n in depth:
+        g = sessions[n]["ground_check"]
+        assert g["ground_plane"] == "calibration"
+        text = build._ground_text(g)
+        assert f"{100 * g['offset_at_row_m']:+.1f} cm off" in text
+        assert text.endswith("heights measured above the calibration's ground")
+        assert html.escape(text) in page
+    fitted = dict(sessions[depth[0]]["ground_check"], ground_plane="fitted")
+    assert build._ground_text(fitted).endswith("heights measured above the fitted ground")
+    assert build._ground_text({"offset_at_row_m": None}) is None
+    assert build._ground_text(None) is None
+
+
+def test_qa_frames_use_the_ground_the_heights_were_measured_above():
+    from types import SimpleNamespace
+    from cropheight_jax.report import build
+    cal = {"fx": 600.0, "camera_pitch_deg": 45.0, "mast_height_m": 3.2}
+    g = {"fitted_camera_pitch_deg": 44.0, "fitted_mast_height_m": 3.15, "ground_plane": "fitted"}
+    s = SimpleNamespace(calibration=cal, run={"ground_check": g})
+    assert build._measured_calibration(s) == {"fx": 600.0, "camera_pitch_deg": 44.0,
+                                              "mast_height_m": 3.15}
+    assert cal["mast_height_m"] == 3.2                       # the session's is left alone
+    s = SimpleNamespace(calibration=cal, run={"ground_check": dict(g, ground_plane="calibration")})
+    assert build._measured_calibration(s) == cal
+    s = SimpleNamespace(calibration={}, run={"calibration": cal})
+    assert build._measured_calibration(s) == cal
