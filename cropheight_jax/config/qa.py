@@ -27,6 +27,10 @@ class QAConfig:
     depth_camera_margin_m: float = 0.05
     """near_camera: the plot's 95th-percentile plant height within this (m) of the mast
     height or of the top of the view at the measured row."""
+    depth_view_bottom_m: float = 0.15
+    """row_base_hidden: the frame's bottom edge looks at the measured row higher than this
+    (m) above the ground (plants shorter than that are out of view there); inf: no check.
+    The random rigs see their row from 0.15 m up by construction."""
     depth_disagree_frac: float = 0.06
     """methods_disagree: |frames - registered| over their mean above this."""
     depth_min_plants: int = 5

@@ -41,9 +41,16 @@ FLAGS: dict[str, QAFlag] = {f.name: f for f in (
            "measured row: their tops may be cut off, heights read low",
            "95th percentile of the plot's plant heights > min(mast height, height the top "
            "image row sees at the measured row) - qa.depth_camera_margin_m"),
+    QAFlag("row_base_hidden", "depth",
+           "the bottom edge of the view passes above the measured row's base: plants "
+           "shorter than that are not seen, and a plot of them is measured on whatever "
+           "shows in its band (the row behind, leaves)",
+           "height the bottom image row sees at the measured row > qa.depth_view_bottom_m"),
     QAFlag("methods_disagree", "depth",
-           "the frames (method 1) and registered (method 2) plot means disagree",
-           "|mean_frames - mean_registered| > qa.depth_disagree_frac of their mean"),
+           "the frames (method 1) and registered (method 2) plot means disagree, or only "
+           "one of them found plants",
+           "|mean_frames - mean_registered| > qa.depth_disagree_frac of their mean, or one "
+           "mean missing"),
     QAFlag("row_gaps", "depth",
            "the measured row has empty stretches (missing plants): leaves arching into a gap "
            "pass for short plants, so the mean may be low and the count high",

@@ -29,6 +29,8 @@ __all__ = ["DepthRunner", "RUNNERS", "SideRunner", "check_frame_shape", "make_me
 #: points the session's ground check fits (``session_ground_fit``: one compiled fit for
 #: every frame shape)
 GROUND_CHECK_POINTS = 16384
+#: entries of DepthRunner.ground (the checkpoint's ``ground__fit``)
+GROUND_FIELDS = 6
 
 
 def sample_indices(n: int, k: int) -> np.ndarray:
@@ -225,7 +227,8 @@ class DepthRunner:
 
         estimate_row()
         if saved is not None and "ground__fit" in saved:
-            self.ground = np.asarray(saved["ground__fit"], np.float64)
+            g = np.asarray(saved["ground__fit"], np.float64)      # older runs: no roll
+            self.ground = np.concatenate([g, np.full(GROUND_FIELDS - g.size, np.nan)])
         else:
             self.ground = self._ground_check()
         if self.uses_fitted_ground:
@@ -253,8 +256,8 @@ class DepthRunner:
                 and abs(float(g[2])) > self.qa.depth_ground_offset_m)
 
     #: the ground check of prepare(): (pitch, mast height, offset at the row, inlier
-    #: fraction, row distance) from the fit, all NaN when unchecked or no plane was found
-    ground = np.full(5, np.nan)
+    #: fraction, row distance, roll) from the fit, all NaN when unchecked or no plane
+    ground = np.full(GROUND_FIELDS, np.nan)
 
     def _ground_check(self) -> np.ndarray:
         """The ground plane fitted to frames sampled over the session
@@ -265,7 +268,7 @@ class DepthRunner:
         = 0``) and ``ground_plane`` is "calibration"."""
         from cropheight_jax.calibrate import DEPTH_SAMPLE_FRAMES
         from cropheight_jax.pipelines import depth_calibration as dc
-        none = np.full(5, np.nan)
+        none = np.full(GROUND_FIELDS, np.nan)
         wanted = self.qa.depth_ground_offset_m > 0 or self.cfg.ground_plane == "fitted"
         if not wanted or self.session.n_frames == 0:
             return none
@@ -280,7 +283,8 @@ class DepthRunner:
         z = self._row_distance()
         off = dc.ground_offset_at(c, camera_pitch_deg=fit.camera_pitch_deg,
                                   mast_height_m=fit.mast_height_m, z_m=z)
-        return np.array([fit.camera_pitch_deg, fit.mast_height_m, off, fit.inlier_fraction, z])
+        return np.array([fit.camera_pitch_deg, fit.mast_height_m, off, fit.inlier_fraction, z,
+                         fit.roll_deg])
 
     def _row_distance(self) -> float:
         """The measured row's distance (m) for the ground check: the session row, else the
@@ -319,7 +323,7 @@ class DepthRunner:
         g = [float(v) if math.isfinite(v) else None for v in self.ground]
         d["ground_check"] = {"fitted_camera_pitch_deg": g[0], "fitted_mast_height_m": g[1],
                              "offset_at_row_m": g[2], "inlier_fraction": g[3],
-                             "row_distance_m": g[4],
+                             "row_distance_m": g[4], "fitted_roll_deg": g[5],
                              "ground_plane": "fitted" if self.uses_fitted_ground
                              else "calibration"}
         return d
@@ -465,6 +469,7 @@ class DepthRunner:
             zf = np.concatenate([q[1] for q in fq]) if fq else np.zeros(0)
             ref = self.row.at(fidx) if self.row is not None else np.full(zf.shape, z_ref)
             g = gaps.get(p, [0, 0])
+            z_med = float(np.nanmedian(ref)) if np.isfinite(ref).any() else np.nan
             ev = self.pipe.PlotEvidence(
                 frames=int(fidx.size),
                 frames_with_contour=int(sum(int(q[3].sum()) for q in fq)),
@@ -474,9 +479,9 @@ class DepthRunner:
                 mean_registered_m=np.nan if m2 is None else m2,
                 gap_samples=g[0], low_samples=g[1],
                 mast_height_m=float(self.calibration["mast_height_m"]),
-                view_top_m=self.pipe.view_top_height(
-                    self.calibration, float(np.nanmedian(ref)) if np.isfinite(ref).any()
-                    else np.nan),
+                view_top_m=self.pipe.view_top_height(self.calibration, z_med),
+                view_bottom_m=self.pipe.view_bottom_height(
+                    self.calibration, z_med, rows=int(self.session.frame_shape[0])),
                 ground_offset_m=float(self.ground[2]))
             flags = self.pipe.plot_qa(ev, qa=self.qa)
             out.append(PlotSamples(p, "frames", pk, None, m1, qa_flags=flags))

@@ -655,6 +655,8 @@ class PlotEvidence(NamedTuple):
         session's frames, at the measured row (m; NaN: not checked).
       view_top_m: the highest point the camera sees at the measured row's distance
         (:func:`view_top_height`; inf when the frame's top edge looks upwards).
+      view_bottom_m: the lowest point it sees there (:func:`view_bottom_height`; -inf:
+        unknown).
     """
     frames: int
     frames_with_contour: int
@@ -668,6 +670,32 @@ class PlotEvidence(NamedTuple):
     mast_height_m: float
     view_top_m: float = math.inf
     ground_offset_m: float = math.nan
+    view_bottom_m: float = -math.inf
+
+
+def view_bottom_height(calibration, z_row_m: float, *, rows: int) -> float:
+    """Height (m) where the ray of the frame's bottom pixel row crosses the distance ``z_row_m``.
+
+    Plants shorter than this at the measured row are under the bottom edge of the view:
+    the camera does not see them (the ``row_base_hidden`` flag).
+
+    Args:
+      calibration: the session's depth attributes (``fy``, ``cy``, ``camera_pitch_deg``,
+        ``mast_height_m``).
+      z_row_m: horizontal distance of the measured row (m); NaN gives -inf.
+      rows: the frame's height H (pixels); its bottom edge is row ``H - 0.5``.
+
+    Returns:
+      The height (m); -inf when that ray looks level or upwards (it never meets the row
+      from above) or the distance is unknown.
+    """
+    if not math.isfinite(z_row_m):
+        return -math.inf
+    below = math.atan2(rows - 0.5 - float(calibration["cy"]), float(calibration["fy"]))
+    down = math.radians(float(calibration["camera_pitch_deg"])) + below
+    if down <= 0 or down >= math.pi / 2:
+        return -math.inf
+    return float(calibration["mast_height_m"]) - z_row_m * math.tan(down)
 
 
 def view_top_height(calibration, z_row_m: float) -> float:
@@ -721,9 +749,12 @@ def plot_qa(ev: PlotEvidence, *, qa) -> tuple[str, ...]:
     ceiling = min(ev.mast_height_m, ev.view_top_m) - qa.depth_camera_margin_m
     if h.size and np.percentile(h, 95) > ceiling:
         flags.append("near_camera")
+    if ev.view_bottom_m > qa.depth_view_bottom_m:
+        flags.append("row_base_hidden")
     a, b = ev.mean_frames_m, ev.mean_registered_m
-    if math.isfinite(a) and math.isfinite(b) and abs(a - b) > qa.depth_disagree_frac * 0.5 * (a + b):
-        flags.append("methods_disagree")
+    if math.isfinite(a) != math.isfinite(b) or (
+            math.isfinite(a) and abs(a - b) > qa.depth_disagree_frac * 0.5 * (a + b)):
+        flags.append("methods_disagree")     # one method found plants, the other none
     if qa.depth_ground_offset_m > 0 and abs(ev.ground_offset_m) > qa.depth_ground_offset_m:
         flags.append("ground_offset")       # NaN (not checked) compares False
     if h.size < qa.depth_min_plants:

@@ -450,8 +450,10 @@ def _ground_text(g: dict) -> str | None:
         return None
     used = ("heights measured above the fitted ground" if g.get("ground_plane") == "fitted"
             else "heights measured above the calibration's ground")
+    roll = g.get("fitted_roll_deg")
+    roll = "" if roll is None else f", roll {float(roll):+.1f} deg"
     return (f"fitted pitch {float(g['fitted_camera_pitch_deg']):.2f} deg, mast "
-            f"{float(g['fitted_mast_height_m']):.3f} m; the calibration puts that ground "
+            f"{float(g['fitted_mast_height_m']):.3f} m{roll}; the calibration puts that ground "
             f"{100 * float(g['offset_at_row_m']):+.1f} cm off at the measured row "
             f"({float(g['row_distance_m']):.2f} m); {used}")
 

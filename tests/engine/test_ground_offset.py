@@ -59,8 +59,9 @@ def test_a_wrong_calibration_flags_every_plot_and_the_true_one_none(run):
     assert abs(checks["true"]["offset_at_row_m"]) < 0.01
     assert checks["mast_high"]["offset_at_row_m"] == pytest.approx(0.05, abs=0.01)
     assert checks["pitch_steep"]["offset_at_row_m"] < -QAConfig().depth_ground_offset_m
-    # the fit finds the true rig whatever the file says
+    # the fit finds the true rig whatever the file says (no roll: these rigs have none)
     for n in WRONG:
+        assert abs(checks[n]["fitted_roll_deg"]) < 0.5
         assert checks[n]["fitted_mast_height_m"] == pytest.approx(
             checks["true"]["fitted_mast_height_m"], abs=0.01)
     # what the flag guards against: the heights move with the calibration
@@ -148,3 +149,29 @@ def test_ground_offset_at_matches_a_deprojected_point():
         assert ground_offset_at({"camera_pitch_deg": tf, "mast_height_m": hf},
                                 camera_pitch_deg=tf, mast_height_m=hf, z_m=z) == \
             pytest.approx(0.0, abs=1e-12)
+
+
+@pytest.mark.parametrize("roll", [-3.0, 2.0])
+def test_the_fit_measures_a_roll_about_the_optical_axis(roll):
+    """Frames of a camera rolled about its optical axis (rendered on a wider canvas, the
+    image turned by ``roll`` degrees about the principal point, OpenCV's sign: counter-
+    clockwise, and cut back): the session's ground fit gives the roll (run.json's
+    ``ground_check.fitted_roll_deg``, opposite sign) and the rig's pitch and height."""
+    import dataclasses
+    import cv2
+    from cropheight_jax.pipelines.depth_calibration import session_ground_fit
+    m = 24
+    sc = sd.build_scene(plot_order=[0], plot_height_m=[0.6], setup="A", seed=2,
+                        frames_per_plot=8, alley_frames=0, frame_shape=(240, 320))
+    c = sc.cam
+    sc.cam = dataclasses.replace(c, H=c.H + 2 * m, W=c.W + 2 * m, cx=c.cx + m, cy=c.cy + m)
+    sc.frame_shape = (c.H + 2 * m, c.W + 2 * m)
+    turn = cv2.getRotationMatrix2D((c.cx + m, c.cy + m), roll, 1.0)
+    frames = np.stack([cv2.warpAffine(big, turn, big.shape[::-1], flags=cv2.INTER_NEAREST)
+                       [m:m + c.H, m:m + c.W] for big in sd.render_depth_frames(sc)])
+    cal = sc.calibration
+    fit = session_ground_fit(frames, fx=cal["fx"], fy=cal["fy"], cx=cal["cx"], cy=cal["cy"],
+                             depth_scale_m=cal["depth_scale_m"])
+    assert fit.roll_deg == pytest.approx(-roll, abs=0.4)
+    assert fit.camera_pitch_deg == pytest.approx(cal["camera_pitch_deg"], abs=0.5)
+    assert fit.mast_height_m == pytest.approx(cal["mast_height_m"], abs=0.02)

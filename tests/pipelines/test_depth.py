@@ -632,7 +632,8 @@ def test_engine_pools_a_plots_runs_into_one_plot_mean():
     runner.pipe, runner.cfg, runner.plot_cfg = P, cfg, cfg
     runner.qa = QAConfig()
     runner.session = types.SimpleNamespace(calibration={       # QA reads the view geometry
-        "mast_height_m": 3.2, "fy": 384.6, "cy": 237.7, "camera_pitch_deg": 45.0})
+        "mast_height_m": 3.2, "fy": 384.6, "cy": 237.7, "camera_pitch_deg": 45.0},
+        frame_shape=(480, 640))
     runner.calibration = runner.session.calibration      # what prepare() measures with
     reg = [s for s in runner.plot_results(iter([part]), plot_index).samples
            if s.method == "registered"]

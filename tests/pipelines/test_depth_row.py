@@ -109,6 +109,11 @@ QA = QAConfig()
      dict(view_top_m=1.0 + QA.depth_camera_margin_m + 0.01)),
     ("methods_disagree", dict(mean_frames_m=1.0 + QA.depth_disagree_frac + 0.01),
      dict(mean_frames_m=1.0 + QA.depth_disagree_frac - 0.01)),
+    ("methods_disagree", dict(mean_frames_m=math.nan), dict()),        # one method found none
+    ("methods_disagree", dict(mean_registered_m=math.nan),
+     dict(mean_registered_m=math.nan, mean_frames_m=math.nan)),
+    ("row_base_hidden", dict(view_bottom_m=QA.depth_view_bottom_m + 0.01),
+     dict(view_bottom_m=QA.depth_view_bottom_m - 0.01)),
     ("few_plants", dict(heights_m=np.ones(QA.depth_min_plants - 1)),
      dict(heights_m=np.ones(QA.depth_min_plants))),
     ("row_gaps", dict(low_samples=int(100 * QA.depth_max_gap_frac) + 1),
@@ -134,3 +139,24 @@ def test_view_top_height():
     assert D.view_top_height(cal, 1.2) == pytest.approx(want)
     assert D.view_top_height(dict(cal, camera_pitch_deg=20.0), 1.2) == math.inf
     assert D.view_top_height(cal, float("nan")) == math.inf
+
+
+def test_view_bottom_height_is_where_the_bottom_pixel_row_looks():
+    """The point (height returned, distance z) projects onto the frame's bottom edge
+    (row H - 0.5) through the pinhole of the rotated camera (synth's projection)."""
+    from cropheight_jax.synth.depth import _Camera
+    rng = np.random.default_rng(4)
+    for _ in range(30):
+        H = int(rng.choice([120, 480, 720]))
+        cal = {"fy": rng.uniform(350, 700) * H / 480, "cy": rng.uniform(0.4, 0.6) * H,
+               "camera_pitch_deg": rng.uniform(20, 50), "mast_height_m": rng.uniform(1.5, 4)}
+        z = rng.uniform(0.4, 2.0)
+        hb = D.view_bottom_height(cal, z, rows=H)
+        cam = _Camera(h=cal["mast_height_m"], pitch_rad=math.radians(cal["camera_pitch_deg"]),
+                      fx=cal["fy"], fy=cal["fy"], cx=0.0, cy=cal["cy"], H=H, W=1)
+        y, zc = cam.yz(hb, z)
+        assert cal["cy"] - cal["fy"] * y / zc == pytest.approx(H - 0.5, abs=1e-6)
+    cal = {"fy": 400.0, "cy": 239.5, "camera_pitch_deg": 60.0, "mast_height_m": 2.5}
+    assert D.view_bottom_height(cal, float("nan"), rows=480) == -math.inf
+    assert D.view_bottom_height(dict(cal, camera_pitch_deg=-40.0), 1.0, rows=480) == -math.inf
+    assert D.view_bottom_height(dict(cal, camera_pitch_deg=80.0), 1.0, rows=480) == -math.inf
