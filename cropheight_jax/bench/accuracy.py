@@ -218,13 +218,9 @@ def _field_matches(path: str, seeds, *, n_plots: int, tops: str,
             got = {n: json.loads(g.attrs["synthetic_rig"]) for n, g in f["sessions"].items()}
     except (OSError, KeyError, ValueError):
         return False
-    want = {}
-    for s in seeds:
-        d = sd.random_session(s, n_plots=n_plots, tops=tops).describe()
-        if calibration_error:
-            dh, dp = sd.calibration_error(s)
-            d["calibration_error"] = {"mast_height_m": dh, "camera_pitch_deg": dp}
-        want[f"rig_{s}"] = json.loads(json.dumps(d))
+    want = {f"rig_{s}": json.loads(json.dumps(
+        sd.random_session(s, n_plots=n_plots, tops=tops).describe(
+            with_calibration_error=calibration_error))) for s in seeds}
     return got == want
 
 

@@ -689,12 +689,18 @@ def view_bottom_height(calibration, z_row_m: float, *, rows: int) -> float:
       The height (m); -inf when that ray looks level or upwards (it never meets the row
       from above) or the distance is unknown.
     """
-    if not math.isfinite(z_row_m):
-        return -math.inf
     below = math.atan2(rows - 0.5 - float(calibration["cy"]), float(calibration["fy"]))
-    down = math.radians(float(calibration["camera_pitch_deg"])) + below
-    if down <= 0 or down >= math.pi / 2:
-        return -math.inf
+    h = _edge_height(calibration, z_row_m, below)
+    return -math.inf if h is None else h
+
+
+def _edge_height(calibration, z_row_m: float, below_axis_rad: float) -> float | None:
+    """Height (m) at horizontal distance ``z_row_m`` of the ray ``below_axis_rad`` under
+    the optical axis (negative: above it); None where that ray does not come down onto
+    the distance from above (it looks level, upwards or backwards) or the distance is NaN."""
+    down = math.radians(float(calibration["camera_pitch_deg"])) + below_axis_rad
+    if not math.isfinite(z_row_m) or not 0 < down < math.pi / 2:
+        return None
     return float(calibration["mast_height_m"]) - z_row_m * math.tan(down)
 
 
@@ -712,13 +718,9 @@ def view_top_height(calibration, z_row_m: float) -> float:
     Returns:
       The height (m), inf when the top row looks level or upwards.
     """
-    if not math.isfinite(z_row_m):
-        return math.inf
     up = math.atan2(float(calibration["cy"]) + 0.5, float(calibration["fy"]))
-    down = math.radians(float(calibration["camera_pitch_deg"])) - up
-    if down <= 0:
-        return math.inf
-    return float(calibration["mast_height_m"]) - z_row_m * math.tan(down)
+    h = _edge_height(calibration, z_row_m, -up)
+    return math.inf if h is None else h
 
 
 def plot_qa(ev: PlotEvidence, *, qa) -> tuple[str, ...]:

@@ -908,12 +908,18 @@ class RandomSession:
     plant_spacing_m: float = PLANT_SPACING_M
     height_cv: np.ndarray = field(default_factory=lambda: np.zeros(0))   # (P,)
 
-    def describe(self) -> dict:
-        return {"seed": self.seed, **self.rig.describe(), "stage": self.stage,
-                "plot_height_m": [round(float(v), 3) for v in self.plot_height_m],
-                "plant_spacing_m": round(self.plant_spacing_m, 4),
-                "height_cv": [round(float(v), 4) for v in self.height_cv],
-                "row_distance_prior": self.write_row_distance}
+    def describe(self, *, with_calibration_error: bool = False) -> dict:
+        """The conditions as plain numbers (a random field's ``synthetic_rig``), with the
+        seed's :func:`calibration_error` when the field was written with it."""
+        d = {"seed": self.seed, **self.rig.describe(), "stage": self.stage,
+             "plot_height_m": [round(float(v), 3) for v in self.plot_height_m],
+             "plant_spacing_m": round(self.plant_spacing_m, 4),
+             "height_cv": [round(float(v), 4) for v in self.height_cv],
+             "row_distance_prior": self.write_row_distance}
+        if with_calibration_error:
+            dh, dp = calibration_error(self.seed)
+            d["calibration_error"] = {"mast_height_m": dh, "camera_pitch_deg": dp}
+        return d
 
 
 def _row_in_view(rig: Rig, frame_shape, top_m: float) -> bool:

@@ -164,14 +164,13 @@ def make_random_depth_field(path: str | os.PathLike, *, seeds, n_plots: int = 4,
                 height_cv=np.concatenate([np.full(j * n_plots, sd.PLANT_HEIGHT_CV),
                                           rs.height_cv]),
                 write_row_distance=rs.write_row_distance, write_plant_spacing=True)
-            desc = rs.describe()
+            a = f["sessions"][name].attrs
             if calibration_error:
                 dh, dp = sd.calibration_error(s)
-                a = f["sessions"][name].attrs
                 a["mast_height_m"] = float(a["mast_height_m"]) + dh
                 a["camera_pitch_deg"] = float(a["camera_pitch_deg"]) + dp
-                desc["calibration_error"] = {"mast_height_m": dh, "camera_pitch_deg": dp}
-            f["sessions"][name].attrs["synthetic_rig"] = json.dumps(desc)
+            a["synthetic_rig"] = json.dumps(
+                rs.describe(with_calibration_error=calibration_error))
     return path
 
 
