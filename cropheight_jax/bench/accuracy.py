@@ -202,7 +202,7 @@ WRONG_FRAC = 0.10
 
 
 def _field_matches(path: str, seeds, *, n_plots: int, tops: str,
-                   calibration_error: bool = False) -> bool:
+                   calibration_error: bool = False, roll: bool = True) -> bool:
     """Whether the random-rig field at ``path`` holds exactly the sessions the generator
     draws now for ``seeds`` (a field left by another version of the generator does not)."""
     import json
@@ -219,7 +219,7 @@ def _field_matches(path: str, seeds, *, n_plots: int, tops: str,
     except (OSError, KeyError, ValueError):
         return False
     want = {f"rig_{s}": json.loads(json.dumps(
-        sd.random_session(s, n_plots=n_plots, tops=tops).describe(
+        sd.random_session(s, n_plots=n_plots, tops=tops, roll=roll).describe(
             with_calibration_error=calibration_error))) for s in seeds}
     return got == want
 
@@ -337,7 +337,7 @@ def random_rig_accuracy(config, *, seeds: Sequence[int] = REPORT_SEEDS,
                         frames_per_plot: int = FRAMES_PER_PLOT, n_plots: int = RIG_PLOTS,
                         workdir: str | None = None, tops: str = "in_view",
                         floor: bool = False, calibration_error: bool = False,
-                        progress: Callable[[dict], None] | None = None) -> dict:
+                        roll: bool = True, progress: Callable[[dict], None] | None = None) -> dict:
     """The engine's accuracy and QA flags on random rigs (one session per seed).
 
     The field (:func:`cropheight_jax.synth.field.make_random_depth_field`) goes through
@@ -361,7 +361,11 @@ def random_rig_accuracy(config, *, seeds: Sequence[int] = REPORT_SEEDS,
         ``method2_floor_pct_mean``).
       calibration_error: the sessions' calibration attributes are off their rigs by
         :func:`cropheight_jax.synth.depth.calibration_error` (mast +-6 cm, pitch +-1.5
-        degrees: what the ``ground_offset`` flag is for); the rig's row has it.
+        degrees, the roll left out: what the ``ground_offset`` flag is for); the rig's
+        row has it.
+      roll: the rigs' cameras are rolled about their optical axes
+        (:func:`cropheight_jax.synth.depth.rig_roll`, +-4 degrees, written in the
+        ``camera_roll_deg`` attribute); False: level cameras (the rigs before it).
       progress: called with each rig's row.
 
     Returns:
@@ -393,17 +397,19 @@ def random_rig_accuracy(config, *, seeds: Sequence[int] = REPORT_SEEDS,
             tag += f"_{tops}"
         if calibration_error:
             tag += "_calerr"
+        if not roll:
+            tag += "_level"
         if len(tag) > 80:
             import hashlib
             tag = "rigs_" + hashlib.sha256(tag.encode()).hexdigest()[:16]
         field = os.path.join(wd, tag + ".h5")
         out = os.path.join(wd, tag + "_results")
         if not _field_matches(field, seeds, n_plots=n_plots, tops=tops,
-                              calibration_error=calibration_error):
+                              calibration_error=calibration_error, roll=roll):
             shutil.rmtree(out, ignore_errors=True)       # results of another field
             make_random_depth_field(field, seeds=seeds, n_plots=n_plots,
                                     frames_per_plot=frames_per_plot, tops=tops,
-                                    calibration_error=calibration_error)
+                                    calibration_error=calibration_error, roll=roll)
         res = process_season(field, out, config=config, progress=False)
         floors = random_rig_floor(field, out, config) if floor else {}
         with h5py.File(field, "r") as f:

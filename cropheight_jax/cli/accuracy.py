@@ -58,6 +58,9 @@ def cmd_accuracy(argv: Sequence[str], prog: str = "cropheight accuracy") -> int:
                    help="the random rigs' calibration attributes are off the rig that "
                    "rendered them (mast height +-6 cm, pitch +-1.5 deg, drawn per seed): "
                    "what a wrong calibration costs and what the ground_offset flag catches")
+    p.add_argument("--rig-level", action="store_true",
+                   help="the random rigs' cameras level (default: each rolled about its "
+                   "optical axis by up to 4 deg, the roll in its camera_roll_deg attribute)")
     p.add_argument("--floor", action="store_true",
                    help="also give method 2's floor on the random rigs: its plot means had it "
                    "measured every plant it saw exactly (true heights; the plants hidden "
@@ -111,7 +114,8 @@ def cmd_accuracy(argv: Sequence[str], prog: str = "cropheight accuracy") -> int:
             def show_rig(r):
                 if not args.quiet:
                     print(f"rig {r['seed']:4d}: mast {r['mast_height_m']:.2f} m pitch "
-                          f"{r['camera_pitch_deg']:4.1f} deg hfov {r['hfov_deg']:4.1f} deg row "
+                          f"{r['camera_pitch_deg']:4.1f} deg roll "
+                          f"{r.get('camera_roll_deg', 0.0):+4.1f} deg hfov {r['hfov_deg']:4.1f} deg row "
                           f"{r['row_distance_m']:.2f} m spacing {r['row_spacing_m']:.2f} m "
                           f"plants {r.get('plant_spacing_m', math.nan):.3f} m "
                           f"{r['stage']:5s}: method 1 {r['method1_pct']:5.2f} %  method 2 "
@@ -122,7 +126,8 @@ def cmd_accuracy(argv: Sequence[str], prog: str = "cropheight accuracy") -> int:
                 frames_per_plot=args.frames_per_plot or accuracy.FRAMES_PER_PLOT,
                 n_plots=args.plots or accuracy.RIG_PLOTS, workdir=args.workdir,
                 tops=args.rig_tops, floor=args.floor,
-                calibration_error=args.rig_calibration_error, progress=show_rig)
+                calibration_error=args.rig_calibration_error, roll=not args.rig_level,
+                progress=show_rig)
             r = rr["summary"]
             u = r["unflagged"]
             print(f"RIGS {len(rr['rigs'])} random rigs, {r['plots']} plots, mean over plots: "

@@ -18,7 +18,7 @@ from cropheight_jax.errors import ConfigError
 from cropheight_jax.io.ingest import (REALSENSE_EXTRA, DepthPngSource, FrameSource, PlotAssignment,
                                       RealSenseBagSource, SideImagesSource, SideVideoSource,
                                       _finite, _shape_str, check_date, check_plant_spacing,
-                                      check_row_distance, check_session_name, ingest_session,
+                                      check_roll, check_row_distance, check_session_name, ingest_session,
                                       read_calibration_json, read_plots_csv, side_calibration)
 
 
@@ -54,6 +54,10 @@ def build_ingest_parser(prog: str = "cropheight ingest") -> argparse.ArgumentPar
     dep.add_argument("--pitch-deg", type=float,
                      help="optical axis below horizontal, degrees (positive = down)")
     dep.add_argument("--mast-height-m", type=float, help="optical centre above ground, metres")
+    dep.add_argument("--roll-deg", metavar="R",
+                     help="optional: the camera's roll about its optical axis, degrees in "
+                     "[-45, 45] (calibrate.py --depth measures it); written as the session "
+                     "attribute camera_roll_deg; left out when not given (roll 0)")
     dep.add_argument("--row-distance-m", metavar="Z",
                      help="optional: the rig's nominal horizontal distance from the camera to "
                      "the measured (nearest) row, metres, finite and > 0; written as the "
@@ -145,7 +149,7 @@ def source_from_args(args) -> FrameSource:
     is_side = kind in ("side_video", "side_images")
     wrong = ([("--pitch-deg", args.pitch_deg), ("--mast-height-m", args.mast_height_m),
               ("--intrinsics", args.intrinsics), ("--row-distance-m", args.row_distance_m),
-              ("--plant-spacing-m", args.plant_spacing_m)]
+              ("--plant-spacing-m", args.plant_spacing_m), ("--roll-deg", args.roll_deg)]
              if is_side else
              [("--calibration", args.calibration), ("--mm-per-px", args.mm_per_px),
               ("--ground-row-px", args.ground_row_px)])
@@ -178,14 +182,15 @@ def source_from_args(args) -> FrameSource:
     row = None if args.row_distance_m is None else check_row_distance(args.row_distance_m)
     spacing = (None if args.plant_spacing_m is None
                else check_plant_spacing(args.plant_spacing_m))
+    roll = None if args.roll_deg is None else check_roll(args.roll_deg)
     if kind == "depth_png":
         return DepthPngSource(args.depth_png, pitch_deg=args.pitch_deg,
                               mast_height_m=args.mast_height_m, intrinsics=args.intrinsics,
                               every=args.every, timestamps=args.timestamps,
-                              row_distance_m=row, plant_spacing_m=spacing)
+                              row_distance_m=row, plant_spacing_m=spacing, roll_deg=roll)
     return RealSenseBagSource(args.realsense_bag, pitch_deg=args.pitch_deg,
                               mast_height_m=args.mast_height_m, every=args.every,
-                              row_distance_m=row, plant_spacing_m=spacing)
+                              row_distance_m=row, plant_spacing_m=spacing, roll_deg=roll)
 
 
 def plots_from_args(args) -> PlotAssignment:

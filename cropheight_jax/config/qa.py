@@ -39,6 +39,12 @@ class QAConfig:
     """ground_offset: the ground plane fitted to the session's frames lies farther than
     this (m) above or below the calibration's ground at the measured row (0: no check;
     with exact calibrations the fit was within 4.7 mm on all 96 random rigs looked at)."""
+    depth_roll_deg: float = 2.0
+    """camera_roll: the ground fitted to the session's frames gives the camera a roll about
+    its optical axis farther than this (degrees) from the calibration's (its
+    ``camera_roll_deg``, absent = 0) (0: no check). Chosen on set-up A, not on the reported
+    rigs: an unknown roll of 2 deg moved a short plot's mean <= 2.7 %, 4 deg <= 5.1 %; the
+    fit finds the roll within 0.25 deg."""
     depth_max_gap_frac: float = 0.1
     """row_gaps: more than this fraction of a plot's registered contour, between its first
     and last plant, lower than 0.3 of its median plant height (empty row)."""
@@ -73,7 +79,7 @@ class QAConfig:
             if not 0.0 <= getattr(self, k) <= 1.0:
                 raise ValueError(f"{k} must be in [0, 1]")
         for k in ("depth_row_moved_m", "depth_camera_margin_m", "depth_disagree_frac",
-                  "depth_ground_offset_m"):
+                  "depth_ground_offset_m", "depth_roll_deg"):
             if not getattr(self, k) >= 0:
                 raise ValueError(f"{k} must be >= 0")
         # ---- side_rgb ----

@@ -62,6 +62,12 @@ FLAGS: dict[str, QAFlag] = {f.name: f for f in (
            "the height the calibration gives the ground plane fitted to the session's "
            "sampled frames, at the measured row, above qa.depth_ground_offset_m or below "
            "its negative"),
+    QAFlag("camera_roll", "depth",
+           "the camera is turned about its optical axis by more than the calibration says "
+           "(a leaning mast; the file has no or a wrong camera_roll_deg): the ground tilts "
+           "from one side of the frame to the other and heights read a few % off",
+           "|roll of the ground plane fitted to the session's sampled frames - the "
+           "calibration's camera_roll_deg (absent: 0)| > qa.depth_roll_deg"),
     QAFlag("few_plants", "depth",
            "few plants were resolved on the plot: its mean carries large sampling error",
            "fewer than qa.depth_min_plants plants seen by the method"),

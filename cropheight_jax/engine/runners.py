@@ -30,7 +30,7 @@ __all__ = ["DepthRunner", "RUNNERS", "SideRunner", "check_frame_shape", "make_me
 #: every frame shape)
 GROUND_CHECK_POINTS = 16384
 #: entries of DepthRunner.ground (the checkpoint's ``ground__fit``)
-GROUND_FIELDS = 6
+GROUND_FIELDS = 7
 
 
 def sample_indices(n: int, k: int) -> np.ndarray:
@@ -234,6 +234,8 @@ class DepthRunner:
         if self.uses_fitted_ground:
             self.calibration.update(camera_pitch_deg=float(self.ground[0]),
                                     mast_height_m=float(self.ground[1]))
+            if np.isfinite(self.ground[5]):   # older checkpoints: no roll, the file's kept
+                self.calibration["camera_roll_deg"] = float(self.ground[5])
             self.calib = self.pipe.DepthCalib.from_attrs(self.calibration)
             if not resumed:     # a resumed row was saved after this replacement
                 estimate_row()
@@ -246,18 +248,31 @@ class DepthRunner:
     def uses_fitted_ground(self) -> bool:
         """Whether heights are measured above the fitted ground (``ground_plane``
         "fitted", or "auto" with the calibration's ground off it by more than
-        ``qa.depth_ground_offset_m``), not the calibration's: never without a fit."""
+        ``qa.depth_ground_offset_m`` or its roll by more than ``qa.depth_roll_deg``: the
+        session's plots flagged ``ground_offset`` or ``camera_roll``), not the
+        calibration's: never without a fit."""
         g = self.ground
         if not (np.isfinite(g[0]) and np.isfinite(g[1])):
             return False
         if self.cfg.ground_plane == "fitted":
             return True
-        return (self.cfg.ground_plane == "auto" and self.qa.depth_ground_offset_m > 0
-                and abs(float(g[2])) > self.qa.depth_ground_offset_m)
+        if self.cfg.ground_plane != "auto":
+            return False
+        q = self.qa
+        return ((q.depth_ground_offset_m > 0 and abs(float(g[2])) > q.depth_ground_offset_m)
+                or (q.depth_roll_deg > 0 and abs(self.roll_error_deg) > q.depth_roll_deg))
 
     #: the ground check of prepare(): (pitch, mast height, offset at the row, inlier
-    #: fraction, row distance, roll) from the fit, all NaN when unchecked or no plane
+    #: fraction, row distance, roll, offset at the view's edge at the row) from the fit,
+    #: all NaN when unchecked or no plane (the last two also NaN in older checkpoints)
     ground = np.full(GROUND_FIELDS, np.nan)
+
+    @property
+    def roll_error_deg(self) -> float:
+        """The fitted ground's camera roll minus the file's ``camera_roll_deg`` (absent: 0),
+        degrees; NaN unchecked (or a checkpoint from before the roll was kept)."""
+        return float(self.ground[5]) - float(self.session.calibration.get("camera_roll_deg",
+                                                                          0.0))
 
     def _ground_check(self) -> np.ndarray:
         """The ground plane fitted to frames sampled over the session
@@ -269,7 +284,8 @@ class DepthRunner:
         from cropheight_jax.calibrate import DEPTH_SAMPLE_FRAMES
         from cropheight_jax.pipelines import depth_calibration as dc
         none = np.full(GROUND_FIELDS, np.nan)
-        wanted = self.qa.depth_ground_offset_m > 0 or self.cfg.ground_plane == "fitted"
+        wanted = (self.qa.depth_ground_offset_m > 0 or self.qa.depth_roll_deg > 0
+                  or self.cfg.ground_plane == "fitted")
         if not wanted or self.session.n_frames == 0:
             return none
         c = self.session.calibration
@@ -281,10 +297,13 @@ class DepthRunner:
         except ValueError:           # no valid depth, or no plane: unknown, not flagged
             return none
         z = self._row_distance()
-        off = dc.ground_offset_at(c, camera_pitch_deg=fit.camera_pitch_deg,
-                                  mast_height_m=fit.mast_height_m, z_m=z)
+        rig = dict(camera_pitch_deg=fit.camera_pitch_deg, mast_height_m=fit.mast_height_m)
+        off = dc.ground_offset_at(c, **rig, roll_deg=fit.roll_deg, z_m=z)
+        edges = [dc.ground_offset_at(c, **rig, roll_deg=fit.roll_deg, z_m=z, x_m=x)
+                 for x in dc.view_edges_x(c, **rig, z_m=z,
+                                          width=int(self.session.frame_shape[1]))]
         return np.array([fit.camera_pitch_deg, fit.mast_height_m, off, fit.inlier_fraction, z,
-                         fit.roll_deg])
+                         fit.roll_deg, max(edges, key=abs)])
 
     def _row_distance(self) -> float:
         """The measured row's distance (m) for the ground check: the session row, else the
@@ -324,6 +343,7 @@ class DepthRunner:
         d["ground_check"] = {"fitted_camera_pitch_deg": g[0], "fitted_mast_height_m": g[1],
                              "offset_at_row_m": g[2], "inlier_fraction": g[3],
                              "row_distance_m": g[4], "fitted_roll_deg": g[5],
+                             "offset_at_view_edge_m": g[6],
                              "ground_plane": "fitted" if self.uses_fitted_ground
                              else "calibration"}
         return d
@@ -482,7 +502,7 @@ class DepthRunner:
                 view_top_m=self.pipe.view_top_height(self.calibration, z_med),
                 view_bottom_m=self.pipe.view_bottom_height(
                     self.calibration, z_med, rows=int(self.session.frame_shape[0])),
-                ground_offset_m=float(self.ground[2]))
+                ground_offset_m=float(self.ground[2]), roll_error_deg=self.roll_error_deg)
             flags = self.pipe.plot_qa(ev, qa=self.qa)
             out.append(PlotSamples(p, "frames", pk, None, m1, qa_flags=flags))
             out.append(PlotSamples(p, "registered", pl, counts.get(p, 0), m2, qa_flags=flags))

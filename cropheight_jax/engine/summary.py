@@ -6,6 +6,11 @@ import math
 import numpy as np
 
 
+def _roll_text(g: dict) -> str:
+    roll = g.get("fitted_roll_deg")
+    return "" if roll is None else f", roll {float(roll):+.1f} deg"
+
+
 def format_summary(res) -> str:
     """Per session: frames, plots, missing, time, frames/s (steady), compile time; then a
     note for each depth session whose plant spacing is the configuration's rather than
@@ -30,7 +35,8 @@ def format_summary(res) -> str:
         if isinstance(g, dict) and g.get("ground_plane") == "fitted":
             lines.append(f"note: {s.name}: heights measured above the ground fitted to its "
                          f"frames (pitch {g['fitted_camera_pitch_deg']:.2f} deg, mast "
-                         f"{g['fitted_mast_height_m']:.3f} m), not its calibration's")
+                         f"{g['fitted_mast_height_m']:.3f} m{_roll_text(g)}), not its "
+                         f"calibration's")
     return "\n".join(lines)
 
 

@@ -32,17 +32,42 @@ CALIBRATION_ATTRS = {
     "side_rgb": ("mm_per_px", "ground_row_px"),
     "depth": ("depth_scale_m", "fx", "fy", "cx", "cy", "camera_pitch_deg", "mast_height_m"),
 }
-#: Optional session attributes per modality (each a finite number > 0 where present),
-#: kept apart from the required CALIBRATION_ATTRS: ``row_distance_m`` is the rig's
-#: nominal horizontal distance Z (m) from the camera to the measured (nearest) row, a
-#: prior, not a per-frame constraint; ``plant_spacing_m`` is the trial's nominal (seeding)
-#: distance between plants along the measured row (m). Read them with
-#: :attr:`Session.optional_attrs`, :attr:`Session.row_distance_m` or
-#: :attr:`Session.plant_spacing_m`.
+#: Optional session attributes per modality (each a finite number, > 0 unless
+#: :data:`OPTIONAL_ATTR_RANGES` gives its range, where present), kept apart from the
+#: required CALIBRATION_ATTRS: ``row_distance_m`` is the rig's nominal horizontal distance
+#: Z (m) from the camera to the measured (nearest) row, a prior, not a per-frame
+#: constraint; ``plant_spacing_m`` is the trial's nominal (seeding) distance between
+#: plants along the measured row (m); ``camera_roll_deg`` is the depth camera's roll about
+#: its optical axis (degrees, absent = 0; a calibration attribute: where present it is
+#: also in :attr:`Session.calibration`). Read them with :attr:`Session.optional_attrs`,
+#: :attr:`Session.row_distance_m`, :attr:`Session.plant_spacing_m` or
+#: :attr:`Session.camera_roll_deg`.
 OPTIONAL_ATTRS = {
     "side_rgb": (),
-    "depth": ("row_distance_m", "plant_spacing_m"),
+    "depth": ("row_distance_m", "plant_spacing_m", "camera_roll_deg"),
 }
+#: Closed range [lo, hi] of the optional attributes that may be 0 or negative.
+OPTIONAL_ATTR_RANGES = {"camera_roll_deg": (-45.0, 45.0)}
+#: The optional attributes that are calibration values (copied into Session.calibration).
+OPTIONAL_CALIBRATION_ATTRS = ("camera_roll_deg",)
+
+
+def optional_attr_expectation(key: str) -> str:
+    """What an optional attribute must be, as the reader's errors say it."""
+    if key in OPTIONAL_ATTR_RANGES:
+        lo, hi = OPTIONAL_ATTR_RANGES[key]
+        return f"a finite number in [{lo:g}, {hi:g}]"
+    return "a finite number > 0"
+
+
+def optional_attr_ok(key: str, value: float) -> bool:
+    """Whether ``value`` is a valid value of the optional attribute ``key``."""
+    if not np.isfinite(value):
+        return False
+    if key in OPTIONAL_ATTR_RANGES:
+        lo, hi = OPTIONAL_ATTR_RANGES[key]
+        return lo <= value <= hi
+    return value > 0
 
 from cropheight_jax.buffers import BUFFER_ALIGN, aligned_zeros  # noqa: F401 - the reader's buffers
 
@@ -149,12 +174,15 @@ class Session:
                     raise TypeError(key)
                 value = float(a.reshape(()))
             except (TypeError, ValueError):
-                raise season.error(f"attribute {key!r}: expected a finite number > 0, got "
+                raise season.error(f"attribute {key!r}: expected "
+                                   f"{optional_attr_expectation(key)}, got "
                                    f"{_short_attr(g.attrs[key])}", self.path) from None
-            if not (np.isfinite(value) and value > 0):
-                raise season.error(f"attribute {key!r}: expected a finite number > 0, got "
-                                   f"{value!r}", self.path)
+            if not optional_attr_ok(key, value):
+                raise season.error(f"attribute {key!r}: expected "
+                                   f"{optional_attr_expectation(key)}, got {value!r}", self.path)
             self.optional_attrs[key] = value
+            if key in OPTIONAL_CALIBRATION_ATTRS:
+                self.calibration[key] = value
         if "plot_index" not in g:
             raise season.error("missing dataset 'plot_index'", f"{self.path}/plot_index")
         self._plot_index: np.ndarray | None = None
@@ -182,6 +210,14 @@ class Session:
         depth method uses it instead of ``DepthConfig.plant_spacing_m``. None when the
         file does not give it (and for side_rgb sessions)."""
         return self.optional_attrs.get("plant_spacing_m")
+
+    @property
+    def camera_roll_deg(self) -> float | None:
+        """The optional ``camera_roll_deg`` attribute of a depth session: the camera's roll
+        about its optical axis (degrees, in [-45, 45]; the depth method then deprojects
+        with it, :func:`~cropheight_jax.kernels.geometry.to_robot_frame`). None when the
+        file does not give it (roll 0 is assumed)."""
+        return self.optional_attrs.get("camera_roll_deg")
 
     @property
     def plot_index(self) -> np.ndarray:

@@ -9,7 +9,8 @@ Conventions (every function here, see SEASON_FORMAT.md "depth sessions"):
     ``x = (u - cx) z / fx``, ``y = -(v - cy) z / fy``, ``z = depth * depth_scale_m``.
   * Robot frame (metres): X along travel (parallel to x), Y up from the ground,
     Z horizontal towards the rows; with pitch θ below horizontal and mast height
-    h: ``Y = h + y cos θ - z sin θ``, ``Z = y sin θ + z cos θ``.
+    h: ``Y = h + y cos θ - z sin θ``, ``Z = y sin θ + z cos θ`` (for a camera rolled
+    by ρ about its optical axis, x and y first turned level, :func:`to_robot_frame`).
   * Calibration values are traced scalars (no recompile per session); options
     that change shapes or control flow are static keyword arguments.
   * Column outputs are (W,) arrays, ``NaN`` where a column has no kept pixel.
@@ -61,18 +62,25 @@ def deproject(depth: jnp.ndarray, fx, fy, cx, cy, depth_scale_m) -> tuple[jnp.nd
 
 
 def to_robot_frame(x: jnp.ndarray, y: jnp.ndarray, z: jnp.ndarray, pitch_deg,
-                   mast_height_m) -> tuple[jnp.ndarray, jnp.ndarray, jnp.ndarray]:
-    """Camera coordinates to the robot frame (pitch about the x axis, then mast height).
+                   mast_height_m, roll_deg=0.0) -> tuple[jnp.ndarray, jnp.ndarray, jnp.ndarray]:
+    """Camera coordinates to the robot frame (roll about the optical axis undone, then
+    pitch about the x axis, then mast height).
 
     Args:
       x, y, z: (H, W) float32 camera coordinates (metres).
       pitch_deg: () float angle of the optical axis below horizontal (degrees).
       mast_height_m: () float height of the optical centre above ground.
+      roll_deg: () float camera roll ρ about its optical axis (degrees, default 0): the
+        level camera's ``x_l = x cos ρ - y sin ρ``, ``y_l = x sin ρ + y cos ρ``; a
+        ground plane fitted in camera coordinates has ``ρ = atan2(n_x, n_y)``.
 
     Returns:
       (X, Y, Z): (H, W) float32; X along travel, Y height above ground, Z
       horizontal distance towards the rows.
     """
+    r = jnp.deg2rad(jnp.asarray(roll_deg, _F32))
+    cr, sr = jnp.cos(r), jnp.sin(r)
+    x, y = x * cr - y * sr, x * sr + y * cr
     t = jnp.deg2rad(jnp.asarray(pitch_deg, _F32))
     c, s = jnp.cos(t), jnp.sin(t)
     h = jnp.asarray(mast_height_m, _F32)

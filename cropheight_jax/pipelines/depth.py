@@ -45,11 +45,18 @@ from cropheight_jax.kernels import contours, geometry, peaks, registration, sign
 from cropheight_jax.pipelines.frame_map import FRAME_MAPS, check_frame_map  # noqa: F401
 
 
+#: The optional calibration fields of :class:`DepthCalib` and their value where a session
+#: does not give them.
+OPTIONAL_CALIB_DEFAULTS = {"camera_roll_deg": 0.0}
+
+
 class DepthCalib(NamedTuple):
     """Calibration of a depth session: float32 scalars, traced (no recompile per session).
 
     The fields are the depth calibration attributes of SEASON_FORMAT.md
-    (``io.season.CALIBRATION_ATTRS["depth"]``, the same names; a test holds them equal).
+    (``io.season.CALIBRATION_ATTRS["depth"]``, the same names; a test holds them equal)
+    and the optional ``camera_roll_deg`` (``io.season.OPTIONAL_CALIBRATION_ATTRS``; 0 where
+    a session does not give it).
     """
     fx: jnp.ndarray
     fy: jnp.ndarray
@@ -58,21 +65,26 @@ class DepthCalib(NamedTuple):
     depth_scale_m: jnp.ndarray
     camera_pitch_deg: jnp.ndarray
     mast_height_m: jnp.ndarray
+    camera_roll_deg: jnp.ndarray = jnp.float32(0.0)
 
     @classmethod
     def from_attrs(cls, mapping: Mapping[str, float], *, source: str | None = None) -> "DepthCalib":
         """Builds the calibration from a session's attributes (SEASON_FORMAT names).
 
         Raises:
-          CalibrationError: a key is missing or not a finite number, or fx, fy or
-            depth_scale_m is not > 0 (a CropHeightError naming ``source``, and a
-            ValueError as every invalid input of the pipelines).
+          CalibrationError: a required key is missing or a value is not a finite number,
+            or fx, fy or depth_scale_m is not > 0 (a CropHeightError naming ``source``, and
+            a ValueError as every invalid input of the pipelines).
         """
         vals = {}
+        required = tuple(k for k in cls._fields if k not in OPTIONAL_CALIB_DEFAULTS)
         for k in cls._fields:
             if k not in mapping:
+                if k in OPTIONAL_CALIB_DEFAULTS:
+                    vals[k] = jnp.float32(OPTIONAL_CALIB_DEFAULTS[k])
+                    continue
                 raise CalibrationError(f"missing depth calibration attribute {k!r} "
-                                       f"(expected {', '.join(cls._fields)})", file=source)
+                                       f"(expected {', '.join(required)})", file=source)
             try:
                 v = float(np.asarray(mapping[k]).reshape(()))
             except (TypeError, ValueError):
@@ -209,7 +221,8 @@ def robot_planes(depth: jnp.ndarray, calib: DepthCalib, *, cfg: DepthConfig):
         z = geometry.edge_aware_mean(z, valid, noise_1m, radius=cfg.depth_smooth_radius,
                                      k_sigma=cfg.depth_smooth_k_sigma)
         x, y = geometry.camera_xy(z, calib.fx, calib.fy, calib.cx, calib.cy)
-    X, Y, Z = geometry.to_robot_frame(x, y, z, calib.camera_pitch_deg, calib.mast_height_m)
+    X, Y, Z = geometry.to_robot_frame(x, y, z, calib.camera_pitch_deg, calib.mast_height_m,
+                                      calib.camera_roll_deg)
     return X, Y, Z, z, valid
 
 

@@ -273,24 +273,43 @@ def _fixed_count(p: np.ndarray, v: np.ndarray, n: int) -> tuple[np.ndarray, np.n
 
 
 def ground_offset_at(calibration, *, camera_pitch_deg: float, mast_height_m: float,
-                     z_m: float) -> float:
+                     z_m: float, roll_deg: float = 0.0, x_m: float = 0.0) -> float:
     """Height the calibration gives the ground a fit found, at horizontal distance ``z_m``.
 
     Args:
-      calibration: the session's ``camera_pitch_deg`` and ``mast_height_m`` (its file
-        attributes).
-      camera_pitch_deg, mast_height_m: the rig as the ground fitted to its frames gives it
-        (:func:`estimate_pitch_and_height`).
+      calibration: the session's ``camera_pitch_deg``, ``mast_height_m`` and optional
+        ``camera_roll_deg`` (absent = 0; its file attributes).
+      camera_pitch_deg, mast_height_m, roll_deg: the rig as the ground fitted to its frames
+        gives it (:func:`estimate_pitch_and_height`).
       z_m: horizontal distance from the camera (m), e.g. the measured row's.
+      x_m: distance along the row from the optical axis's plane (m; the frame's edges at
+        the row show what a wrong roll does).
 
     Returns:
-      ``Y`` (m) of the fitted ground's point at ``z_m`` under the calibration: 0 when the
-      two agree; a mast height set ``dh`` too high gives ``+dh`` (every height then reads
-      ``dh`` too high), a pitch set too steep a negative offset growing with ``z_m``.
+      ``Y`` (m) of the fitted ground's point at ``(x_m, z_m)`` under the calibration: 0
+      when the two agree; a mast height set ``dh`` too high gives ``+dh`` (every height
+      then reads ``dh`` too high), a pitch set too steep a negative offset growing with
+      ``z_m``, a roll off by ``dr`` one growing with ``x_m`` (about ``x_m sin dr``).
     """
-    tg, hg = math.radians(camera_pitch_deg), float(mast_height_m)
+    tg, hg, rg = math.radians(camera_pitch_deg), float(mast_height_m), math.radians(roll_deg)
     tf = math.radians(float(calibration["camera_pitch_deg"]))
     hf = float(calibration["mast_height_m"])
-    y = -hg * math.cos(tg) + z_m * math.sin(tg)          # camera coords of (Y=0, Z=z_m)
+    rf = math.radians(float(calibration.get("camera_roll_deg", 0.0)))
+    # level camera coords of the fitted ground's point (X, Y=0, Z), then the rolled camera's
+    yl = -hg * math.cos(tg) + z_m * math.sin(tg)
     z = hg * math.sin(tg) + z_m * math.cos(tg)
+    x, y = x_m * math.cos(rg) + yl * math.sin(rg), -x_m * math.sin(rg) + yl * math.cos(rg)
+    # the calibration's robot frame (geometry.to_robot_frame)
+    y = x * math.sin(rf) + y * math.cos(rf)
     return hf + y * math.cos(tf) - z * math.sin(tf)
+
+
+def view_edges_x(calibration, *, camera_pitch_deg: float, mast_height_m: float, z_m: float,
+                 width: int) -> tuple[float, float]:
+    """X (m) of the frame's left and right edges on the ground at horizontal distance
+    ``z_m`` (a level camera of the fitted pitch and mast height; ``fx``, ``cx`` from the
+    calibration, ``width`` the frame's columns)."""
+    tg, hg = math.radians(camera_pitch_deg), float(mast_height_m)
+    zc = hg * math.sin(tg) + z_m * math.cos(tg)
+    fx, cx = float(calibration["fx"]), float(calibration["cx"])
+    return -zc * (cx + 0.5) / fx, zc * (width - 0.5 - cx) / fx

@@ -653,6 +653,8 @@ class PlotEvidence(NamedTuple):
       mast_height_m: the camera's height (m).
       ground_offset_m: the height the calibration gives the ground fitted to the
         session's frames, at the measured row (m; NaN: not checked).
+      roll_error_deg: that ground's camera roll minus the calibration's (degrees; NaN:
+        not checked).
       view_top_m: the highest point the camera sees at the measured row's distance
         (:func:`view_top_height`; inf when the frame's top edge looks upwards).
       view_bottom_m: the lowest point it sees there (:func:`view_bottom_height`; -inf:
@@ -671,6 +673,7 @@ class PlotEvidence(NamedTuple):
     view_top_m: float = math.inf
     ground_offset_m: float = math.nan
     view_bottom_m: float = -math.inf
+    roll_error_deg: float = math.nan
 
 
 def view_bottom_height(calibration, z_row_m: float, *, rows: int) -> float:
@@ -759,6 +762,8 @@ def plot_qa(ev: PlotEvidence, *, qa) -> tuple[str, ...]:
         flags.append("methods_disagree")     # one method found plants, the other none
     if qa.depth_ground_offset_m > 0 and abs(ev.ground_offset_m) > qa.depth_ground_offset_m:
         flags.append("ground_offset")       # NaN (not checked) compares False
+    if qa.depth_roll_deg > 0 and abs(ev.roll_error_deg) > qa.depth_roll_deg:
+        flags.append("camera_roll")
     if h.size < qa.depth_min_plants:
         flags.append("few_plants")
     if ev.gap_samples and ev.low_samples > qa.depth_max_gap_frac * ev.gap_samples:

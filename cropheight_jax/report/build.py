@@ -434,13 +434,15 @@ def _row(a: np.ndarray, i: int) -> np.ndarray:
 
 def _measured_calibration(s: D.SessionInfo) -> dict:
     """The depth calibration the session's heights were measured with: the session's, its
-    pitch and mast height the fitted ground's where run.json's ``ground_check`` says the
-    run used that (``depth.ground_plane``)."""
+    pitch, mast height and roll the fitted ground's where run.json's ``ground_check`` says
+    the run used that (``depth.ground_plane``)."""
     calib = dict(s.calibration or s.run.get("calibration") or {})
     g = s.run.get("ground_check") or {}
     if g.get("ground_plane") == "fitted" and calib:
         calib.update(camera_pitch_deg=g["fitted_camera_pitch_deg"],
                      mast_height_m=g["fitted_mast_height_m"])
+        if g.get("fitted_roll_deg") is not None:
+            calib["camera_roll_deg"] = g["fitted_roll_deg"]
     return calib
 
 
@@ -452,10 +454,12 @@ def _ground_text(g: dict) -> str | None:
             else "heights measured above the calibration's ground")
     roll = g.get("fitted_roll_deg")
     roll = "" if roll is None else f", roll {float(roll):+.1f} deg"
+    edge = g.get("offset_at_view_edge_m")
+    edge = "" if edge is None else f", {100 * float(edge):+.1f} cm at the frame's edge"
     return (f"fitted pitch {float(g['fitted_camera_pitch_deg']):.2f} deg, mast "
             f"{float(g['fitted_mast_height_m']):.3f} m{roll}; the calibration puts that ground "
             f"{100 * float(g['offset_at_row_m']):+.1f} cm off at the measured row "
-            f"({float(g['row_distance_m']):.2f} m); {used}")
+            f"({float(g['row_distance_m']):.2f} m){edge}; {used}")
 
 
 def _depth_qa(d: D.ReportData, s: D.SessionInfo, page: _Page) -> str:

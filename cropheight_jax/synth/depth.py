@@ -40,6 +40,7 @@ from __future__ import annotations
 
 import math
 from collections import OrderedDict
+import dataclasses
 from dataclasses import dataclass, field
 from typing import Mapping, Sequence
 
@@ -139,6 +140,10 @@ class Rig:
       principal_offset: (du, dv) principal point offset from the image centre, as
         fractions of (W, H) (used with ``hfov_deg``).
       n_rows: rows rendered, the measured one first.
+      camera_roll_deg: roll ρ of the camera about its optical axis (degrees), with the
+        sign of :func:`cropheight_jax.kernels.geometry.to_robot_frame` (the ground fit's
+        ``roll_deg``); the frames are rendered by a level camera on a wider canvas and
+        sampled (nearest pixel) where the rolled camera's rays fall.
     """
     mast_height_m: float
     camera_pitch_deg: float
@@ -147,6 +152,7 @@ class Rig:
     hfov_deg: float | None = None
     principal_offset: tuple[float, float] = (0.0, 0.0)
     n_rows: int = 3
+    camera_roll_deg: float = 0.0
 
     @classmethod
     def from_setup(cls, setup: "str | Rig") -> "Rig":
@@ -171,7 +177,32 @@ class Rig:
         """The rig as plain numbers (for tables and JSON)."""
         return {"mast_height_m": self.mast_height_m, "camera_pitch_deg": self.camera_pitch_deg,
                 "row_distance_m": self.row_distance_m, "row_spacing_m": self.row_spacing_m,
-                "hfov_deg": self.hfov_deg, "principal_offset": list(self.principal_offset)}
+                "hfov_deg": self.hfov_deg, "principal_offset": list(self.principal_offset),
+                "camera_roll_deg": self.camera_roll_deg}
+
+
+def _roll_canvas(intr: Mapping[str, float], H: int, W: int, roll_deg: float):
+    """The level camera's canvas for an (H, W) camera rolled by ``roll_deg``.
+
+    Returns:
+      (pad_u, pad_v, index): the canvas is (H + 2 pad_v, W + 2 pad_u) with its principal
+      point moved by the pads; ``index`` (H*W,) int64 the canvas pixel (flat) each rolled
+      pixel sees (nearest), None when the roll is 0.
+    """
+    if roll_deg == 0:
+        return 0, 0, None
+    r = math.radians(roll_deg)
+    v, u = np.mgrid[0:H, 0:W].astype(np.float64)
+    xn = (u - intr["cx"]) / intr["fx"]
+    yn = -(v - intr["cy"]) / intr["fy"]
+    xl = xn * math.cos(r) - yn * math.sin(r)          # geometry.to_robot_frame's level camera
+    yl = xn * math.sin(r) + yn * math.cos(r)
+    ul = np.floor(intr["cx"] + intr["fx"] * xl + 0.5)
+    vl = np.floor(intr["cy"] - intr["fy"] * yl + 0.5)
+    pu = int(max(0.0, -ul.min(), ul.max() - (W - 1))) + 1
+    pv = int(max(0.0, -vl.min(), vl.max() - (H - 1))) + 1
+    index = (vl + pv).astype(np.int64) * (W + 2 * pu) + (ul + pu).astype(np.int64)
+    return pu, pv, index.ravel()
 
 
 @dataclass(frozen=True)
@@ -230,6 +261,9 @@ class DepthScene:
     truth: dict[str, np.ndarray]
     seed: int
     cam: _Camera
+    #: (H*W,) canvas pixel each pixel of a rolled camera sees (None: no roll; ``cam`` is
+    #: then the camera itself, else the level camera of the wider canvas)
+    roll_index: np.ndarray | None = None
     _tiles: OrderedDict = field(default_factory=OrderedDict, repr=False)
     _cache: dict = field(default_factory=dict, repr=False)
 
@@ -321,11 +355,15 @@ def build_scene(*, plot_order: Sequence[int], plot_height_m, setup: "str | Rig",
     H, W = int(frame_shape[0]), int(frame_shape[1])
     n_rows = rig.n_rows
     intr = rig.intrinsics((H, W))
+    pu, pv, roll_index = _roll_canvas(intr, H, W, float(rig.camera_roll_deg))
     cam = _Camera(h=float(rig.mast_height_m), pitch_rad=math.radians(rig.camera_pitch_deg),
-                  H=H, W=W, **intr)
+                  H=H + 2 * pv, W=W + 2 * pu, fx=intr["fx"], fy=intr["fy"],
+                  cx=intr["cx"] + pu, cy=intr["cy"] + pv)
     calibration = {"depth_scale_m": DEPTH_SCALE_M, **intr,
                    "camera_pitch_deg": float(rig.camera_pitch_deg),
                    "mast_height_m": float(rig.mast_height_m)}
+    if rig.camera_roll_deg != 0:
+        calibration["camera_roll_deg"] = float(rig.camera_roll_deg)
     rng = np.random.default_rng(np.random.SeedSequence([int(seed), 0x5D3]))
 
     # camera path and frame -> plot
@@ -411,7 +449,7 @@ def build_scene(*, plot_order: Sequence[int], plot_height_m, setup: "str | Rig",
     return DepthScene(calibration=calibration, frame_shape=(H, W), x_cam_m=x_cam,
                       plot_index=plot_index, timestamp_s=timestamp, row_z_m=row_z,
                       plot_x_m=plot_x, segment_mean_m=seg_mean, plants=plants, leaves=leaves,
-                      truth=truth, seed=int(seed), cam=cam)
+                      truth=truth, seed=int(seed), cam=cam, roll_index=roll_index)
 
 
 def _make_leaves(plants: Mapping[str, np.ndarray], rng: np.random.Generator) -> dict:
@@ -799,6 +837,8 @@ def render_depth_frames(scene: DepthScene, frames: Sequence[int] | slice | None 
     labels = np.zeros((idx.size, H, W), np.uint8) if return_labels else None
     for j, i in enumerate(idx):
         keys = _zbuffer(scene, int(i))
+        if scene.roll_index is not None:
+            keys = keys.reshape(-1)[scene.roll_index].reshape(H, W)
         if noise:
             depth[j] = _sensor(scene, keys, int(i))
         else:
@@ -880,6 +920,16 @@ PLANT_HEIGHT_CV_RANGE = (0.03, 0.12)
 #: uniform in +- these (a mast measured to a few cm, a pitch read off an inclinometer).
 CALIBRATION_ERROR_MAST_M = 0.06
 CALIBRATION_ERROR_PITCH_DEG = 1.5
+#: A random rig's camera roll about its optical axis (degrees), uniform in +- this: a mast
+#: on a tractor or a gantry on uneven ground leans sideways by a degree or two.
+RIG_ROLL_DEG = 4.0
+
+
+def rig_roll(seed: int) -> float:
+    """The camera roll (degrees, :data:`RIG_ROLL_DEG`) of random rig ``seed``, from a stream
+    of its own (the rig's other draws and its planting do not depend on it)."""
+    rng = np.random.default_rng(np.random.SeedSequence([int(seed), 0x416, 3]))
+    return round(float(rng.uniform(-RIG_ROLL_DEG, RIG_ROLL_DEG)), 2)
 
 
 def calibration_error(seed: int) -> tuple[float, float]:
@@ -918,7 +968,8 @@ class RandomSession:
              "row_distance_prior": self.write_row_distance}
         if with_calibration_error:
             dh, dp = calibration_error(self.seed)
-            d["calibration_error"] = {"mast_height_m": dh, "camera_pitch_deg": dp}
+            d["calibration_error"] = {"mast_height_m": dh, "camera_pitch_deg": dp,
+                                      "camera_roll_deg": -self.rig.camera_roll_deg}
         return d
 
 
@@ -954,10 +1005,16 @@ def view_top_m(rig: Rig, frame_shape, z_m: float) -> float:
 
     The ray through the top edge of the image (row -0.5) leaves the camera
     ``pitch - atan((cy + 0.5) / fy)`` below the horizontal; inf when that ray
-    looks level or upwards.
+    looks level or upwards. A rolled camera's top edge is tilted: the lowest height
+    it sees along its length is returned (the level camera's ``y/z`` of the edge's
+    lowest-looking end, see :func:`_roll_canvas`).
     """
     intr = rig.intrinsics(frame_shape)
-    down = math.radians(rig.camera_pitch_deg) - math.atan2(intr["cy"] + 0.5, intr["fy"])
+    r = math.radians(rig.camera_roll_deg)
+    # the end that looks lowest: the left one (x < 0) for a positive roll
+    side_x = (intr["cx"] + 0.5 if r > 0 else int(frame_shape[1]) - 0.5 - intr["cx"]) / intr["fx"]
+    up = (intr["cy"] + 0.5) / intr["fy"] * math.cos(r) - abs(math.sin(r)) * side_x
+    down = math.radians(rig.camera_pitch_deg) - math.atan(up)
     if down <= 0:
         return math.inf
     return rig.mast_height_m - z_m * math.tan(down)
@@ -985,7 +1042,7 @@ def random_rig(rng: np.random.Generator, *, frame_shape=(480, 640)) -> Rig:
 
 
 def random_session(seed: int, *, n_plots: int = 4, frame_shape=(480, 640),
-                   tops: str = "in_view") -> RandomSession:
+                   tops: str = "in_view", roll: bool = True) -> RandomSession:
     """The conditions of a random depth session: a rig and a season, deterministic in ``seed``.
 
     One plot is short (:data:`SHORT_PLOT_M`) in front of rows
@@ -999,7 +1056,8 @@ def random_session(seed: int, *, n_plots: int = 4, frame_shape=(480, 640),
     ``tops``: the same seed gives the same rig either way. The planting is drawn too:
     the session's plant spacing (:data:`PLANT_SPACING_RANGE_M`) and each plot's
     plant-height CV (:data:`PLANT_HEIGHT_CV_RANGE`), from a stream of their own (the
-    rig does not depend on them). Half the sessions carry the nominal
+    rig does not depend on them); so is the camera's roll (:func:`rig_roll`; ``roll=False``
+    keeps the camera level). Half the sessions carry the nominal
     ``row_distance_m``; :func:`cropheight_jax.synth.field.make_random_depth_field`
     writes every session's ``plant_spacing_m`` (a trial's seeding is known).
     """
@@ -1009,6 +1067,8 @@ def random_session(seed: int, *, n_plots: int = 4, frame_shape=(480, 640),
         raise ValueError(f"tops must be one of {TOPS}, got {tops!r}")
     rng = np.random.default_rng(np.random.SeedSequence([int(seed), 0x416]))
     rig = random_rig(rng, frame_shape=frame_shape)
+    if roll:
+        rig = dataclasses.replace(rig, camera_roll_deg=rig_roll(seed))
     # the planting's draws come from a stream of their own (the same seed, the same rig)
     rng_plant = np.random.default_rng(np.random.SeedSequence([int(seed), 0x416, 1]))
     spacing = round(float(rng_plant.uniform(*PLANT_SPACING_RANGE_M)), 4)

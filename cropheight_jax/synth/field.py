@@ -124,7 +124,7 @@ def make_synthetic_field(path: str | os.PathLike, *, modality: str = "both", n_p
 def make_random_depth_field(path: str | os.PathLike, *, seeds, n_plots: int = 4,
                             frames_per_plot: int = 30, depth_shape=(480, 640),
                             compression: str = "lzf", tops: str = "in_view",
-                            calibration_error: bool = False) -> str:
+                            calibration_error: bool = False, roll: bool = True) -> str:
     """Writes a season file of random depth rigs (one session per seed) and returns its path.
 
     Session ``rig_<seed>`` is :func:`cropheight_jax.synth.depth.random_session` of that
@@ -135,7 +135,9 @@ def make_random_depth_field(path: str | os.PathLike, *, seeds, n_plots: int = 4,
     (``"any"``: tall plots may reach out of the view). ``calibration_error``: the
     session's ``mast_height_m`` and ``camera_pitch_deg`` attributes are off the rig that
     rendered it by :func:`cropheight_jax.synth.depth.calibration_error` of its seed (a
-    nominal calibration, as a real rig has). The rig's conditions are in the session's
+    nominal calibration, as a real rig has), and its ``camera_roll_deg`` is left out (the
+    roll is unknown). ``roll``: the rigs' cameras are rolled (:func:`cropheight_jax.synth.
+    depth.rig_roll`; False: level). The rig's conditions are in the session's
     ``synthetic_rig`` attribute (JSON, with ``calibration_error`` when drawn). Written
     atomically.
     """
@@ -152,7 +154,7 @@ def make_random_depth_field(path: str | os.PathLike, *, seeds, n_plots: int = 4,
         write_root(f, plot_ids, None, field=f"random depth rigs (seeds {seeds})")
         for j, s in enumerate(seeds):
             rs = sd.random_session(s, n_plots=n_plots, frame_shape=tuple(depth_shape),
-                                   tops=tops)
+                                   tops=tops, roll=roll)
             name = f"rig_{s}"
             sd.write_depth_session(
                 f, name, plot_order=list(range(j * n_plots, (j + 1) * n_plots)),
@@ -169,6 +171,8 @@ def make_random_depth_field(path: str | os.PathLike, *, seeds, n_plots: int = 4,
                 dh, dp = sd.calibration_error(s)
                 a["mast_height_m"] = float(a["mast_height_m"]) + dh
                 a["camera_pitch_deg"] = float(a["camera_pitch_deg"]) + dp
+                if "camera_roll_deg" in a:
+                    del a["camera_roll_deg"]
             a["synthetic_rig"] = json.dumps(
                 rs.describe(with_calibration_error=calibration_error))
     return path

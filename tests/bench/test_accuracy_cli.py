@@ -2,6 +2,7 @@
 docs quote are reproducible with any configuration (tiny sessions here; the accuracy
 itself is asserted in tests/pipelines/test_depth.py)."""
 import json
+import math
 
 import numpy as np
 import pytest
@@ -61,7 +62,12 @@ def test_random_rigs_through_the_engine(tmp_path, capsys):
     assert len(rr["plots"]) == 2 and rr["summary"]["plots"] == 2
     for p in rr["plots"]:
         assert isinstance(p["qa_flags"], str) and p["truth_m"] > 0
-        assert p["wrong"] == (max(abs(p["method1_pct"]), abs(p["method2_pct"])) > 10)
+        # a method without a result on the plot (JSON null) counts as wrong; so it must
+        # be flagged (these plots are 25 cm long: a short one holds two plants)
+        err = [math.inf if p[k] is None else abs(p[k]) for k in ("method1_pct", "method2_pct")]
+        assert p["wrong"] == (max(err) > 10)
+        if math.isinf(max(err)):
+            assert p["qa_flags"]
     s = rr["summary"]
     assert s["wrong_flagged"] <= s["wrong"] and s["false_alarms"] <= s["flagged"]
     assert printed[-1].startswith("RIGS 1 random rigs, 2 plots")
@@ -86,8 +92,9 @@ def test_random_rigs_through_the_engine(tmp_path, capsys):
     # seed's draw), kept beside the first; ground_offset is a session's flag
     assert main(argv + ["--rig-calibration-error"]) == 0
     ce = json.loads(out.read_text())["random_rigs"]
-    assert ce["rigs"][0]["calibration_error"] == dict(zip(
-        ("mast_height_m", "camera_pitch_deg"), sd.calibration_error(5)))
+    assert ce["rigs"][0]["calibration_error"] == {      # the file's roll dropped too
+        **dict(zip(("mast_height_m", "camera_pitch_deg"), sd.calibration_error(5))),
+        "camera_roll_deg": -sd.rig_roll(5)}
     assert len(list(wd.glob("*.h5"))) == 2
     g = {"ground_offset" in p["qa_flags"] for p in ce["plots"]}
     assert len(g) == 1

@@ -87,8 +87,11 @@ def test_auto_measures_a_wrong_calibration_on_the_fitted_ground(run, run_auto):
         truth = plain[("true", plot, method)]
         if session == "true":
             assert m == plain[(session, plot, method)]
-        else:   # within 1.5 % of the true calibration's, which the file's missed by 4-10 %
-            assert m == pytest.approx(truth, rel=0.015), (session, plot, method)
+        else:   # within 2.5 % of the true calibration's, which the file's missed by 4-10 %
+            # (the fitted ground's pitch, mast height and roll differ from the rig's by
+            # 0.06 deg, 3 mm and 0.02 deg here; method 1's peaks on the short plot move
+            # 1.6 % with that roll alone, its registered mean 0.02 %)
+            assert m == pytest.approx(truth, rel=0.025), (session, plot, method)
     assert abs(plain[("mast_high", "P1", "registered")] / plain[("true", "P1", "registered")]
                - 1) > 0.05
     assert [r["qa_flags"] for r in run_auto.rows] == [r["qa_flags"] for r in run.rows]
@@ -107,7 +110,7 @@ def test_fitted_always_replaces_the_calibration(field, run):
     """``ground_plane="fitted"`` measures every session above its fitted ground, the
     exact one too (within the fit's few millimetres), even with the check off."""
     cfg = RunConfig(depth=DepthConfig(ground_plane="fitted"),
-                    qa=QAConfig(depth_ground_offset_m=0.0))
+                    qa=QAConfig(depth_ground_offset_m=0.0, depth_roll_deg=0.0))
     res = process_season(str(field), str(field.parent / "out_fitted"), config=cfg,
                          progress=False)
     assert {s["ground_check"]["ground_plane"] for s in res.run_json["sessions"].values()} \
@@ -125,7 +128,7 @@ def test_the_check_can_be_turned_off(tmp_path):
         sd.write_depth_session(f, "s", plot_order=[0], plot_height_m=[0.6], setup="B", seed=1,
                                date="2026-08-01", frames_per_plot=8, alley_frames=2)
         f["sessions/s"].attrs["mast_height_m"] = float(f["sessions/s"].attrs["mast_height_m"]) + 0.1
-    cfg = RunConfig(qa=QAConfig(depth_ground_offset_m=0.0))
+    cfg = RunConfig(qa=QAConfig(depth_ground_offset_m=0.0, depth_roll_deg=0.0))
     res = process_season(str(path), str(tmp_path / "out"), config=cfg, progress=False)
     assert all("ground_offset" not in r["qa_flags"] for r in res.rows)
     assert res.run_json["sessions"]["s"]["ground_check"]["offset_at_row_m"] is None

@@ -245,6 +245,9 @@ MUTATIONS: dict[str, tuple[Callable, Callable[[h5py.File], None]]] = {
     "plant_spacing_negative": (make_valid_depth, _set(DEPTH, "plant_spacing_m", -0.06)),
     "plant_spacing_zero": (make_valid_depth, _set(DEPTH, "plant_spacing_m", 0.0)),
     "plant_spacing_nan": (make_valid_depth, _set(DEPTH, "plant_spacing_m", np.nan)),
+    # the optional depth attribute camera_roll_deg (absent is valid; present: in [-45, 45])
+    "camera_roll_nan": (make_valid_depth, _set(DEPTH, "camera_roll_deg", np.nan)),
+    "camera_roll_above_45": (make_valid_depth, _set(DEPTH, "camera_roll_deg", 60.0)),
     # frames
     "missing_rgb": (make_valid_side, _delete(f"{SIDE}/rgb")),
     "rgb_wrong_dtype": (make_valid_side, _dataset(f"{SIDE}/rgb",
@@ -385,6 +388,10 @@ _EXPECT = {
                                   "got 0.0"),
     "plant_spacing_nan": (DEPTH, "attribute 'plant_spacing_m': expected a finite number > 0, "
                                  "got nan"),
+    "camera_roll_nan": (DEPTH, "attribute 'camera_roll_deg': expected a finite number in "
+                               "[-45, 45], got nan"),
+    "camera_roll_above_45": (DEPTH, "attribute 'camera_roll_deg': expected a finite number in "
+                                    "[-45, 45], got 60.0"),
     "missing_rgb": (f"{SIDE}/rgb", "missing dataset: expected uint8 (N, H, W, 3)"),
     "rgb_wrong_dtype": (f"{SIDE}/rgb", "expected dtype uint8, got uint16"),
     "rgb_wrong_rank": (f"{SIDE}/rgb", "expected shape (N, H, W, 3) (rank 4), got (5, 32, 40)"),

@@ -190,6 +190,28 @@ def test_optional_depth_source_argument_is_checked(tmp_path, bad, attr):
         depth_source(d, **{attr: bad})
 
 
+def test_roll_is_written_as_a_calibration_attribute_only_when_given(tmp_path):
+    d = write_depth_dir(tmp_path / "png", depth_frames(2))
+    out = tmp_path / "field.h5"
+    ing.ingest_session(out, depth_source(d, roll_deg="-2.5"), session="with",
+                       date="2024-06-03", plots=ing.PlotAssignment.constant("P1"), progress=False)
+    ing.ingest_session(out, depth_source(d), session="without", date="2024-06-03",
+                       plots=ing.PlotAssignment.constant("P1"), progress=False)
+    with SeasonFile(out) as sf:
+        w, wo = sf.sessions["with"], sf.sessions["without"]
+        assert w.group.attrs["camera_roll_deg"] == -2.5 and w.camera_roll_deg == -2.5
+        assert w.calibration["camera_roll_deg"] == -2.5       # the depth method reads it
+        assert "camera_roll_deg" not in wo.group.attrs and wo.camera_roll_deg is None
+        assert "camera_roll_deg" not in wo.calibration
+
+
+@pytest.mark.parametrize("bad", [46.0, -90, float("nan"), float("inf"), "x", True])
+def test_roll_argument_is_checked(tmp_path, bad):
+    d = write_depth_dir(tmp_path / "png", depth_frames(1))
+    with pytest.raises(ing.ConfigError, match=r"--roll-deg must be a finite number in \[-45, 45\]"):
+        depth_source(d, roll_deg=bad)
+
+
 def test_depth_png_every_and_intrinsics_elsewhere(tmp_path):
     frames = depth_frames(7, seed=1)
     d = write_depth_dir(tmp_path / "png", frames, intr=None)

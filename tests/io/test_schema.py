@@ -19,7 +19,8 @@ from cropheight_jax.errors import CropHeightError
 from cropheight_jax.io.schema import Problem, validate
 from cropheight_jax.errors import SeasonFormatError
 from cropheight_jax.io.season import (CALIBRATION_ATTRS, FORMAT_NAME, FORMAT_VERSION,
-                                      FRAME_DATASET, MODALITIES, OPTIONAL_ATTRS, SeasonFile)
+                                      FRAME_DATASET, MODALITIES, OPTIONAL_ATTR_RANGES,
+                                      OPTIONAL_ATTRS, SeasonFile)
 from tests.io import bad_files as B
 
 REPO = Path(__file__).resolve().parents[2]
@@ -55,7 +56,8 @@ def test_catalogue_is_large_enough():
                 "plot_index_wrong_length", "frames_too_small", "external_link", "virtual_outside",
                 "row_distance_string", "row_distance_negative", "row_distance_zero",
                 "row_distance_nan", "row_distance_inf", "plant_spacing_string",
-                "plant_spacing_negative", "plant_spacing_zero", "plant_spacing_nan"}
+                "plant_spacing_negative", "plant_spacing_zero", "plant_spacing_nan",
+                "camera_roll_nan", "camera_roll_above_45"}
     assert required <= set(B.CASES)
 
 
@@ -314,9 +316,13 @@ def test_schema_agrees_with_the_reader_constants():
         optional = tuple(k for k, a in var["attrs"].items() if not a["required"])
         assert required == CALIBRATION_ATTRS[m]
         assert optional == OPTIONAL_ATTRS[m]
-        for k in optional:  # the reader's check of an optional attribute: finite, > 0
+        for k in optional:  # the reader's check of an optional attribute: finite, in range
             a = var["attrs"][k]
-            assert a["type"] == "number" and a["finite"] and a["exclusiveMinimum"] == 0, k
+            assert a["type"] == "number" and a["finite"], k
+            if k in OPTIONAL_ATTR_RANGES:
+                assert (a["minimum"], a["maximum"]) == OPTIONAL_ATTR_RANGES[k], k
+            else:
+                assert a["exclusiveMinimum"] == 0, k
         assert FRAME_DATASET[m] in var["members"]
 
 

@@ -49,7 +49,9 @@ def np_deproject(depth, fx, fy, cx, cy, depth_scale_m):
     return (u - cx) * z / fx, -(v - cy) * z / fy, z, depth > 0
 
 
-def np_robot(x, y, z, pitch_deg, h):
+def np_robot(x, y, z, pitch_deg, h, roll_deg=0.0):
+    r = np.deg2rad(roll_deg)
+    x, y = x * np.cos(r) - y * np.sin(r), x * np.sin(r) + y * np.cos(r)
     t = np.deg2rad(pitch_deg)
     return x, h + y * np.cos(t) - z * np.sin(t), y * np.sin(t) + z * np.cos(t)
 
@@ -71,6 +73,24 @@ def test_deproject_and_robot_frame_match_numpy_float64(rng):
         R = geometry.radial_image(rob[1], rob[2], mast)
         np.testing.assert_allclose(np.asarray(R), rref[2] ** 2 + (mast - rref[1]) ** 2,
                                    rtol=1e-5, atol=1e-5)
+        roll = float(rng.uniform(-10, 10))
+        rob = geometry.to_robot_frame(*got[:3], pitch, mast, roll)
+        rref = np_robot(*ref[:3], pitch, mast, roll)
+        for g, r in zip(rob, rref):
+            np.testing.assert_allclose(np.asarray(g), r, rtol=1e-6, atol=2e-6)
+
+
+def test_roll_undoes_a_turn_about_the_optical_axis(rng):
+    """Points of a level camera turned by the roll read the same robot frame."""
+    x, y, z = (rng.normal(0, 1, (H, W)) for _ in range(3))
+    pitch, mast, roll = 40.0, 2.5, float(rng.uniform(-8, 8))
+    r = np.deg2rad(roll)
+    # the rolled camera's coordinates of the level camera's points
+    xr, yr = x * np.cos(r) + y * np.sin(r), -x * np.sin(r) + y * np.cos(r)
+    got = geometry.to_robot_frame(xr.astype(np.float32), yr.astype(np.float32),
+                                  z.astype(np.float32), pitch, mast, roll)
+    for g, r_ in zip(got, np_robot(x, y, z, pitch, mast)):
+        np.testing.assert_allclose(np.asarray(g), r_, rtol=1e-5, atol=1e-5)
 
 
 def test_deproject_matches_realsense_if_available(rng):
@@ -297,7 +317,8 @@ class TestRobotFrame(KernelChecks):
 
     def make_args(self, rng):
         x, y, z = (rng.normal(0, 1, (H, W)).astype(np.float32) for _ in range(3))
-        return x, y, z, np.float32(rng.uniform(0, 60)), np.float32(rng.uniform(1, 4))
+        return (x, y, z, np.float32(rng.uniform(0, 60)), np.float32(rng.uniform(1, 4)),
+                np.float32(rng.uniform(-5, 5)))
 
 
 class TestRadialImage(KernelChecks):

@@ -712,8 +712,12 @@ def test_calib_from_attrs():
 
 
 def test_calib_fields_are_the_formats_depth_attributes():
-    from cropheight_jax.io.season import CALIBRATION_ATTRS
-    assert sorted(P.DepthCalib._fields) == sorted(CALIBRATION_ATTRS["depth"])
+    from cropheight_jax.io.season import CALIBRATION_ATTRS, OPTIONAL_CALIBRATION_ATTRS
+    assert sorted(P.DepthCalib._fields) == sorted(CALIBRATION_ATTRS["depth"]
+                                                  + OPTIONAL_CALIBRATION_ATTRS)
+    assert tuple(P.OPTIONAL_CALIB_DEFAULTS) == OPTIONAL_CALIBRATION_ATTRS
+    c = P.DepthCalib.from_attrs({k: 1.0 for k in CALIBRATION_ATTRS["depth"]})
+    assert float(c.camera_roll_deg) == 0.0
 
 
 @pytest.mark.parametrize("plateaus", [False, True])

@@ -1,4 +1,5 @@
 """Random depth rigs (synth.depth.random_session / Rig) and their season file."""
+import dataclasses
 import json
 import math
 
@@ -41,6 +42,10 @@ def test_random_sessions_cover_the_ranges_and_see_their_row():
     cvs = np.concatenate([rs.height_cv for rs in got])
     assert cvs.min() < 0.05 and cvs.max() > 0.1
     assert sum(rs.gap_m.max() > 0 for rs in got) > 10
+    # every camera rolled about its optical axis, both ways, by up to RIG_ROLL_DEG
+    roll = np.array([rs.rig.camera_roll_deg for rs in got])
+    assert np.all(np.abs(roll) <= sd.RIG_ROLL_DEG) and roll.min() < -2 and roll.max() > 2
+    assert [sd.rig_roll(s) for s in range(60)] == list(roll)
 
 
 def _image_row(rig, frame_shape, Y, Z):
@@ -52,13 +57,34 @@ def _image_row(rig, frame_shape, Y, Z):
     return i["cy"] - i["fy"] * y / z
 
 
+def _top_edge_lowest(rig, frame_shape, Z):
+    """The lowest height at horizontal distance Z that the rays of the frame's top edge
+    (row -0.5, every column) reach, the rays taken to the robot frame by the engine's
+    geometry.to_robot_frame (with the rig's roll)."""
+    from cropheight_jax.kernels import geometry
+    i = rig.intrinsics(frame_shape)
+    u = np.linspace(-0.5, frame_shape[1] - 0.5, 2001)
+    xn, yn = (u - i["cx"]) / i["fx"], np.full_like(u, (i["cy"] + 0.5) / i["fy"])
+    _, dY, dZ = (np.asarray(a, np.float64) for a in geometry.to_robot_frame(
+        xn.astype(np.float32), yn.astype(np.float32), np.ones_like(u, np.float32),
+        rig.camera_pitch_deg, 0.0, rig.camera_roll_deg))
+    return float(np.min(rig.mast_height_m + dY * Z / dZ))
+
+
 def test_view_top_is_where_the_top_edge_looks():
     for s in range(20):
-        rig = sd.random_session(s).rig
+        level = sd.random_session(s, roll=False).rig
+        for z in (0.5, 1.0, level.row_distance_m):
+            top = sd.view_top_m(level, (480, 640), z)
+            if math.isfinite(top):
+                assert _image_row(level, (480, 640), top, z) == pytest.approx(-0.5, abs=1e-6)
+        rig = sd.random_session(s).rig                 # rolled: the edge's lowest end
+        assert rig == dataclasses.replace(level, camera_roll_deg=rig.camera_roll_deg)
         for z in (0.5, 1.0, rig.row_distance_m):
             top = sd.view_top_m(rig, (480, 640), z)
             if math.isfinite(top):
-                assert _image_row(rig, (480, 640), top, z) == pytest.approx(-0.5, abs=1e-6)
+                assert top == pytest.approx(_top_edge_lowest(rig, (480, 640), z), abs=2e-4)
+                assert top <= sd.view_top_m(level, (480, 640), z) + 1e-12
     level = sd.Rig(mast_height_m=2.0, camera_pitch_deg=20, row_distance_m=1.0, hfov_deg=90.0)
     assert sd.view_top_m(level, (480, 640), 1.0) == math.inf       # top edge looks upwards
 
@@ -185,7 +211,11 @@ def test_calibration_error_is_drawn_apart_and_written_when_asked(tmp_path):
         assert gb.attrs["camera_pitch_deg"] == pytest.approx(ga.attrs["camera_pitch_deg"] + e[1])
         np.testing.assert_array_equal(ga["depth"][...], gb["depth"][...])    # same frames
         ra, rb = (json.loads(g.attrs["synthetic_rig"]) for g in (ga, gb))
-        assert rb.pop("calibration_error") == {"mast_height_m": e[0], "camera_pitch_deg": e[1]}
+        # the roll is left out of the file (unknown, read as 0): the error is minus the roll
+        roll = sd.rig_roll(3)
+        assert ga.attrs["camera_roll_deg"] == roll and "camera_roll_deg" not in gb.attrs
+        assert rb.pop("calibration_error") == {"mast_height_m": e[0], "camera_pitch_deg": e[1],
+                                               "camera_roll_deg": -roll}
         assert ra == rb                                                      # same rig
 
 

@@ -20,17 +20,19 @@ class RealSenseBagSource(FrameSource):
     modality = "depth"
 
     def __init__(self, path: str, *, pitch_deg: float, mast_height_m: float, every: int = 1,
-                 row_distance_m: float | None = None, plant_spacing_m: float | None = None):
+                 row_distance_m: float | None = None, plant_spacing_m: float | None = None,
+                 roll_deg: float | None = None):
         self.path = _need_file(path, "RealSense recording")
         self.every = _check_every(every)
         self.rs = _import_realsense()
         self.pitch_deg, self.mast_height_m = pitch_deg, mast_height_m
         self.row_distance_m = row_distance_m
         self.plant_spacing_m = plant_spacing_m
+        self.roll_deg = roll_deg
         depth_calibration({"depth_scale": 1, "fx": 1, "fy": 1, "ppx": 0, "ppy": 0},
                           pitch_deg=pitch_deg, mast_height_m=mast_height_m,
                           row_distance_m=row_distance_m,
-                          plant_spacing_m=plant_spacing_m)  # checks the flags
+                          plant_spacing_m=plant_spacing_m, roll_deg=roll_deg)  # checks the flags
         self.calibration, self.extra_attrs = {}, {}
 
     @contextlib.contextmanager
@@ -62,7 +64,8 @@ class RealSenseBagSource(FrameSource):
             self.intrinsics = intr
             self.calibration, self.extra_attrs = depth_calibration(
                 intr, pitch_deg=self.pitch_deg, mast_height_m=self.mast_height_m,
-                row_distance_m=self.row_distance_m, plant_spacing_m=self.plant_spacing_m)
+                row_distance_m=self.row_distance_m, plant_spacing_m=self.plant_spacing_m,
+                roll_deg=self.roll_deg)
             yield pipe
         finally:
             pipe.stop()

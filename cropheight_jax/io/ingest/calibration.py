@@ -66,16 +66,16 @@ def read_intrinsics_json(path: str) -> dict:
     return out
 
 
-def _check_positive(value, expect: str) -> float:
-    """A finite number > 0 (a string from the command line is converted), else
-    :class:`ConfigError` with ``expect``."""
+def _check_number(value, expect: str, ok=lambda v: v > 0) -> float:
+    """A finite number for which ``ok`` holds (default: > 0; a string from the command line
+    is converted), else :class:`ConfigError` with ``expect``."""
     if isinstance(value, bool):
         raise ConfigError(f"{expect}, got {value!r}")
     try:
         v = float(value.strip() if isinstance(value, str) else value)
     except (TypeError, ValueError):
         raise ConfigError(f"{expect}, got {value!r}") from None
-    if not (math.isfinite(v) and v > 0):
+    if not (math.isfinite(v) and ok(v)):
         raise ConfigError(f"{expect}, got {value!r}")
     return v
 
@@ -84,21 +84,30 @@ def check_row_distance(value) -> float:
     """Checks ``--row-distance-m``: the rig's nominal horizontal distance Z (m) from the
     camera to the measured row, a finite number > 0 (a string from the command line is
     converted)."""
-    return _check_positive(value, "--row-distance-m must be a finite number > 0 (metres, "
-                           "horizontally from the camera to the measured row)")
+    return _check_number(value, "--row-distance-m must be a finite number > 0 (metres, "
+                         "horizontally from the camera to the measured row)")
 
 
 def check_plant_spacing(value) -> float:
     """Checks ``--plant-spacing-m``: the trial's nominal (seeding) distance between plants
     along the row, metres, a finite number > 0 (a string from the command line is
     converted)."""
-    return _check_positive(value, "--plant-spacing-m must be a finite number > 0 (metres "
-                           "between plants along the row, the seeding distance)")
+    return _check_number(value, "--plant-spacing-m must be a finite number > 0 (metres "
+                         "between plants along the row, the seeding distance)")
+
+
+def check_roll(value) -> float:
+    """Checks ``--roll-deg``: the depth camera's roll about its optical axis, degrees, a
+    finite number in [-45, 45] (a string from the command line is converted)."""
+    return _check_number(value, "--roll-deg must be a finite number in [-45, 45] (degrees "
+                         "the camera is turned about its optical axis; the ground fit's "
+                         "roll)", ok=lambda v: -45.0 <= v <= 45.0)
 
 
 def depth_calibration(intr: Mapping, *, pitch_deg: float, mast_height_m: float,
                       row_distance_m: float | str | None = None,
                       plant_spacing_m: float | str | None = None,
+                      roll_deg: float | str | None = None,
                       file: str | None = None) -> tuple[dict[str, float], dict]:
     """Session attributes of a depth session from RealSense intrinsics.
 
@@ -109,11 +118,13 @@ def depth_calibration(intr: Mapping, *, pitch_deg: float, mast_height_m: float,
         (``--row-distance-m``), finite and > 0; None leaves the attribute out.
       plant_spacing_m: optional nominal distance between plants along the row
         (``--plant-spacing-m``), finite and > 0; None leaves the attribute out.
+      roll_deg: optional camera roll about the optical axis (``--roll-deg``, degrees,
+        in [-45, 45]); None leaves the ``camera_roll_deg`` attribute out (roll 0).
       file: the intrinsics file, for error messages.
 
     Returns:
-      (calibration attrs of format v1, plus ``row_distance_m`` and
-      ``plant_spacing_m`` when given;
+      (calibration attrs of format v1, plus ``row_distance_m``, ``plant_spacing_m`` and
+      ``camera_roll_deg`` when given;
       extra attrs: distortion model/coeffs).
     """
     pitch = _finite(pitch_deg, "--pitch-deg", None)
@@ -128,6 +139,8 @@ def depth_calibration(intr: Mapping, *, pitch_deg: float, mast_height_m: float,
         cal["row_distance_m"] = check_row_distance(row_distance_m)
     if plant_spacing_m is not None:
         cal["plant_spacing_m"] = check_plant_spacing(plant_spacing_m)
+    if roll_deg is not None:
+        cal["camera_roll_deg"] = check_roll(roll_deg)
     extra = {}
     if "model" in intr:
         extra["distortion_model"] = str(intr["model"])
