@@ -112,7 +112,8 @@ def plot_errors(res: dict, plot_index, truth: dict, cfg: DepthConfig, *,
         cx = res["contour_x_m"] if res["contour_x_m"].ndim == 1 else res["contour_x_m"][fr]
         rp = P.register_plot(res["contour_m"][fr], cx, res["shift_m"][fr], cfg=cfg)
         fp = P.frames_plot(res["peak_height_m"][fr], res["peak_x_m"][fr], res["contour_m"][fr],
-                           cx, res["shift_m"][fr], cfg=cfg, gaps_m=rp.gaps_m)
+                           cx, res["shift_m"][fr], cfg=cfg, gaps_m=rp.gaps_m,
+                           reference_m=rp.plant_height_m)
         e1.append(f(fp.mean_height_m / th.mean() - 1) if fp.peak_height_m.size else np.inf)
         e2.append(f(rp.mean_height_m / th.mean() - 1) if rp.plant_height_m.size else np.inf)
         ec.append(f(rp.plant_count / th.size - 1))

@@ -214,6 +214,12 @@ class DepthConfig:
     applies the same rule per frame against the peaks of the frame's last
     ``outlier_window_m`` of its own plot. >= 0; 0 = keep all. Default: Iglewicz &
     Hoaglin's outlier rule."""
+    frames_plot_outliers: bool = True
+    """The frames method also drops a run's peaks that are outliers (``outlier_z``) against
+    the same run's plants by the registered method before its plot mean: a peak a frame's
+    own window could not judge (fewer than ``outlier_min_ref`` peaks there), such as the
+    ground seen through a gap or a neighbouring plot's plant. False: per frame only (the
+    rule before 2026-12-22)."""
     outlier_window_m: float = 0.5
     """Length of row (m, > 0) of the frames method's outlier reference."""
     outlier_min_ref: int = 3

@@ -143,18 +143,20 @@ def _register(contour, start, *, cfg: DepthConfig, G: int,
     return gmed, None, cl
 
 
-def _drop_outliers(h: np.ndarray, x: np.ndarray, *, cfg: DepthConfig):
+def _drop_outliers(h: np.ndarray, x: np.ndarray, *, cfg: DepthConfig, reference=None):
     """Drops plants whose modified z-score (Iglewicz & Hoaglin) exceeds ``cfg.outlier_z``.
 
     Method 1's rule (in :func:`_process`, per frame) on a plot's plants: the
     scale is the MAD, at least ``cfg.outlier_mad_floor`` of the median; a zero
-    scale keeps every plant; fewer than ``cfg.outlier_min_ref`` plants are kept as
-    they are.
+    scale keeps every plant; fewer than ``cfg.outlier_min_ref`` reference heights keep
+    every plant. ``reference``: the heights the median and MAD are taken from (default
+    ``h`` itself).
     """
-    if cfg.outlier_z <= 0 or h.size < max(cfg.outlier_min_ref, 1):
+    ref = h if reference is None else np.asarray(reference, np.float64)
+    if cfg.outlier_z <= 0 or ref.size < max(cfg.outlier_min_ref, 1) or h.size == 0:
         return h, x
-    med = np.median(h)
-    scale = max(float(np.median(np.abs(h - med))), cfg.outlier_mad_floor * float(med))
+    med = np.median(ref)
+    scale = max(float(np.median(np.abs(ref - med))), cfg.outlier_mad_floor * float(med))
     if not scale > 0:
         return h, x
     keep = ~(0.6745 * np.abs(h - med) / scale > cfg.outlier_z)
@@ -528,12 +530,14 @@ class FramesPlot(NamedTuple):
 
 def frames_estimator(cfg: DepthConfig) -> str:
     """How the method-1 (``frames``) plot mean is computed under ``cfg`` (for run.json)."""
+    out = ("; the plot's outlier peaks left out (outlier_z)"
+           if cfg.frames_plot_outliers and cfg.outlier_z > 0 else "")
     if cfg.frames_mean == "samples":
         return ("samples (mean of the frames' peak heights, those in the registered "
-                "method's gaps left out)")
+                f"method's gaps left out{out})")
     return (f"censored (frames' peaks + plants hidden between them, spacing "
             f"{cfg.plant_spacing_m:g} m, bounded by the frames' contours; censored-normal "
-            "ML mean)")
+            f"ML mean{out})")
 
 
 def frames_plot_mean(observed, bounds, *, cfg: DepthConfig) -> float:
@@ -560,7 +564,8 @@ def _median_contours(contour, *, cfg: DepthConfig):
 
 
 def frames_plot(peak_height_m, peak_x_m, contour_m, contour_x_m, shift_m, *,
-                cfg: DepthConfig, fit_mean: bool = True, gaps_m=None) -> FramesPlot:
+                cfg: DepthConfig, fit_mean: bool = True, gaps_m=None,
+                reference_m=None) -> FramesPlot:
     """Method 1's plot mean for one contiguous run of frames of one plot.
 
     A frame's peaks are the plants that stand out of its height profile, the
@@ -591,6 +596,11 @@ def frames_plot(peak_height_m, peak_x_m, contour_m, contour_x_m, shift_m, *,
         :attr:`RegisteredPlot.gaps_m`, from the registered contour, which sees
         more of the row than a frame's strip), added to the gaps the peaks
         themselves show (:func:`leaf_gaps`); default none.
+      reference_m: (N,) the heights of the same run's plants by the registered method
+        (:attr:`RegisteredPlot.plant_height_m`): peaks that are outliers against them
+        (``cfg.outlier_z``, the registered method's own rule; ``cfg.frames_plot_outliers``)
+        are left out of the mean, such as the ground a frame saw through a gap or a
+        neighbouring plot's plant; default none (per frame only).
 
     Returns:
       :class:`FramesPlot`.
@@ -612,6 +622,8 @@ def frames_plot(peak_height_m, peak_x_m, contour_m, contour_x_m, shift_m, *,
         keep &= ~_in_gaps(x, known)
         gaps = np.concatenate([gaps, known])
     hm, xm = h[keep], x[keep]                   # the mean's plants (the samples stay h)
+    if cfg.frames_plot_outliers and reference_m is not None:
+        hm, xm = _drop_outliers(hm, xm, cfg=cfg, reference=reference_m)
     hx = np.zeros(0)
     bound = np.zeros(0)
     if cfg.frames_mean == "censored" and hm.size:
@@ -655,10 +667,10 @@ class PlotEvidence(NamedTuple):
         session's frames, at the measured row (m; NaN: not checked).
       roll_error_deg: that ground's camera roll minus the calibration's (degrees; NaN:
         not checked).
-      view_top_m: the highest point the camera sees at the measured row's distance
-        (:func:`view_top_height`; inf when the frame's top edge looks upwards).
-      view_bottom_m: the lowest point it sees there (:func:`view_bottom_height`; -inf:
-        unknown).
+      view_top_m: the height up to which the frame's whole top edge sees at the measured
+        row's distance (:func:`view_top_height`; inf when the edge looks upwards).
+      view_bottom_m: the height from which its whole bottom edge sees there
+        (:func:`view_bottom_height`; -inf: unknown).
     """
     frames: int
     frames_with_contour: int
@@ -676,53 +688,76 @@ class PlotEvidence(NamedTuple):
     roll_error_deg: float = math.nan
 
 
-def view_bottom_height(calibration, z_row_m: float, *, rows: int) -> float:
+def view_bottom_height(calibration, z_row_m: float, *, rows: int,
+                       cols: int | None = None) -> float:
     """Height (m) where the ray of the frame's bottom pixel row crosses the distance ``z_row_m``.
 
     Plants shorter than this at the measured row are under the bottom edge of the view:
-    the camera does not see them (the ``row_base_hidden`` flag).
+    the camera does not see them (the ``row_base_hidden`` flag). A rolled camera's
+    (``camera_roll_deg``) bottom edge is tilted: with ``cols`` the highest height it sees
+    along its length is returned (the end that looks highest hides most of the row).
 
     Args:
       calibration: the session's depth attributes (``fy``, ``cy``, ``camera_pitch_deg``,
-        ``mast_height_m``).
+        ``mast_height_m``; with ``cols`` and a ``camera_roll_deg`` other than 0 (absent
+        = 0) also ``fx``, ``cx``).
       z_row_m: horizontal distance of the measured row (m); NaN gives -inf.
       rows: the frame's height H (pixels); its bottom edge is row ``H - 0.5``.
+      cols: the frame's width W (pixels; its edges are columns -0.5 and ``W - 0.5``);
+        None: the principal point's column only (no roll).
 
     Returns:
       The height (m); -inf when that ray looks level or upwards (it never meets the row
       from above) or the distance is unknown.
     """
-    below = math.atan2(rows - 0.5 - float(calibration["cy"]), float(calibration["fy"]))
-    h = _edge_height(calibration, z_row_m, below)
+    below = -(rows - 0.5 - float(calibration["cy"])) / float(calibration["fy"])
+    h = _edge_height(calibration, z_row_m, max(_edge_up(calibration, below, cols)))
     return -math.inf if h is None else h
 
 
-def _edge_height(calibration, z_row_m: float, below_axis_rad: float) -> float | None:
-    """Height (m) at horizontal distance ``z_row_m`` of the ray ``below_axis_rad`` under
-    the optical axis (negative: above it); None where that ray does not come down onto
-    the distance from above (it looks level, upwards or backwards) or the distance is NaN."""
-    down = math.radians(float(calibration["camera_pitch_deg"])) + below_axis_rad
+def _edge_up(calibration, up: float, cols: int | None) -> tuple[float, ...]:
+    """A pixel row's upward slope ``up`` (y/z of the camera's rays, y up) at its two ends
+    (columns -0.5 and ``cols - 0.5``) in the level camera of
+    :func:`~cropheight_jax.kernels.geometry.to_robot_frame` (its roll undone); ``(up,)``
+    without ``cols``."""
+    r = math.radians(float(calibration.get("camera_roll_deg", 0.0)))
+    if cols is None or r == 0:
+        return (up,)
+    fx, cx = float(calibration["fx"]), float(calibration["cx"])
+    ends = (-(cx + 0.5) / fx, (cols - 0.5 - cx) / fx)
+    return tuple(x * math.sin(r) + up * math.cos(r) for x in ends)
+
+
+def _edge_height(calibration, z_row_m: float, up: float) -> float | None:
+    """Height (m) at horizontal distance ``z_row_m`` of the level camera's rays with upward
+    slope ``up`` (y/z; the ray's X does not change it); None where those rays do not come
+    down onto the distance from above (they look level, upwards or backwards) or the
+    distance is NaN."""
+    down = math.radians(float(calibration["camera_pitch_deg"])) - math.atan(up)
     if not math.isfinite(z_row_m) or not 0 < down < math.pi / 2:
         return None
     return float(calibration["mast_height_m"]) - z_row_m * math.tan(down)
 
 
-def view_top_height(calibration, z_row_m: float) -> float:
+def view_top_height(calibration, z_row_m: float, *, cols: int | None = None) -> float:
     """Height (m) where the ray of the frame's top pixel row crosses the distance ``z_row_m``.
 
     Plants taller than this at the measured row are cut off by the top edge of the
-    view: their heights read low (the ``near_camera`` flag).
+    view: their heights read low (the ``near_camera`` flag). A rolled camera's top edge
+    is tilted: with ``cols`` the lowest height it sees along its length is returned.
 
     Args:
       calibration: the session's depth attributes (``fy``, ``cy``, ``camera_pitch_deg``,
-        ``mast_height_m``).
+        ``mast_height_m``; with ``cols`` and a ``camera_roll_deg`` other than 0 (absent
+        = 0) also ``fx``, ``cx``).
       z_row_m: horizontal distance of the measured row (m); NaN gives inf.
+      cols: the frame's width W (pixels); None: the principal point's column only.
 
     Returns:
       The height (m), inf when the top row looks level or upwards.
     """
-    up = math.atan2(float(calibration["cy"]) + 0.5, float(calibration["fy"]))
-    h = _edge_height(calibration, z_row_m, -up)
+    up = (float(calibration["cy"]) + 0.5) / float(calibration["fy"])
+    h = _edge_height(calibration, z_row_m, min(_edge_up(calibration, up, cols)))
     return math.inf if h is None else h
 
 

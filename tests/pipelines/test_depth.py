@@ -509,6 +509,38 @@ def test_frames_plot_infers_the_plants_hidden_between_peaks():
     np.testing.assert_array_equal(s.peak_height_m, fp.peak_height_m)
 
 
+def test_frames_plot_drops_peaks_that_are_outliers_against_the_registered_plants():
+    """A frame's peak on the ground seen through a gap, and one of a neighbouring plot's
+    tall plants, are outliers against the run's registered plants (the registered
+    method's own rule, Iglewicz & Hoaglin): left out of method 1's mean, kept as samples.
+    Without a reference, or with the rule off, the mean takes them."""
+    cfg = DepthConfig(frames_mean="samples")
+    frames, grid, shifts, ph, px, plants, hts, hidden, cams = _hidden_profile_frames(cfg)
+    ph, px = ph.copy(), px.copy()
+    free = np.argmax(np.isnan(ph), axis=1)                   # first empty slot per frame
+    ph[3, free[3]], px[3, free[3]] = 0.01, 0.0               # the ground
+    ph[9, free[9]], px[9, free[9]] = 2.3, 0.01               # a neighbour's plant
+    ref = hts[~hidden]
+    fp = P.frames_plot(ph, px, frames, grid, shifts, cfg=cfg, reference_m=ref)
+    assert fp.peak_height_m.size == np.isfinite(ph).sum()                    # samples kept
+    np.testing.assert_array_equal(np.sort(fp.plant_height_m),
+                                  np.sort(fp.peak_height_m[(fp.peak_height_m > 0.02)
+                                                           & (fp.peak_height_m < 2.0)]))
+    assert "outlier" in fp.estimator
+    # the plot-level rule, by hand: modified z-score against the reference's median / MAD
+    med = np.median(ref)
+    mad = max(np.median(np.abs(ref - med)), cfg.outlier_mad_floor * med)
+    z = 0.6745 * np.abs(fp.peak_height_m - med) / mad
+    np.testing.assert_array_equal(np.sort(fp.plant_height_m),
+                                  np.sort(fp.peak_height_m[z <= cfg.outlier_z]))
+    assert fp.mean_height_m == pytest.approx(float(np.mean(fp.plant_height_m)), abs=1e-6)
+    rule_off = dataclasses.replace(cfg, frames_plot_outliers=False)
+    assert "outlier" not in P.frames_estimator(rule_off)
+    for off in (P.frames_plot(ph, px, frames, grid, shifts, cfg=cfg),
+                P.frames_plot(ph, px, frames, grid, shifts, reference_m=ref, cfg=rule_off)):
+        np.testing.assert_array_equal(np.sort(off.plant_height_m), np.sort(off.peak_height_m))
+
+
 def test_frames_plot_drops_its_peaks_in_known_gaps():
     """Peaks inside a stretch the registered method took for a gap are not plants for
     method 1's mean (they stay its samples) and no hidden plant is inferred there."""

@@ -160,3 +160,46 @@ def test_view_bottom_height_is_where_the_bottom_pixel_row_looks():
     assert D.view_bottom_height(cal, float("nan"), rows=480) == -math.inf
     assert D.view_bottom_height(dict(cal, camera_pitch_deg=-40.0), 1.0, rows=480) == -math.inf
     assert D.view_bottom_height(dict(cal, camera_pitch_deg=80.0), 1.0, rows=480) == -math.inf
+
+
+def _edge_reference(cal, z, *, v, W):
+    """Heights (m) at horizontal distance z of the rays of every pixel of image row v
+    (float64 NumPy, through the kernel's robot frame: roll, then pitch)."""
+    u = np.arange(W, dtype=np.float64)
+    u = np.concatenate([[-0.5], u, [W - 0.5]])
+    xn = (u - cal["cx"]) / cal["fx"]
+    yn = -(v - cal["cy"]) / cal["fy"]
+    r, t = math.radians(cal.get("camera_roll_deg", 0.0)), math.radians(cal["camera_pitch_deg"])
+    xl = xn * math.cos(r) - yn * math.sin(r)
+    yl = xn * math.sin(r) + yn * math.cos(r)
+    # robot frame of the ray (xl, yl, 1) * s: Y = h + s (yl cos t - sin t), Z = s (cos t + yl sin t)
+    s = z / (math.cos(t) + yl * math.sin(t))
+    return cal["mast_height_m"] + s * (yl * math.cos(t) - math.sin(t))
+
+
+@pytest.mark.parametrize("roll", [0.0, 3.0, -4.0, 12.0])
+def test_view_edges_of_a_rolled_camera(roll):
+    """With the frame's width, the top edge's lowest and the bottom edge's highest height
+    at the row (every pixel's ray, NumPy float64); a roll sign flips which end that is."""
+    rng = np.random.default_rng(int(abs(roll) * 10) + (roll < 0))
+    for _ in range(10):
+        H, W = 480, 640
+        # pitches and focal lengths where both edges' rays come down onto the row
+        cal = {"fx": rng.uniform(450, 600), "fy": rng.uniform(450, 600),
+               "cx": rng.uniform(0.45, 0.55) * W, "cy": rng.uniform(0.45, 0.55) * H,
+               "camera_pitch_deg": rng.uniform(40, 50), "mast_height_m": rng.uniform(1.8, 3.8),
+               "camera_roll_deg": roll}
+        z = rng.uniform(0.5, 1.6)
+        top = _edge_reference(cal, z, v=-0.5, W=W)
+        bottom = _edge_reference(cal, z, v=H - 0.5, W=W)
+        assert D.view_top_height(cal, z, cols=W) == pytest.approx(top.min(), abs=1e-9)
+        assert D.view_bottom_height(cal, z, rows=H, cols=W) == pytest.approx(bottom.max(),
+                                                                           abs=1e-9)
+        # without the width: the principal point's column, as before
+        level = dict(cal, camera_roll_deg=0.0)
+        assert D.view_top_height(cal, z) == pytest.approx(
+            D.view_top_height(level, z, cols=W), abs=1e-9)
+        if roll:
+            assert D.view_top_height(cal, z, cols=W) < D.view_top_height(cal, z)
+            assert D.view_bottom_height(cal, z, rows=H, cols=W) > \
+                D.view_bottom_height(cal, z, rows=H)
