@@ -478,7 +478,6 @@ class DepthRunner:
         # each method's plot mean accounts for the plants hidden in the profile
         # (DepthConfig.frames_mean / registered_mean; run.json's estimators say how)
         out = []
-        H, W = (int(n) for n in self.session.frame_shape)
         for plot in np.unique(plot_index[plot_index >= 0]):
             p = int(plot)
             pk = np.concatenate(peaks.get(p, [np.zeros(0)]))
@@ -501,9 +500,9 @@ class DepthRunner:
                 mean_registered_m=np.nan if m2 is None else m2,
                 gap_samples=g[0], low_samples=g[1],
                 mast_height_m=float(self.calibration["mast_height_m"]),
-                view_top_m=self.pipe.view_top_height(self.calibration, z_med, cols=W),
-                view_bottom_m=self.pipe.view_bottom_height(self.calibration, z_med, rows=H,
-                                                           cols=W),
+                view_top_m=self.pipe.view_top_height(self.calibration, z_med),
+                view_bottom_m=self.pipe.view_bottom_height(
+                    self.calibration, z_med, rows=int(self.session.frame_shape[0])),
                 ground_offset_m=float(self.ground[2]), roll_error_deg=self.roll_error_deg)
             flags = self.pipe.plot_qa(ev, qa=self.qa)
             out.append(PlotSamples(p, "frames", pk, None, m1, qa_flags=flags))

@@ -667,10 +667,10 @@ class PlotEvidence(NamedTuple):
         session's frames, at the measured row (m; NaN: not checked).
       roll_error_deg: that ground's camera roll minus the calibration's (degrees; NaN:
         not checked).
-      view_top_m: the height up to which the frame's whole top edge sees at the measured
-        row's distance (:func:`view_top_height`; inf when the edge looks upwards).
-      view_bottom_m: the height from which its whole bottom edge sees there
-        (:func:`view_bottom_height`; -inf: unknown).
+      view_top_m: the highest point the camera sees at the measured row's distance
+        (:func:`view_top_height`; inf when the frame's top edge looks upwards).
+      view_bottom_m: the lowest point it sees there (:func:`view_bottom_height`; -inf:
+        unknown).
     """
     frames: int
     frames_with_contour: int
@@ -688,76 +688,62 @@ class PlotEvidence(NamedTuple):
     roll_error_deg: float = math.nan
 
 
-def view_bottom_height(calibration, z_row_m: float, *, rows: int,
-                       cols: int | None = None) -> float:
+def view_bottom_height(calibration, z_row_m: float, *, rows: int) -> float:
     """Height (m) where the ray of the frame's bottom pixel row crosses the distance ``z_row_m``.
 
     Plants shorter than this at the measured row are under the bottom edge of the view:
-    the camera does not see them (the ``row_base_hidden`` flag). A rolled camera's
-    (``camera_roll_deg``) bottom edge is tilted: with ``cols`` the highest height it sees
-    along its length is returned (the end that looks highest hides most of the row).
+    the camera does not see them (the ``row_base_hidden`` flag). The ray is the one at
+    the principal point's column: a rolled camera's (``camera_roll_deg``) edge is tilted,
+    lower at one end and higher at the other, and a plant passing through the frame is
+    seen by the frames that have it on the better half, at least half of them when it
+    clears the edge's middle (the registered method takes the median over the frames).
 
     Args:
       calibration: the session's depth attributes (``fy``, ``cy``, ``camera_pitch_deg``,
-        ``mast_height_m``; with ``cols`` and a ``camera_roll_deg`` other than 0 (absent
-        = 0) also ``fx``, ``cx``).
+        ``mast_height_m``, the optional ``camera_roll_deg``, absent = 0).
       z_row_m: horizontal distance of the measured row (m); NaN gives -inf.
       rows: the frame's height H (pixels); its bottom edge is row ``H - 0.5``.
-      cols: the frame's width W (pixels; its edges are columns -0.5 and ``W - 0.5``);
-        None: the principal point's column only (no roll).
 
     Returns:
       The height (m); -inf when that ray looks level or upwards (it never meets the row
       from above) or the distance is unknown.
     """
-    below = -(rows - 0.5 - float(calibration["cy"])) / float(calibration["fy"])
-    h = _edge_height(calibration, z_row_m, max(_edge_up(calibration, below, cols)))
+    up = -(rows - 0.5 - float(calibration["cy"])) / float(calibration["fy"])
+    h = _edge_height(calibration, z_row_m, up)
     return -math.inf if h is None else h
 
 
-def _edge_up(calibration, up: float, cols: int | None) -> tuple[float, ...]:
-    """A pixel row's upward slope ``up`` (y/z of the camera's rays, y up) at its two ends
-    (columns -0.5 and ``cols - 0.5``) in the level camera of
-    :func:`~cropheight_jax.kernels.geometry.to_robot_frame` (its roll undone); ``(up,)``
-    without ``cols``."""
-    r = math.radians(float(calibration.get("camera_roll_deg", 0.0)))
-    if cols is None or r == 0:
-        return (up,)
-    fx, cx = float(calibration["fx"]), float(calibration["cx"])
-    ends = (-(cx + 0.5) / fx, (cols - 0.5 - cx) / fx)
-    return tuple(x * math.sin(r) + up * math.cos(r) for x in ends)
-
-
 def _edge_height(calibration, z_row_m: float, up: float) -> float | None:
-    """Height (m) at horizontal distance ``z_row_m`` of the level camera's rays with upward
-    slope ``up`` (y/z; the ray's X does not change it); None where those rays do not come
-    down onto the distance from above (they look level, upwards or backwards) or the
-    distance is NaN."""
-    down = math.radians(float(calibration["camera_pitch_deg"])) - math.atan(up)
+    """Height (m) at horizontal distance ``z_row_m`` of the ray through the principal
+    point's column with upward slope ``up`` (y/z, y up, in the camera's image), in the level
+    camera of :func:`~cropheight_jax.kernels.geometry.to_robot_frame` (its roll undone);
+    None where that ray does not come down onto the distance from above (it looks level,
+    upwards or backwards) or the distance is NaN."""
+    roll = math.radians(float(calibration.get("camera_roll_deg", 0.0)))
+    down = math.radians(float(calibration["camera_pitch_deg"])) - math.atan(up * math.cos(roll))
     if not math.isfinite(z_row_m) or not 0 < down < math.pi / 2:
         return None
     return float(calibration["mast_height_m"]) - z_row_m * math.tan(down)
 
 
-def view_top_height(calibration, z_row_m: float, *, cols: int | None = None) -> float:
+def view_top_height(calibration, z_row_m: float) -> float:
     """Height (m) where the ray of the frame's top pixel row crosses the distance ``z_row_m``.
 
     Plants taller than this at the measured row are cut off by the top edge of the
-    view: their heights read low (the ``near_camera`` flag). A rolled camera's top edge
-    is tilted: with ``cols`` the lowest height it sees along its length is returned.
+    view: their heights read low (the ``near_camera`` flag). The ray is the one at the
+    principal point's column (a rolled camera's tilted edge: see
+    :func:`view_bottom_height`).
 
     Args:
       calibration: the session's depth attributes (``fy``, ``cy``, ``camera_pitch_deg``,
-        ``mast_height_m``; with ``cols`` and a ``camera_roll_deg`` other than 0 (absent
-        = 0) also ``fx``, ``cx``).
+        ``mast_height_m``, the optional ``camera_roll_deg``, absent = 0).
       z_row_m: horizontal distance of the measured row (m); NaN gives inf.
-      cols: the frame's width W (pixels); None: the principal point's column only.
 
     Returns:
       The height (m), inf when the top row looks level or upwards.
     """
     up = (float(calibration["cy"]) + 0.5) / float(calibration["fy"])
-    h = _edge_height(calibration, z_row_m, min(_edge_up(calibration, up, cols)))
+    h = _edge_height(calibration, z_row_m, up)
     return math.inf if h is None else h
 
 

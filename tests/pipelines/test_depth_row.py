@@ -162,15 +162,13 @@ def test_view_bottom_height_is_where_the_bottom_pixel_row_looks():
     assert D.view_bottom_height(dict(cal, camera_pitch_deg=80.0), 1.0, rows=480) == -math.inf
 
 
-def _edge_reference(cal, z, *, v, W):
-    """Heights (m) at horizontal distance z of the rays of every pixel of image row v
-    (float64 NumPy, through the kernel's robot frame: roll, then pitch)."""
-    u = np.arange(W, dtype=np.float64)
-    u = np.concatenate([[-0.5], u, [W - 0.5]])
+def _edge_reference(cal, z, *, v, u):
+    """Heights (m) at horizontal distance z of the rays of pixels (v, u) (float64 NumPy,
+    through the kernel's robot frame: roll, then pitch)."""
+    u = np.asarray(u, np.float64)
     xn = (u - cal["cx"]) / cal["fx"]
     yn = -(v - cal["cy"]) / cal["fy"]
     r, t = math.radians(cal.get("camera_roll_deg", 0.0)), math.radians(cal["camera_pitch_deg"])
-    xl = xn * math.cos(r) - yn * math.sin(r)
     yl = xn * math.sin(r) + yn * math.cos(r)
     # robot frame of the ray (xl, yl, 1) * s: Y = h + s (yl cos t - sin t), Z = s (cos t + yl sin t)
     s = z / (math.cos(t) + yl * math.sin(t))
@@ -179,8 +177,9 @@ def _edge_reference(cal, z, *, v, W):
 
 @pytest.mark.parametrize("roll", [0.0, 3.0, -4.0, 12.0])
 def test_view_edges_of_a_rolled_camera(roll):
-    """With the frame's width, the top edge's lowest and the bottom edge's highest height
-    at the row (every pixel's ray, NumPy float64); a roll sign flips which end that is."""
+    """The edges' heights at the row are those of the rays at the principal point's column
+    (NumPy float64 through the kernel's frame); along a rolled camera's edge the height
+    runs from below to above it, the middle splitting the frame."""
     rng = np.random.default_rng(int(abs(roll) * 10) + (roll < 0))
     for _ in range(10):
         H, W = 480, 640
@@ -190,16 +189,14 @@ def test_view_edges_of_a_rolled_camera(roll):
                "camera_pitch_deg": rng.uniform(40, 50), "mast_height_m": rng.uniform(1.8, 3.8),
                "camera_roll_deg": roll}
         z = rng.uniform(0.5, 1.6)
-        top = _edge_reference(cal, z, v=-0.5, W=W)
-        bottom = _edge_reference(cal, z, v=H - 0.5, W=W)
-        assert D.view_top_height(cal, z, cols=W) == pytest.approx(top.min(), abs=1e-9)
-        assert D.view_bottom_height(cal, z, rows=H, cols=W) == pytest.approx(bottom.max(),
-                                                                           abs=1e-9)
-        # without the width: the principal point's column, as before
-        level = dict(cal, camera_roll_deg=0.0)
-        assert D.view_top_height(cal, z) == pytest.approx(
-            D.view_top_height(level, z, cols=W), abs=1e-9)
+        top = D.view_top_height(cal, z)
+        bottom = D.view_bottom_height(cal, z, rows=H)
+        assert top == pytest.approx(float(_edge_reference(cal, z, v=-0.5, u=cal["cx"])),
+                                    abs=1e-9)
+        assert bottom == pytest.approx(
+            float(_edge_reference(cal, z, v=H - 0.5, u=cal["cx"])), abs=1e-9)
+        along = _edge_reference(cal, z, v=-0.5, u=np.arange(W))
         if roll:
-            assert D.view_top_height(cal, z, cols=W) < D.view_top_height(cal, z)
-            assert D.view_bottom_height(cal, z, rows=H, cols=W) > \
-                D.view_bottom_height(cal, z, rows=H)
+            assert along.min() < top < along.max()
+        else:
+            np.testing.assert_allclose(along, top, atol=1e-9)
