@@ -6,8 +6,10 @@ import math
 import numpy as np
 
 
-def _roll_text(g: dict) -> str:
-    roll = g.get("fitted_roll_deg")
+def roll_text(ground_check: dict) -> str:
+    """``", roll +1.2 deg"`` for run.json's ``ground_check`` with a fitted roll, else ``""``
+    (the run summary and the report)."""
+    roll = ground_check.get("fitted_roll_deg")
     return "" if roll is None else f", roll {float(roll):+.1f} deg"
 
 
@@ -35,7 +37,7 @@ def format_summary(res) -> str:
         if isinstance(g, dict) and g.get("ground_plane") == "fitted":
             lines.append(f"note: {s.name}: heights measured above the ground fitted to its "
                          f"frames (pitch {g['fitted_camera_pitch_deg']:.2f} deg, mast "
-                         f"{g['fitted_mast_height_m']:.3f} m{_roll_text(g)}), not its "
+                         f"{g['fitted_mast_height_m']:.3f} m{roll_text(g)}), not its "
                          f"calibration's")
     return "\n".join(lines)
 

@@ -26,6 +26,7 @@ import time
 
 import numpy as np
 
+from cropheight_jax.engine.summary import roll_text
 from cropheight_jax.errors import OutputError
 from cropheight_jax.report import data as D
 from cropheight_jax.report import figures as F
@@ -452,13 +453,11 @@ def _ground_text(g: dict) -> str | None:
         return None
     used = ("heights measured above the fitted ground" if g.get("ground_plane") == "fitted"
             else "heights measured above the calibration's ground")
-    roll = g.get("fitted_roll_deg")
-    roll = "" if roll is None else f", roll {float(roll):+.1f} deg"
     edge = g.get("offset_at_view_edge_m")
     edge = "" if edge is None else f", {100 * float(edge):+.1f} cm at the frame's edge"
     return (f"fitted pitch {float(g['fitted_camera_pitch_deg']):.2f} deg, mast "
-            f"{float(g['fitted_mast_height_m']):.3f} m{roll}; the calibration puts that ground "
-            f"{100 * float(g['offset_at_row_m']):+.1f} cm off at the measured row "
+            f"{float(g['fitted_mast_height_m']):.3f} m{roll_text(g)}; the calibration puts "
+            f"that ground {100 * float(g['offset_at_row_m']):+.1f} cm off at the measured row "
             f"({float(g['row_distance_m']):.2f} m){edge}; {used}")
 
 

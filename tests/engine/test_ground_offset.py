@@ -87,11 +87,13 @@ def test_auto_measures_a_wrong_calibration_on_the_fitted_ground(run, run_auto):
         truth = plain[("true", plot, method)]
         if session == "true":
             assert m == plain[(session, plot, method)]
-        else:   # within 2.5 % of the true calibration's, which the file's missed by 4-10 %
-            # (the fitted ground's pitch, mast height and roll differ from the rig's by
-            # 0.06 deg, 3 mm and 0.02 deg here; method 1's peaks on the short plot move
-            # 1.6 % with that roll alone, its registered mean 0.02 %)
-            assert m == pytest.approx(truth, rel=0.025), (session, plot, method)
+        else:   # back at the true calibration's, which the file's missed by 4-10 %: the
+            # fitted ground's pitch, mast height and roll differ from the rig's by 0.06 deg,
+            # 3 mm and 0.02 deg here, which moves the registered means by <= 0.2 %, but
+            # method 1's peaks on the short plot by 2.0 % (its known sensitivity: a frame's
+            # peaks there are few, and a tiny change of the ground moves which ones count)
+            rel = 0.005 if method == "registered" else 0.025
+            assert m == pytest.approx(truth, rel=rel), (session, plot, method)
     assert abs(plain[("mast_high", "P1", "registered")] / plain[("true", "P1", "registered")]
                - 1) > 0.05
     assert [r["qa_flags"] for r in run_auto.rows] == [r["qa_flags"] for r in run.rows]
