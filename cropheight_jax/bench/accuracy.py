@@ -110,10 +110,12 @@ def plot_errors(res: dict, plot_index, truth: dict, cfg: DepthConfig, *,
         fr = np.flatnonzero(plot_index == p)
         th = truth["plant_height_m"][truth["plant_plot_index"] == p]
         cx = res["contour_x_m"] if res["contour_x_m"].ndim == 1 else res["contour_x_m"][fr]
-        rp = P.register_plot(res["contour_m"][fr], cx, res["shift_m"][fr], cfg=cfg)
+        cz = res["contour_z_m"][fr] if "contour_z_m" in res else None
+        rp = P.register_plot(res["contour_m"][fr], cx, res["shift_m"][fr], cfg=cfg,
+                             contour_z_m=cz)
         fp = P.frames_plot(res["peak_height_m"][fr], res["peak_x_m"][fr], res["contour_m"][fr],
                            cx, res["shift_m"][fr], cfg=cfg, gaps_m=rp.gaps_m,
-                           reference_m=rp.plant_height_m)
+                           reference_m=rp.plant_height_m, leaves_m=rp.leaf_x_m)
         e1.append(f(fp.mean_height_m / th.mean() - 1) if fp.peak_height_m.size else np.inf)
         e2.append(f(rp.mean_height_m / th.mean() - 1) if rp.plant_height_m.size else np.inf)
         ec.append(f(rp.plant_count / th.size - 1))

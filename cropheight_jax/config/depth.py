@@ -235,6 +235,25 @@ class DepthConfig:
     above the median and by 10 % of it, is an empty stretch of row with leaves
     arching over it: its heights are dropped and no hidden plant is inferred there
     (``pipelines.depth_plots.leaf_gaps``). >= 0; 0 = off."""
+    leaf_off_line_m: float = 0.03
+    """A plant of the registered method whose top (the median robot-frame Z of its
+    peaks' highest pixels) stands more than this far (m; at least ``leaf_off_line_frac``
+    of the plot's median plant height) off the plot's row line (the median Z of its
+    plants' tops) is a leaf arching over an empty stretch of row, not a plant (a
+    panicle stands over its stalk): it is dropped, its stretch of row (a plant spacing)
+    is a gap in both methods, and it counts as a low height in ``gap_low_z``'s runs
+    (``pipelines.depth_plots.leaf_tops``). >= 0; 0 = off. Default chosen on the random
+    rigs' tuning seeds 900-963 (docs/measurements.md, seventh round)."""
+    leaf_off_line_frac: float = 0.2
+    """The leaf test's distance is at least this fraction of the plot's median plant
+    height (a stalk's lean and a leaf's reach grow with the plant), >= 0."""
+    leaf_off_line_sides: int = 2
+    """2: tops off the row line on either side are leaves (behind it, a leaf seen
+    through a gap); 1: only those in front of it (towards the camera)."""
+    leaf_as: str = "gap"
+    """What a leaf's stretch of row is: "gap" (empty row, no hidden plant there) or
+    "hidden" (the hidden-plant rule decides, ``hidden_min_frac``: a plant may stand
+    under the leaf; a little worse on the tuning seeds)."""
 
     def __post_init__(self):
         def need(cond, msg):
@@ -277,6 +296,10 @@ class DepthConfig:
         need(self.outlier_min_ref >= 1, "outlier_min_ref must be >= 1")
         need(self.outlier_mad_floor >= 0, "outlier_mad_floor must be >= 0")
         need(self.gap_low_z >= 0, "gap_low_z must be >= 0")
+        need(self.leaf_off_line_m >= 0, "leaf_off_line_m must be >= 0")
+        need(self.leaf_off_line_sides in (1, 2), "leaf_off_line_sides must be 1 or 2")
+        need(self.leaf_off_line_frac >= 0, "leaf_off_line_frac must be >= 0")
+        need(self.leaf_as in ("gap", "hidden"), "leaf_as must be 'gap' or 'hidden'")
         need(self.ground_clearance_m >= 0, "ground_clearance_m must be >= 0")
         need(0 < self.mode_min_frac <= 1, "mode_min_frac must be in (0, 1]")
         need(0 <= self.mode_min_prominence <= 1, "mode_min_prominence must be in [0, 1]")

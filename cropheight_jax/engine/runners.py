@@ -408,7 +408,8 @@ class DepthRunner:
         frame_qa: dict[int, list[tuple]] = {}
         # hidden plants' upper bounds, pooled per plot (methods 1 and 2)
         bounds: dict[str, dict[int, list[np.ndarray]]] = {"frames": {}, "registered": {}}
-        keys = ("contour_m", "contour_x_m", "shift_m", "peak_height_m", "peak_x_m")
+        keys = ("contour_m", "contour_x_m", "shift_m", "peak_height_m", "peak_x_m",
+                "contour_z_m")
         run_plot, run = -1, {k: [] for k in keys}
         estimator = []      # the registered estimator of the last run (run.json)
 
@@ -416,17 +417,20 @@ class DepthRunner:
             if run_plot < 0 or not run["contour_m"]:
                 return
             contour_x = np.concatenate(run["contour_x_m"])
+            # parts of older runs lack the tops' Z: no leaf test there
+            cz = None if any(v is None for v in run["contour_z_m"]) \
+                else np.concatenate(run["contour_z_m"])
             # the plot's means are fitted once from its pooled runs (plot_mean below)
             res = self.pipe.register_plot(np.concatenate(run["contour_m"]), contour_x,
                                           np.concatenate(run["shift_m"]), cfg=self.plot_cfg,
-                                          fit_mean=False)
+                                          fit_mean=False, contour_z_m=cz)
             estimator[:] = [res.estimator]
             fp = self.pipe.frames_plot(np.concatenate(run["peak_height_m"]),
                                        np.concatenate(run["peak_x_m"]),
                                        np.concatenate(run["contour_m"]), contour_x,
                                        np.concatenate(run["shift_m"]), cfg=self.plot_cfg,
                                        fit_mean=False, gaps_m=res.gaps_m,
-                                       reference_m=res.plant_height_m)
+                                       reference_m=res.plant_height_m, leaves_m=res.leaf_x_m)
             frame_plants.setdefault(run_plot, []).append(
                 np.asarray(fp.plant_height_m, np.float64))
             bounds["frames"].setdefault(run_plot, []).append(fp.hidden_bound_m)
@@ -461,7 +465,7 @@ class DepthRunner:
                     run_plot, run = p, {k: [] for k in keys}
                 if p >= 0:
                     for k in keys:
-                        run[k].append(part[k][seg])
+                        run[k].append(part[k][seg] if k in part else None)
             pos += n
         close_run()
 

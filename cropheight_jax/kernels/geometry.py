@@ -326,6 +326,33 @@ def column_max(Y: jnp.ndarray, mask: jnp.ndarray, *aux: jnp.ndarray) -> tuple[jn
     return tuple(out)
 
 
+def _grid_max(values, x_m, half_width_m, *, x0_m, step_m, size, max_span):
+    """The grid samples each column covers and the grid's maxima (``-inf`` where none).
+
+    Returns ``(out (size,), vals (W,), spans)``: ``spans`` is ``max_span`` pairs of
+    (W,) int32 grid indices (``size`` where the column does not reach that far) and
+    (W,) bool hit masks, one pair per sample of a column's footprint.
+    """
+    ok = ~jnp.isnan(values) & ~jnp.isnan(x_m)
+    lo = jnp.ceil((x_m - half_width_m - x0_m) / step_m)
+    hi = jnp.floor((x_m + half_width_m - x0_m) / step_m)
+    nearest = jnp.round((x_m - x0_m) / step_m)
+    empty = hi < lo
+    lo = jnp.where(empty, nearest, lo)
+    hi = jnp.where(empty, nearest, hi)
+    ninf = jnp.asarray(-jnp.inf, values.dtype)
+    out = jnp.full((size,), ninf, values.dtype)
+    vals = jnp.where(ok, values, ninf)
+    spans = []
+    for j in range(max_span):
+        k = lo + j
+        take = ok & (k <= hi) & (k >= 0) & (k < size)
+        idx = jnp.where(take, k, size).astype(jnp.int32)
+        out = out.at[idx].max(vals, mode="drop")
+        spans.append((idx, take))
+    return out, vals, spans
+
+
 def grid_resample(values: jnp.ndarray, x_m: jnp.ndarray, half_width_m: jnp.ndarray, *,
                   x0_m: float, step_m: float, size: int, max_span: int) -> jnp.ndarray:
     """Resamples a per-column contour onto a metric grid along X (max of overlapping columns).
@@ -346,22 +373,34 @@ def grid_resample(values: jnp.ndarray, x_m: jnp.ndarray, half_width_m: jnp.ndarr
     Returns:
       (size,) float32, NaN where no column landed.
     """
-    ok = ~jnp.isnan(values) & ~jnp.isnan(x_m)
-    lo = jnp.ceil((x_m - half_width_m - x0_m) / step_m)
-    hi = jnp.floor((x_m + half_width_m - x0_m) / step_m)
-    nearest = jnp.round((x_m - x0_m) / step_m)
-    empty = hi < lo
-    lo = jnp.where(empty, nearest, lo)
-    hi = jnp.where(empty, nearest, hi)
-    ninf = jnp.asarray(-jnp.inf, values.dtype)
-    out = jnp.full((size,), ninf, values.dtype)
-    vals = jnp.where(ok, values, ninf)
-    for j in range(max_span):
-        k = lo + j
-        take = ok & (k <= hi) & (k >= 0) & (k < size)
-        idx = jnp.where(take, k, size).astype(jnp.int32)
-        out = out.at[idx].max(vals, mode="drop")
-    return jnp.where(out == ninf, jnp.asarray(jnp.nan, values.dtype), out)
+    out = _grid_max(values, x_m, half_width_m, x0_m=x0_m, step_m=step_m, size=size,
+                    max_span=max_span)[0]
+    return jnp.where(out == -jnp.inf, jnp.asarray(jnp.nan, values.dtype), out)
+
+
+def grid_resample_at(values: jnp.ndarray, aux: jnp.ndarray, x_m: jnp.ndarray,
+                     half_width_m: jnp.ndarray, *, x0_m: float, step_m: float, size: int,
+                     max_span: int) -> tuple[jnp.ndarray, jnp.ndarray]:
+    """:func:`grid_resample`, and a second per-column plane read at each sample's maximum.
+
+    Args:
+      values, x_m, half_width_m, x0_m, step_m, size, max_span: as :func:`grid_resample`.
+      aux: (W,) float32 a value per column (e.g. the Z of its highest pixel).
+
+    Returns:
+      ``(grid (size,), aux_at (size,))`` float32: ``grid`` as :func:`grid_resample`;
+      ``aux_at`` the ``aux`` of the column that gave each sample its maximum (the
+      smallest ``aux`` among columns tied at it), NaN where no column landed.
+    """
+    out, vals, spans = _grid_max(values, x_m, half_width_m, x0_m=x0_m, step_m=step_m,
+                                 size=size, max_span=max_span)
+    at = jnp.full((size,), jnp.inf, aux.dtype)
+    for idx, take in spans:
+        win = take & (vals == out[jnp.minimum(idx, size - 1)])
+        at = at.at[jnp.where(win, idx, size)].min(aux, mode="drop")
+    empty = out == -jnp.inf
+    nan = jnp.asarray(jnp.nan, values.dtype)
+    return jnp.where(empty, nan, out), jnp.where(empty, jnp.asarray(jnp.nan, aux.dtype), at)
 
 
 def _edge_aware_pass(zq: jnp.ndarray, k_tol, radius: int, axis: int) -> jnp.ndarray:

@@ -131,6 +131,9 @@ class DepthFrames(NamedTuple):
       n_peaks: (B,) int32 peaks found before packing (may exceed P).
       band_coverage: (B,) float32 fraction of the image columns with a pixel in
         the front-row band (NaN for padding frames).
+      contour_z_m: (B, K) float32 robot-frame Z (distance towards the rows, m) of each
+        contour sample's highest pixel, NaN where the contour is: a plant's top
+        (its panicle) stands over the row line, a leaf's top may stand in front of it.
     """
     contour_m: jnp.ndarray
     contour_x_m: jnp.ndarray
@@ -140,6 +143,7 @@ class DepthFrames(NamedTuple):
     front_row_z_m: jnp.ndarray
     n_peaks: jnp.ndarray
     band_coverage: jnp.ndarray
+    contour_z_m: jnp.ndarray
 
 
 # ---------------------------------------------------------------------------------------
@@ -317,20 +321,22 @@ def frame_contour(depth: jnp.ndarray, calib: DepthCalib, *, cfg: DepthConfig,
       z_prior, spacing_m: the session's row at this frame (see :func:`frame_planes`).
 
     Returns:
-      (contour (K,), contour_x (K,), z_front (), coverage ()) float32; coverage is
-      the fraction of image columns with a pixel in the front-row band.
+      (contour (K,), contour_x (K,), z_front (), coverage (), contour_z (K,)) float32;
+      coverage is the fraction of image columns with a pixel in the front-row band,
+      contour_z the robot-frame Z (distance towards the rows, m) of each sample's
+      highest pixel (NaN where the contour is).
     """
-    X, Y, _, z, _, zf, mask = frame_planes(depth, calib, cfg=cfg, z_prior=z_prior,
+    X, Y, Z, z, _, zf, mask = frame_planes(depth, calib, cfg=cfg, z_prior=z_prior,
                                            spacing_m=spacing_m)
     if cfg.grid == "metric":
-        ymax, xat, zat = geometry.column_max(Y, mask, X, z)
+        ymax, xat, zat, Zat = geometry.column_max(Y, mask, X, z, Z)
         grid = metric_grid(cfg)
-        contour = geometry.grid_resample(ymax, xat, 0.5 * zat / calib.fx, x0_m=float(grid[0]),
-                                         step_m=cfg.grid_step_m, size=cfg.grid_size,
-                                         max_span=cfg.grid_max_span)
-        return contour, jnp.asarray(grid), zf, _coverage(ymax)
-    ymax, xat = geometry.column_max(Y, mask, X)
-    return ymax, xat, zf, _coverage(ymax)
+        contour, ztop = geometry.grid_resample_at(
+            ymax, Zat, xat, 0.5 * zat / calib.fx, x0_m=float(grid[0]),
+            step_m=cfg.grid_step_m, size=cfg.grid_size, max_span=cfg.grid_max_span)
+        return contour, jnp.asarray(grid), zf, _coverage(ymax), ztop
+    ymax, xat, Zat = geometry.column_max(Y, mask, X, Z)
+    return ymax, xat, zf, _coverage(ymax), Zat
 
 
 def _coverage(column_top: jnp.ndarray) -> jnp.ndarray:
@@ -413,12 +419,13 @@ def _process(state: DepthState, depth, valid, plot_index, calib: DepthCalib, row
         return frame_contour(a[0], calib, cfg=cfg, z_prior=a[1], spacing_m=row.spacing_m)
     args = (depth, row.z_m)
     run = jax.vmap(one) if frame_map == "vmap" else (lambda a: jax.lax.map(one, a))
-    contour, contour_x, zf, cov = run(args)
+    contour, contour_x, zf, cov, ztop = run(args)
     if cfg.grid == "metric":
         contour_x = contour_x[0]
     k = contour.shape[-1]
     nanf = jnp.float32(jnp.nan)
     contour = jnp.where(valid[:, None], contour, nanf)
+    ztop = jnp.where(valid[:, None], ztop, nanf)
     zf = jnp.where(valid, zf, nanf)
     cov = jnp.where(valid, cov, nanf)
     med, sm = smooth_contours(contour, cfg=cfg)
@@ -483,7 +490,7 @@ def _process(state: DepthState, depth, valid, plot_index, calib: DepthCalib, row
         plot_travel_m=t_last, direction=d_last)
     out = DepthFrames(contour_m=contour, contour_x_m=contour_x if cfg.grid == "metric" else pos,
                       peak_height_m=ph, peak_x_m=px, shift_m=shift_m, front_row_z_m=zf,
-                      n_peaks=jnp.where(valid, npk, 0), band_coverage=cov)
+                      n_peaks=jnp.where(valid, npk, 0), band_coverage=cov, contour_z_m=ztop)
     return new_state, out
 
 
@@ -528,8 +535,8 @@ def process_batch(state: DepthState, depth, valid, plot_index, calib: DepthCalib
 # the host-side per-plot estimators live in depth_plots; their names resolve here too
 _PLOT_NAMES = frozenset({
     "FramesPlot", "PlotEvidence", "RegisteredPlot", "censored_mean", "frames_estimator",
-    "frames_plot", "frames_plot_mean", "hidden_plant_positions", "plot_qa", "register_plot",
-    "registered_plot_mean", "view_bottom_height", "view_top_height"})
+    "frames_plot", "frames_plot_mean", "hidden_plant_positions", "leaf_tops", "plot_qa",
+    "register_plot", "registered_plot_mean", "view_bottom_height", "view_top_height"})
 
 
 def __getattr__(name: str):

@@ -6,9 +6,10 @@ the plants, either as the global contour's peaks (the paper, ``"global"``) or as
 clusters of the registered peaks of all frames (``"clusters"``, the default);
 then the plants hidden in the profile (under a taller neighbour) are inferred
 from the gaps between the plants seen and the plant spacing, and counted
-(``cfg.hidden_plants``), and the plot mean is the censored-normal
-maximum-likelihood mean of the plants seen and the hidden ones, each bounded
-above by the contour over it (``cfg.registered_mean``).
+(``cfg.hidden_plants``), the plants whose top stands off the plot's row line are
+taken for leaves (:func:`leaf_tops`, with the step's ``contour_z_m``), and the plot
+mean is the censored-normal maximum-likelihood mean of the plants seen and the
+hidden ones, each bounded above by the contour over it (``cfg.registered_mean``).
 
 Method 1's plot mean (:func:`frames_plot`, per run of frames of a plot, from
 the per-frame outputs): the frames' peaks at their registered positions, the
@@ -64,6 +65,9 @@ class RegisteredPlot(NamedTuple):
       gaps_m: (G, 2) float64 the stretches of row taken for gaps (:func:`leaf_gaps`),
         [start, end] at registered positions; method 1 drops its peaks there
         (:func:`frames_plot`'s ``gaps_m``).
+      leaf_x_m: (L,) float64 registered positions of the clusters taken for leaves
+        (:func:`leaf_tops`), not plants; method 1 drops its peaks there
+        (:func:`frames_plot`'s ``leaves_m``).
     """
     plant_height_m: np.ndarray
     plant_x_m: np.ndarray
@@ -77,6 +81,7 @@ class RegisteredPlot(NamedTuple):
     gap_samples: int = 0
     low_samples: int = 0
     gaps_m: np.ndarray = np.zeros((0, 2))
+    leaf_x_m: np.ndarray = np.zeros(0)
 
 
 #: A gap's heights lie at least this fraction under the plants' level (leaves arch a fifth or
@@ -119,13 +124,15 @@ def _bucket(n: int, lo: int = 8) -> int:
 
 
 @functools.partial(jax.jit, static_argnames=("cfg", "G", "radius"))
-def _register(contour, start, *, cfg: DepthConfig, G: int,
+def _register(contour, start, contour_z=None, *, cfg: DepthConfig, G: int,
               radius: int):
     """Jitted core of :func:`register_plot` (frames padded to a bucket with NaN rows).
 
-    Returns ``(gmed, gpk, clusters)``: the global median contour, and the
+    Returns ``(gmed, gpk, clusters, zc)``: the global median contour, the
     estimator's result only (``gpk`` for ``"global"``, ``clusters`` for
-    ``"clusters"``, the other None).
+    ``"clusters"``, the other None), and with ``contour_z`` ((F, K) Z of the
+    samples' tops) the median Z of each cluster's peaks, read on the same
+    median filter as the heights (so the same peaks count; None otherwise).
     """
     F, k = contour.shape
     med, sm = smooth_contours(contour, cfg=cfg)
@@ -133,14 +140,24 @@ def _register(contour, start, *, cfg: DepthConfig, G: int,
     L = cfg.samples("peak")
     if cfg.registered_estimator == "global":
         gsm, _ = registration.stitch(sm, start, length=G)
-        return gmed, peaks.local_peaks(gsm, half_window=L, plateaus=cfg.peak_plateaus), None
+        gz = None
+        if contour_z is not None:
+            zmed = signal1d.median_filter(contour_z, size=cfg.samples("median"))
+            gz = registration.stitch(zmed, start, length=G)[0]
+        return gmed, peaks.local_peaks(gsm, half_window=L, plateaus=cfg.peak_plateaus), None, gz
     # per-frame peaks at their registered positions, in global samples
     fpk = peaks.local_peaks(sm, half_window=L, plateaus=cfg.peak_plateaus)
     fpos = jnp.arange(k, dtype=jnp.float32)[None, :] + start[:, None].astype(jnp.float32)
+    kw = dict(radius=radius, min_support=cfg.cluster_min_support, length=G)
     cl = registration.cluster_peaks(fpos.reshape(-1), med.reshape(-1), fpk.reshape(-1),
-                                    gcount, radius=radius, min_support=cfg.cluster_min_support,
-                                    length=G)
-    return gmed, None, cl
+                                    gcount, **kw)
+    zc = None
+    if contour_z is not None:
+        # the median filter keeps the heights' NaN pattern: the clusters are the same
+        zmed = signal1d.median_filter(contour_z, size=cfg.samples("median"))
+        zc = registration.cluster_peaks(fpos.reshape(-1), zmed.reshape(-1), fpk.reshape(-1),
+                                        gcount, **kw)[1]
+    return gmed, None, cl, zc
 
 
 def _drop_outliers(h: np.ndarray, x: np.ndarray, *, cfg: DepthConfig, reference=None):
@@ -163,7 +180,46 @@ def _drop_outliers(h: np.ndarray, x: np.ndarray, *, cfg: DepthConfig, reference=
     return h[keep], x[keep]
 
 
-def leaf_gaps(h, x, *, cfg: DepthConfig) -> tuple[np.ndarray, np.ndarray]:
+def leaf_tops(z, h=None, *, cfg: DepthConfig) -> np.ndarray:
+    """The plants whose top stands off the row line: leaves, not plants.
+
+    A plant's highest point, its panicle, stands over its stalk, on the row's line
+    (a stalk's lean moves it a few cm); where plants are missing, the leaves of the
+    plants beside the gap arch over it, and the highest point of such a stretch of
+    contour is a leaf's, up to the leaf's reach (tens of cm) off the line: in front of
+    it, or behind it where the gap lets the camera see there. The line is the median Z
+    of the plot's plants; a plant whose top lies off it by more than
+    ``max(cfg.leaf_off_line_m, cfg.leaf_off_line_frac * median(h))`` (either side with
+    ``cfg.leaf_off_line_sides = 2``, the default; towards the camera only with 1) is
+    taken for a leaf. ``leaf_off_line_m = 0``, fewer than ``cfg.outlier_min_ref``
+    plants with a known Z, or an unknown Z: no leaf.
+
+    Args:
+      z: (N,) robot-frame Z (m, towards the rows) of the plants' tops, NaN = unknown.
+      h: (N,) their heights (m), for ``cfg.leaf_off_line_frac``; None: the distance
+        is ``cfg.leaf_off_line_m``.
+      cfg: the method's config.
+
+    Returns:
+      (N,) bool, True for the leaves.
+    """
+    z = np.asarray(z, np.float64)
+    leaf = np.zeros(z.shape, bool)
+    fin = np.isfinite(z)
+    if cfg.leaf_off_line_m <= 0 or fin.sum() < max(cfg.outlier_min_ref, 1):
+        return leaf
+    thr = cfg.leaf_off_line_m
+    if cfg.leaf_off_line_frac > 0 and h is not None and np.size(h):
+        thr = max(thr, cfg.leaf_off_line_frac * float(np.median(h)))
+    off = z - float(np.median(z[fin]))
+    if cfg.leaf_off_line_sides == 2:
+        off = np.abs(off)
+    else:
+        off = -off
+    return fin & (off > thr)
+
+
+def leaf_gaps(h, x, *, cfg: DepthConfig, empty=None) -> tuple[np.ndarray, np.ndarray]:
     """Empty stretches of row that leaves arch over, and the peaks they made.
 
     Where plants are missing, the leaves of the plants on either side arch into the
@@ -186,6 +242,9 @@ def leaf_gaps(h, x, *, cfg: DepthConfig) -> tuple[np.ndarray, np.ndarray]:
     Args:
       h: (N,) heights (m); x: (N,) their positions along the row (m).
       cfg: the method's config.
+      empty: (N,) bool, entries known not to be plants (leaf tops, :func:`leaf_tops`):
+        never kept, left out of the plants' level, and low in a run (a stretch of
+        row without plants); default none.
 
     Returns:
       ``(keep, gaps)``: (N,) bool, the heights that are plants, and (G, 2) the
@@ -193,18 +252,20 @@ def leaf_gaps(h, x, *, cfg: DepthConfig) -> tuple[np.ndarray, np.ndarray]:
     """
     h = np.asarray(h, np.float64)
     x = np.asarray(x, np.float64)
-    keep = np.ones(h.shape, bool)
+    empty = np.zeros(h.shape, bool) if empty is None else np.asarray(empty, bool)
+    keep = ~empty
     none = np.zeros((0, 2))
-    if cfg.gap_low_z <= 0 or h.size < max(cfg.outlier_min_ref, 1):
+    hp = h[keep]
+    if cfg.gap_low_z <= 0 or hp.size < max(cfg.outlier_min_ref, 1):
         return keep, none
-    med = float(np.median(h))
-    up = h[h >= med] - med
+    med = float(np.median(hp))
+    up = hp[hp >= med] - med
     scale = max(float(np.median(up)) / 0.6745 if up.size else 0.0,
                 cfg.outlier_mad_floor * med)
     top = med + float(np.median(up))           # the median of the upper half
     o = np.argsort(x, kind="stable")
-    low = h[o] < top - max(cfg.gap_low_z * scale, GAP_MIN_DROP * top)
-    deep = h[o] < (1 - GAP_DEEP_DROP) * top
+    low = (h[o] < top - max(cfg.gap_low_z * scale, GAP_MIN_DROP * top)) | empty[o]
+    deep = (h[o] < (1 - GAP_DEEP_DROP) * top) | empty[o]
     gaps = []
     for mask, n_min in ((low, GAP_MIN_PLANTS), (deep, GAP_DEEP_MIN_PLANTS)):
         # maximal runs of low heights in position order
@@ -400,7 +461,7 @@ def _run_contours(contour_m, contour_x_m) -> tuple[np.ndarray, np.ndarray]:
 
 
 def register_plot(contour_m, contour_x_m, shift_m, *, cfg: DepthConfig,
-                  fit_mean: bool = True) -> RegisteredPlot:
+                  fit_mean: bool = True, contour_z_m=None) -> RegisteredPlot:
     """Method 2 for one contiguous run of frames of one plot.
 
     Args:
@@ -413,6 +474,10 @@ def register_plot(contour_m, contour_x_m, shift_m, *, cfg: DepthConfig,
       fit_mean: compute the run's ``mean_height_m`` (:func:`registered_plot_mean`);
         False leaves it NaN, for a caller that pools the runs of a plot and fits
         the plot's mean once (the engine).
+      contour_z_m: (F, K) the Z of the contours' samples
+        (:attr:`~cropheight_jax.pipelines.depth.DepthFrames.contour_z_m`): plants whose
+        top stands off the row line are leaves (:func:`leaf_tops`); their stretches
+        join ``gaps_m``. Default None: not tested.
 
     Returns:
       :class:`RegisteredPlot`. Plants are restricted to the stretch of row the
@@ -442,8 +507,15 @@ def register_plot(contour_m, contour_x_m, shift_m, *, cfg: DepthConfig,
     cpad[:F] = contour
     spad = np.zeros(Fb, np.int32)
     spad[:F] = start
+    zpad = None
+    if contour_z_m is not None and cfg.leaf_off_line_m > 0:
+        cz = np.asarray(contour_z_m, np.float32)
+        if cz.shape != (F, k):
+            raise ValueError(f"contour_z_m must be ({F}, {k}), got {cz.shape}")
+        zpad = np.full((Fb, k), np.nan, np.float32)
+        zpad[:F] = np.where(np.isnan(contour), np.nan, cz)
     radius = max(int(round(cfg.cluster_radius_frac * cfg.plant_spacing_m / step)), 1)
-    gmed, gpk, cl = _register(cpad, spad, cfg=_jit_cfg(cfg), G=G, radius=radius)
+    gmed, gpk, cl, zc = _register(cpad, spad, zpad, cfg=_jit_cfg(cfg), G=G, radius=radius)
     origin = x_first + g_lo * step          # position of global sample 0
     gpos = (origin + np.arange(G) * step).astype(np.float32)
     gmed = np.asarray(gmed)
@@ -456,9 +528,27 @@ def register_plot(contour_m, contour_x_m, shift_m, *, cfg: DepthConfig,
         xm = origin + pos * step
         sel = plant & (xm >= lo_m) & (xm <= hi_m)
         h, x = height[sel], xm[sel]
+    leaf_gap = np.zeros((0, 2))
+    leaf_x = np.zeros(0)
+    leaf_h = np.zeros(0, h.dtype)
+    if zc is not None:
+        leaf = leaf_tops(np.asarray(zc)[sel], h, cfg=cfg)
+        leaf_x, leaf_h = x[leaf], h[leaf]
+        if cfg.leaf_as == "gap":
+            half = 0.5 * cfg.plant_spacing_m
+            leaf_gap = np.stack([leaf_x - half, leaf_x + half], axis=1).astype(np.float64)
+        h, x = h[~leaf], x[~leaf]
     h, x = _drop_outliers(h, x, cfg=cfg)
-    keep, gaps = leaf_gaps(h, x, cfg=cfg)
+    if cfg.leaf_as == "gap" and leaf_x.size:
+        # a leaf's top marks empty row: it belongs to a run of low heights (leaf_gaps)
+        n = h.size
+        h, x = np.concatenate([h, leaf_h]), np.concatenate([x, leaf_x])
+        keep, gaps = leaf_gaps(h, x, cfg=cfg, empty=np.arange(h.size) >= n)
+    else:
+        keep, gaps = leaf_gaps(h, x, cfg=cfg)
     h, x = h[keep], x[keep]
+    leaf_x = leaf_x.astype(np.float64)
+    gaps = np.concatenate([gaps, leaf_gap])
     estimator = cfg.registered_estimator
     hx = np.zeros(0)
     bound = np.zeros(0)
@@ -494,7 +584,8 @@ def register_plot(contour_m, contour_x_m, shift_m, *, cfg: DepthConfig,
                           global_contour_m=gmed.astype(np.float32), estimator=estimator,
                           hidden_x_m=hx.astype(np.float32),
                           hidden_bound_m=bound.astype(np.float32), mean_height_m=mean,
-                          gap_samples=n_gap, low_samples=n_low, gaps_m=gaps)
+                          gap_samples=n_gap, low_samples=n_low, gaps_m=gaps,
+                          leaf_x_m=leaf_x)
 
 
 # ---------------------------------------------------------------------------------------
@@ -565,7 +656,7 @@ def _median_contours(contour, *, cfg: DepthConfig):
 
 def frames_plot(peak_height_m, peak_x_m, contour_m, contour_x_m, shift_m, *,
                 cfg: DepthConfig, fit_mean: bool = True, gaps_m=None,
-                reference_m=None) -> FramesPlot:
+                reference_m=None, leaves_m=None) -> FramesPlot:
     """Method 1's plot mean for one contiguous run of frames of one plot.
 
     A frame's peaks are the plants that stand out of its height profile, the
@@ -601,6 +692,10 @@ def frames_plot(peak_height_m, peak_x_m, contour_m, contour_x_m, shift_m, *,
         (``cfg.outlier_z``, the registered method's own rule; ``cfg.frames_plot_outliers``)
         are left out of the mean, such as the ground a frame saw through a gap or a
         neighbouring plot's plant; default none (per frame only).
+      leaves_m: (L,) positions the registered method took for leaves
+        (:attr:`RegisteredPlot.leaf_x_m`): peaks within ``cfg.cluster_radius_frac``
+        plant spacings of one are left out of the mean (as the registered method's
+        plants, they may stand over a hidden plant); default none.
 
     Returns:
       :class:`FramesPlot`.
@@ -616,7 +711,12 @@ def frames_plot(peak_height_m, peak_x_m, contour_m, contour_x_m, shift_m, *,
     fin = np.isfinite(ph) & np.isfinite(px)
     h = ph[fin]
     x = (px.astype(np.float64) + offset[:, None])[fin]
-    keep, gaps = leaf_gaps(h, x, cfg=cfg)
+    at_leaf = np.zeros(h.shape, bool)
+    if leaves_m is not None and np.size(leaves_m):
+        r = cfg.cluster_radius_frac * cfg.plant_spacing_m
+        lv = np.asarray(leaves_m, np.float64).reshape(-1)
+        at_leaf = (np.abs(x[:, None] - lv[None, :]) <= r).any(axis=1)
+    keep, gaps = leaf_gaps(h, x, cfg=cfg, empty=at_leaf)
     if gaps_m is not None and np.size(gaps_m):
         known = np.asarray(gaps_m, np.float64).reshape(-1, 2)
         keep &= ~_in_gaps(x, known)

@@ -553,9 +553,10 @@ def registered_panels(d: D.ReportData, s: D.SessionInfo, runs) -> list[dict]:
     panels = []
     for p in sorted(longest)[:MAX_REGISTERED_PLOTS]:
         a, b = longest[p]
-        arr = D.read_frame_results(d.frames_path, s.name, ("contour_m", "contour_x_m", "shift_m"),
-                                   start=a, stop=b)
-        r = register_plot(arr["contour_m"], arr["contour_x_m"], arr["shift_m"], cfg=cfg)
+        arr = D.read_frame_results(d.frames_path, s.name, ("contour_m", "contour_x_m", "shift_m",
+                                                            "contour_z_m"), start=a, stop=b)
+        r = register_plot(arr["contour_m"], arr["contour_x_m"], arr["shift_m"], cfg=cfg,
+                          contour_z_m=arr.get("contour_z_m"))
         pid = d.plot_ids[p] if p < len(d.plot_ids) else str(p)
         tx = th = None
         if truth_h is not None and truth_x is not None and truth_p is not None \

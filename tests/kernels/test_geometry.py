@@ -271,8 +271,8 @@ def test_column_max_matches_numpy(rng):
         assert ymax[u] == Y[r, u] and xa[u] == X[r, u] and za[u] == Zc[r, u]
 
 
-def np_grid(values, x, hw, x0, step, size, max_span):
-    out = np.full(size, -np.inf)
+def _np_cover(values, x, hw, x0, step, size, max_span):
+    """(column, grid sample) pairs of the grid kernels' footprints, a float32 loop."""
     for u in range(len(values)):
         if np.isnan(values[u]) or np.isnan(x[u]):
             continue
@@ -282,7 +282,13 @@ def np_grid(values, x, hw, x0, step, size, max_span):
             lo = hi = np.round((np.float32(x[u]) - np.float32(x0)) / np.float32(step))
         for k in range(int(lo), int(min(hi, lo + max_span - 1)) + 1):
             if 0 <= k < size:
-                out[k] = max(out[k], values[u])
+                yield u, k
+
+
+def np_grid(values, x, hw, x0, step, size, max_span):
+    out = np.full(size, -np.inf)
+    for u, k in _np_cover(values, x, hw, x0, step, size, max_span):
+        out[k] = max(out[k], values[u])
     return np.where(np.isinf(out), np.nan, out)
 
 
@@ -303,6 +309,42 @@ def test_grid_resample_matches_numpy_loop(rng):
     assert np.isfinite(got).sum() > 50          # ~83 bins span the columns
 
 
+def np_grid_at(values, aux, x, hw, x0, step, size, max_span):
+    """Loop reference of grid_resample_at: the aux of a sample's highest column
+    (the smallest aux among ties)."""
+    best = np.full(size, -np.inf)
+    at = np.full(size, np.inf)
+    for u, k in _np_cover(values, x, hw, x0, step, size, max_span):
+        if values[u] > best[k]:
+            best[k], at[k] = values[u], aux[u]
+        elif values[u] == best[k]:
+            at[k] = min(at[k], aux[u])
+    empty = np.isinf(best)
+    return np.where(empty, np.nan, best), np.where(empty, np.nan, at)
+
+
+def test_grid_resample_at_matches_numpy_loop(rng):
+    u = np.arange(W)
+    z = (2.0 + 0.5 * np.sin(u / 9.0 + rng.uniform(0, 6))).astype(np.float32)
+    x = ((u - 31.5) * z / 380.0).astype(np.float32)
+    hw = (0.5 * z / 380.0).astype(np.float32)
+    v = rng.random(W).astype(np.float32)
+    v[rng.random(W) < 0.1] = np.nan
+    v[10:14] = v[9]                      # ties: the smallest aux wins
+    aux = rng.uniform(0.5, 2.0, W).astype(np.float32)
+    kw = dict(x0_m=-0.3, step_m=0.004, size=150, max_span=3)
+    got, got_at = (np.asarray(a) for a in geometry.grid_resample_at(v, aux, x, hw, **kw))
+    ref, ref_at = np_grid_at(v, aux, x, hw, -0.3, 0.004, 150, 3)
+    # the grid is grid_resample's, to the last bit
+    np.testing.assert_array_equal(got, np.asarray(geometry.grid_resample(v, x, hw, **kw)))
+    same = (got == ref) | (np.isnan(got) & np.isnan(ref))
+    assert (~same).sum() <= 2, np.flatnonzero(~same)      # bin-edge rounding, as above
+    ok = same & np.isfinite(ref)
+    assert ok.sum() > 50
+    np.testing.assert_array_equal(got_at[ok], ref_at[ok].astype(np.float32))
+    assert np.array_equal(np.isnan(got_at), np.isnan(got))
+
+
 class TestDeproject(KernelChecks):
     kernel = staticmethod(geometry.deproject)
 
@@ -310,6 +352,16 @@ class TestDeproject(KernelChecks):
         c = _calib(rng)
         return (_depth(rng, c["depth_scale_m"]), np.float32(c["fx"]), np.float32(c["fy"]),
                 np.float32(c["cx"]), np.float32(c["cy"]), np.float32(c["depth_scale_m"]))
+
+
+class TestGridResampleAt(KernelChecks):
+    kernel = staticmethod(functools.partial(geometry.grid_resample_at, x0_m=-0.3, step_m=0.004,
+                                            size=150, max_span=3))
+
+    def make_args(self, rng):
+        z = rng.uniform(1, 3, W).astype(np.float32)
+        x = ((np.arange(W) - 31.5) * z / 380).astype(np.float32)
+        return (rng.random(W).astype(np.float32), z, x, (0.5 * z / 380).astype(np.float32))
 
 
 class TestRobotFrame(KernelChecks):

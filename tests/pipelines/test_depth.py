@@ -432,6 +432,101 @@ def test_register_plot_counts_plants_hidden_under_the_canopy():
     assert off.mean_height_m == pytest.approx(float(np.mean(off.plant_height_m)))
 
 
+def _exact_tops_z(cfg, plants, leaves, *, line=1.2, front=0.15):
+    """Z of the tops of :func:`_exact_run`'s frames: the row line, and ``front`` m in
+    front of it within 1.5 cm of the plants marked ``leaves`` (a leaf's top, not a
+    panicle)."""
+    x_world = np.arange(-3.0, 5.0, cfg.grid_step_m)
+    z = np.full(x_world.size, line)
+    for p in plants[leaves]:
+        z = np.where(np.abs(x_world - p) <= 0.015, line - front, z)
+    grid = P.metric_grid(cfg)
+    cams = np.arange(0.0, 1.95 + 1e-9, 0.05)
+    zf = np.stack([np.interp(grid + c, x_world, z) for c in cams]).astype(np.float32)
+    zf[:, np.abs(grid) > 1.2] = np.nan
+    return zf
+
+
+def test_leaf_tops_off_the_row_line():
+    """The plants whose top stands off the plot's row line (its median Z) are leaves."""
+    cfg = DepthConfig(leaf_off_line_m=0.08, leaf_off_line_frac=0.0, leaf_off_line_sides=1)
+    z = np.array([1.20, 1.21, 1.19, 1.05, 1.20, 1.34, np.nan, 1.115])
+    np.testing.assert_array_equal(P.leaf_tops(z, cfg=cfg),
+                                  [0, 0, 0, 1, 0, 0, 0, 1])              # in front only
+    np.testing.assert_array_equal(
+        P.leaf_tops(z, cfg=dataclasses.replace(cfg, leaf_off_line_sides=2)),
+        [0, 0, 0, 1, 0, 1, 0, 1])                                       # either side
+    # the distance grows with the plants: 10 % of a 1.2 m median height is 12 cm
+    frac = dataclasses.replace(cfg, leaf_off_line_frac=0.1)
+    np.testing.assert_array_equal(P.leaf_tops(z, np.full(8, 1.2), cfg=frac),
+                                  [0, 0, 0, 1, 0, 0, 0, 0])
+    assert not P.leaf_tops(z, cfg=dataclasses.replace(cfg, leaf_off_line_m=0.0)).any()
+    assert not P.leaf_tops(z[:2] - [0, 0.3], cfg=cfg).any()     # too few plants to judge
+
+
+def test_leaf_gaps_runs_through_leaf_tops():
+    """Leaf tops (``empty``) are no plants and mark empty row: two low heights and a leaf
+    top beside them span two plant spacings, a gap, where the two alone do not."""
+    cfg = DepthConfig(plant_spacing_m=0.1)
+    x = np.arange(12) * 0.1
+    h = np.full(12, 0.60) + 0.01 * np.sin(np.arange(12))
+    h[[5, 6]] = 0.46                                  # 23 % under the plants' level
+    h[7] = 0.95                                       # a leaf's top, taller or not
+    keep, gaps = DP.leaf_gaps(h, x, cfg=cfg)
+    assert keep.all() and gaps.size == 0              # 0.1 m of low heights: no gap
+    empty = np.arange(12) == 7
+    keep, gaps = DP.leaf_gaps(h, x, cfg=cfg, empty=empty)
+    np.testing.assert_array_equal(np.flatnonzero(~keep), [5, 6, 7])
+    np.testing.assert_allclose(gaps, [[0.45, 0.75]])
+    # the leaf stays out of the plants' level: the plants alone give the same gap
+    h2 = h.copy()
+    h2[7] = 5.0
+    np.testing.assert_array_equal(DP.leaf_gaps(h2, x, cfg=cfg, empty=empty)[0], keep)
+    np.testing.assert_array_equal(DP.leaf_gaps(h, x, cfg=cfg, empty=np.ones(12, bool))[0],
+                                  np.zeros(12, bool))  # no plant at all: nothing kept
+
+
+def test_register_plot_drops_leaf_tops_in_front_of_the_row():
+    """Plants whose tops stand 15 cm in front of the row line are leaves: dropped, their
+    stretch a gap (``leaf_as="gap"``, none counted) or left to the hidden-plant rule
+    (``"hidden"``: the contour stays high over them, so each is counted as hidden);
+    method 1 leaves its peaks there out of its mean."""
+    cfg = DepthConfig(leaf_off_line_m=0.08, leaf_off_line_frac=0.0)
+    x_world, plants, hts, prof, grid, cams, frames, shifts = _exact_run(cfg)
+    leaves = np.isin(np.arange(plants.size), [5, 12, 20])
+    zf = _exact_tops_z(cfg, plants, leaves)
+    base = P.register_plot(frames, grid, shifts, cfg=cfg)
+    np.testing.assert_array_equal(base.leaf_x_m, [])
+    off = dataclasses.replace(cfg, leaf_off_line_m=0.0)
+    same = P.register_plot(frames, grid, shifts, cfg=off, contour_z_m=zf)
+    np.testing.assert_array_equal(same.plant_height_m, base.plant_height_m)
+    gap = P.register_plot(frames, grid, shifts, cfg=cfg, contour_z_m=zf)
+    np.testing.assert_allclose(gap.leaf_x_m, plants[leaves], atol=cfg.grid_step_m)
+    assert gap.plant_height_m.size == base.plant_height_m.size - 3
+    assert not np.any(np.abs(gap.plant_x_m[:, None] - plants[leaves][None, :]) < 0.02)
+    assert gap.plant_count == base.plant_count - 3 and gap.hidden_x_m.size == 0
+    hid = P.register_plot(frames, grid, shifts, cfg=dataclasses.replace(cfg, leaf_as="hidden"),
+                          contour_z_m=zf)
+    assert hid.plant_count == base.plant_count
+    np.testing.assert_allclose(np.sort(hid.hidden_x_m), plants[leaves],
+                               atol=2 * cfg.grid_step_m)
+    with pytest.raises(ValueError, match="contour_z_m"):
+        P.register_plot(frames, grid, shifts, cfg=cfg, contour_z_m=zf[:, :10])
+    # method 1: its peaks at the leaves leave the mean's plants (they stay its samples)
+    ph = np.full((cams.size, 4), np.nan, np.float32)
+    px = np.full((cams.size, 4), np.nan, np.float32)
+    for f, c in enumerate(cams):                   # each frame's peaks: its strip's plants
+        sel = np.flatnonzero(np.abs(plants - c) <= 0.025)
+        ph[f, :sel.size], px[f, :sel.size] = hts[sel], plants[sel] - c
+    fp0 = P.frames_plot(ph, px, frames, grid, shifts, cfg=cfg)
+    fp = P.frames_plot(ph, px, frames, grid, shifts, cfg=cfg, leaves_m=gap.leaf_x_m)
+    near = (np.abs(fp.peak_x_m[:, None] - gap.leaf_x_m[None, :])
+            <= cfg.cluster_radius_frac * cfg.plant_spacing_m).any(axis=1)
+    assert near.sum() >= 3
+    np.testing.assert_array_equal(fp.peak_height_m, fp0.peak_height_m)
+    np.testing.assert_allclose(np.sort(fp.plant_height_m), np.sort(fp.peak_height_m[~near]))
+
+
 def test_hidden_plants_and_censored_mean_beat_the_seen_plants(default_errors, field):
     """On the synthetic fields: counting hidden plants and censoring both help."""
     seen = DepthConfig(hidden_plants=False, registered_mean="seen")
