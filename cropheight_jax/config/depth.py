@@ -252,8 +252,9 @@ class DepthConfig:
     through a gap); 1: only those in front of it (towards the camera)."""
     leaf_as: str = "gap"
     """What a leaf's stretch of row is: "gap" (empty row, no hidden plant there) or
-    "hidden" (the hidden-plant rule decides, ``hidden_min_frac``: a plant may stand
-    under the leaf; a little worse on the tuning seeds)."""
+    "hidden" (outside a run of ``gap_low_z``, the hidden-plant rule decides,
+    ``hidden_min_frac``: a plant may stand under the leaf; on the tuning seeds a better
+    count, worse means)."""
 
     def __post_init__(self):
         def need(cond, msg):

@@ -539,7 +539,7 @@ def register_plot(contour_m, contour_x_m, shift_m, *, cfg: DepthConfig,
             leaf_gap = np.stack([leaf_x - half, leaf_x + half], axis=1).astype(np.float64)
         h, x = h[~leaf], x[~leaf]
     h, x = _drop_outliers(h, x, cfg=cfg)
-    if cfg.leaf_as == "gap" and leaf_x.size:
+    if leaf_x.size:
         # a leaf's top marks empty row: it belongs to a run of low heights (leaf_gaps)
         n = h.size
         h, x = np.concatenate([h, leaf_h]), np.concatenate([x, leaf_x])
