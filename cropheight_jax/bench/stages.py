@@ -226,14 +226,17 @@ def depth_stages(frames: np.ndarray, calib, *, cfg, batch_size: int = 8,
     mask = jax.jit(front)(Y, Z, valid)
     grid = dp.metric_grid(cfg)
 
-    def colmax(Y, mask, X, zs):
-        ymax, xat, zat = geometry.column_max(Y, mask, X, zs)
-        return geometry.grid_resample(ymax, xat, 0.5 * zat / c.fx, x0_m=float(grid[0]),
-                                      step_m=cfg.grid_step_m, size=cfg.grid_size,
-                                      max_span=cfg.grid_max_span)
+    def colmax(Y, mask, X, zs, Z):
+        # the step's: the contour and the Z of each sample's top (contour_z_m)
+        ymax, xat, zat, Zat = geometry.column_max(Y, mask, X, zs, Z)
+        return geometry.grid_resample_at(ymax, Zat, xat, 0.5 * zat / c.fx, x0_m=float(grid[0]),
+                                         step_m=cfg.grid_step_m, size=cfg.grid_size,
+                                         max_span=cfg.grid_max_span)
 
-    frame_contour = jax.jit(lambda d: dp.frame_contour(d, c, cfg=cfg)[0])
-    contours = np.stack([np.asarray(frame_contour(jnp.asarray(f))) for f in frames[:B]])
+    # every output of the step's frame stage (indexing it inside jit would let XLA drop
+    # the work of the others from the timing)
+    frame_contour = jax.jit(lambda d: dp.frame_contour(d, c, cfg=cfg))
+    contours = np.stack([np.asarray(frame_contour(jnp.asarray(f))[0]) for f in frames[:B]])
     if B < 2:
         contours = np.concatenate([contours, contours])
     cb = jnp.asarray(contours)
@@ -270,7 +273,7 @@ def depth_stages(frames: np.ndarray, calib, *, cfg, batch_size: int = 8,
         ("camera xy + robot-frame transform", lambda: (jax.jit(transform), (zs,))),
         (f"front-row filter ({cfg.front_row}) + band", lambda: (jax.jit(front), (Y, Z, valid))),
         (f"column max + metric grid ({cfg.grid_size})",
-         lambda: (jax.jit(colmax), (Y, mask, X, zs))),
+         lambda: (jax.jit(colmax), (Y, mask, X, zs, Z))),
         ("fused frame contour (all image stages)", lambda: (frame_contour, (d0,))),
         ("median filter", lambda: (med_fn, (cb,))),
         ("hamming smoothing", lambda: (ham_fn, (med,))),
