@@ -54,7 +54,8 @@ def run_depth_session(depth, plot_index, calib, cfg: DepthConfig, *, batch: int 
       valid: (N,) bool (default all True).
       row_distance_m: the session's nominal row distance (its optional attribute).
         With ``front_row="session"`` the session's row is estimated first, as the
-        engine does (:func:`~cropheight_jax.pipelines.depth_row.session_row`).
+        engine does (:func:`~cropheight_jax.pipelines.depth_row.session_row`), after its
+        depth noise (:func:`~cropheight_jax.pipelines.depth_row.session_noise`).
 
     Returns:
       ``(state, res, cpu_s)``: the last state, each :class:`DepthFrames` field
@@ -66,9 +67,11 @@ def run_depth_session(depth, plot_index, calib, cfg: DepthConfig, *, batch: int 
     cal = P.DepthCalib.from_attrs(calib)
     valid = np.ones(n, bool) if valid is None else np.asarray(valid, bool)
     row = None
+    noise = depth_row.session_noise(lambda i: depth[i], n, float(calib["depth_scale_m"]),
+                                    cfg=cfg, frames=np.flatnonzero(valid))
     if cfg.front_row == "session":
         row = depth_row.session_row(lambda i: depth[i], n, cal, cfg=cfg, prior_m=row_distance_m,
-                                    frames=np.flatnonzero(valid))
+                                    frames=np.flatnonzero(valid), noise_1m=noise)
     outs, cpu_s = [], []
     for a in range(0, n, batch):
         m = min(batch, n - a)
@@ -77,7 +80,8 @@ def run_depth_session(depth, plot_index, calib, cfg: DepthConfig, *, batch: int 
         pi = np.full(batch, -1, np.int32)
         d[:m], v[:m], pi[:m] = depth[a:a + m], valid[a:a + m], plot_index[a:a + m]
         c = time.process_time()
-        prior = None if row is None else row.prior(a, batch)
+        prior = P.no_row_prior(batch, cfg=cfg)._replace(noise_1m=np.float32(noise)) \
+            if row is None else row.prior(a, batch, noise)
         state, o = P.process_batch(state, d, v, pi, cal, prior, cfg=cfg)
         outs.append(jax.tree_util.tree_map(np.asarray, o))     # waits for the step
         cpu_s.append(time.process_time() - c)
@@ -205,7 +209,8 @@ WRONG_FRAC = 0.10
 
 
 def _field_matches(path: str, seeds, *, n_plots: int, tops: str,
-                   calibration_error: bool = False, roll: bool = True) -> bool:
+                   calibration_error: bool = False, roll: bool = True,
+                   noise: bool = True) -> bool:
     """Whether the random-rig field at ``path`` holds exactly the sessions the generator
     draws now for ``seeds`` (a field left by another version of the generator does not)."""
     import json
@@ -222,7 +227,7 @@ def _field_matches(path: str, seeds, *, n_plots: int, tops: str,
     except (OSError, KeyError, ValueError):
         return False
     want = {f"rig_{s}": json.loads(json.dumps(
-        sd.random_session(s, n_plots=n_plots, tops=tops, roll=roll).describe(
+        sd.random_session(s, n_plots=n_plots, tops=tops, roll=roll, noise=noise).describe(
             with_calibration_error=calibration_error))) for s in seeds}
     return got == want
 
@@ -340,7 +345,8 @@ def random_rig_accuracy(config, *, seeds: Sequence[int] = REPORT_SEEDS,
                         frames_per_plot: int = FRAMES_PER_PLOT, n_plots: int = RIG_PLOTS,
                         workdir: str | None = None, tops: str = "in_view",
                         floor: bool = False, calibration_error: bool = False,
-                        roll: bool = True, progress: Callable[[dict], None] | None = None) -> dict:
+                        roll: bool = True, noise: bool = True,
+                        progress: Callable[[dict], None] | None = None) -> dict:
     """The engine's accuracy and QA flags on random rigs (one session per seed).
 
     The field (:func:`cropheight_jax.synth.field.make_random_depth_field`) goes through
@@ -369,6 +375,9 @@ def random_rig_accuracy(config, *, seeds: Sequence[int] = REPORT_SEEDS,
       roll: the rigs' cameras are rolled about their optical axes
         (:func:`cropheight_jax.synth.depth.rig_roll`, +-4 degrees, written in the
         ``camera_roll_deg`` attribute); False: level cameras (the rigs before it).
+      noise: the rigs' sensor noise levels are drawn
+        (:func:`cropheight_jax.synth.depth.rig_noise`, 0.5-4 times the nominal); False: the
+        nominal noise (the rigs before it).
       progress: called with each rig's row.
 
     Returns:
@@ -402,17 +411,20 @@ def random_rig_accuracy(config, *, seeds: Sequence[int] = REPORT_SEEDS,
             tag += "_calerr"
         if not roll:
             tag += "_level"
+        if not noise:
+            tag += "_nominalnoise"
         if len(tag) > 80:
             import hashlib
             tag = "rigs_" + hashlib.sha256(tag.encode()).hexdigest()[:16]
         field = os.path.join(wd, tag + ".h5")
         out = os.path.join(wd, tag + "_results")
         if not _field_matches(field, seeds, n_plots=n_plots, tops=tops,
-                              calibration_error=calibration_error, roll=roll):
+                              calibration_error=calibration_error, roll=roll, noise=noise):
             shutil.rmtree(out, ignore_errors=True)       # results of another field
             make_random_depth_field(field, seeds=seeds, n_plots=n_plots,
                                     frames_per_plot=frames_per_plot, tops=tops,
-                                    calibration_error=calibration_error, roll=roll)
+                                    calibration_error=calibration_error, roll=roll,
+                                    noise=noise)
         res = process_season(field, out, config=config, progress=False)
         floors = random_rig_floor(field, out, config) if floor else {}
         with h5py.File(field, "r") as f:

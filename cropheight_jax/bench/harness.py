@@ -345,7 +345,8 @@ def reference_depth(path: str, session: str, *, cfg, limit: int | None = None) -
     from cropheight_jax.pipelines import depth_row
     from cropheight_jax.pipelines.depth import DepthCalib
 
-    from cropheight_jax.bench.reference import DepthReference, depth_plot_samples
+    from cropheight_jax.bench.reference import (DepthReference, depth_noise_1m,
+                                                depth_plot_samples)
     from cropheight_jax.io.season import CALIBRATION_ATTRS
     with h5py.File(path, "r") as f:
         g = f["sessions"][session]
@@ -353,14 +354,21 @@ def reference_depth(path: str, session: str, *, cfg, limit: int | None = None) -
         n = ds.shape[0] if limit is None else min(limit, ds.shape[0])
         calib = {k: float(g.attrs[k]) for k in CALIBRATION_ATTRS["depth"]}
         pidx = g["plot_index"][:n].astype(np.int32)
-        ref = DepthReference(calib, ds.shape[1:], cfg=cfg)
+        noise = math.nan
+        if cfg.depth_noise != "config":
+            est = [depth_noise_1m(ds[int(i)], calib["depth_scale_m"], lag=cfg.depth_noise_lag_px)
+                   for i in depth_row.noise_sample_frames(n)]
+            est = [e for e in est if math.isfinite(e) and e > 0]
+            noise = float(np.median(est)) if est else math.nan
+        ref = DepthReference(calib, ds.shape[1:], cfg=cfg, noise_1m=noise)
         frames = []
         t_read = t_comp = 0.0
         c0 = time.process_time()
         t0 = time.perf_counter()
         prior = float(g.attrs["row_distance_m"]) if "row_distance_m" in g.attrs else None
         row = depth_row.session_row(lambda idx: ds[np.asarray(idx)], n,
-                                    DepthCalib.from_attrs(calib), cfg=cfg, prior_m=prior) \
+                                    DepthCalib.from_attrs(calib), cfg=cfg, prior_m=prior,
+                                    noise_1m=noise) \
             if cfg.front_row == "session" else None
         zp = row.at(np.arange(n)) if row is not None else np.full(n, np.nan)
         sp = row.spacing_m if row is not None else None

@@ -331,6 +331,21 @@ class DepthFrame(NamedTuple):
     front_row_z_m: float
 
 
+def depth_noise_1m(depth, depth_scale_m, *, lag: int = 2, row_stride: int = 4) -> float:
+    """Depth noise at 1 m (m) of one frame, in float64 (reference of
+    :func:`cropheight_jax.kernels.geometry.depth_noise_1m`): the median absolute second
+    difference of inverse depth along every ``row_stride``-th row, over the triplets of
+    measured pixels, times 1.4826 / sqrt(6); NaN without any."""
+    d = np.asarray(depth)[::row_stride].astype(np.float64)
+    a, b, c = d[:, :-2 * lag], d[:, lag:-lag], d[:, 2 * lag:]
+    ok = (a > 0) & (b > 0) & (c > 0)
+    if not ok.any():
+        return math.nan
+    s = float(depth_scale_m)
+    second = 1 / (a[ok] * s) - 2 / (b[ok] * s) + 1 / (c[ok] * s)
+    return 1.4826 / math.sqrt(6.0) * float(np.median(np.abs(second)))
+
+
 class DepthReference:
     """The top-down depth method, one frame at a time (NumPy + SciPy).
 
@@ -339,9 +354,11 @@ class DepthReference:
         camera_pitch_deg, mast_height_m``).
       frame_shape: ``(H, W)``.
       cfg: the method config (``grid="metric"``).
+      noise_1m: the session's depth noise at 1 m (m, :func:`depth_noise_1m`); NaN: the
+        config's stereo model.
     """
 
-    def __init__(self, calibration, frame_shape, *, cfg: DepthConfig):
+    def __init__(self, calibration, frame_shape, *, cfg: DepthConfig, noise_1m=math.nan):
         if cfg.grid != "metric":
             raise NotImplementedError("the reference implements grid='metric' only")
         self.cfg = cfg
@@ -353,7 +370,11 @@ class DepthReference:
         self.kv = -(np.arange(h, dtype=F32) - c["cy"]) / c["fy"]
         t = np.deg2rad(c["camera_pitch_deg"])
         self.cos, self.sin = F32(np.cos(t)), F32(np.sin(t))
-        self.noise_1m = F32(cfg.disparity_noise_px) / (c["fx"] * F32(cfg.stereo_baseline_m))
+        model = F32(cfg.disparity_noise_px) / (c["fx"] * F32(cfg.stereo_baseline_m))
+        est = F32(noise_1m)
+        if cfg.depth_noise == "auto":
+            est = max(est, model)
+        self.noise_1m = est if np.isfinite(est) and est > 0 else model
         self.grid = metric_grid(cfg)
         self.k = cfg.grid_size
         self.n_med, self.n_ham = cfg.samples("median"), cfg.samples("hamming")

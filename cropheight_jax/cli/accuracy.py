@@ -61,6 +61,10 @@ def cmd_accuracy(argv: Sequence[str], prog: str = "cropheight accuracy") -> int:
     p.add_argument("--rig-level", action="store_true",
                    help="the random rigs' cameras level (default: each rolled about its "
                    "optical axis by up to 4 deg, the roll in its camera_roll_deg attribute)")
+    p.add_argument("--rig-nominal-noise", action="store_true",
+                   help="the random rigs' sensors all at the nominal depth noise (default: "
+                   "each rig's noise drawn 0.5-4 times it, which the engine estimates per "
+                   "session with depth.depth_noise=auto)")
     p.add_argument("--floor", action="store_true",
                    help="also give method 2's floor on the random rigs: its plot means had it "
                    "measured every plant it saw exactly (true heights; the plants hidden "
@@ -111,6 +115,8 @@ def cmd_accuracy(argv: Sequence[str], prog: str = "cropheight accuracy") -> int:
         else:
             rig_seeds = tuple(range(1, args.rigs + 1))
         if rig_seeds and args.rigs != 0:
+            from cropheight_jax.synth.depth import NOISE_SIGMA_1M_M as NOMINAL_NOISE
+
             def show_rig(r):
                 if not args.quiet:
                     print(f"rig {r['seed']:4d}: mast {r['mast_height_m']:.2f} m pitch "
@@ -118,6 +124,7 @@ def cmd_accuracy(argv: Sequence[str], prog: str = "cropheight accuracy") -> int:
                           f"{r.get('camera_roll_deg', 0.0):+4.1f} deg hfov {r['hfov_deg']:4.1f} deg row "
                           f"{r['row_distance_m']:.2f} m spacing {r['row_spacing_m']:.2f} m "
                           f"plants {r.get('plant_spacing_m', math.nan):.3f} m "
+                          f"noise {1e3 * r.get('noise_sigma_1m_m', NOMINAL_NOISE):.1f} mm "
                           f"{r['stage']:5s}: method 1 {r['method1_pct']:5.2f} %  method 2 "
                           f"{r['method2_pct']:5.2f} %  count {r['count_pct']:5.2f} %  worst plot "
                           f"{r['worst_plot_pct']:5.1f} %  flagged {r['flagged']}", flush=True)
@@ -127,7 +134,7 @@ def cmd_accuracy(argv: Sequence[str], prog: str = "cropheight accuracy") -> int:
                 n_plots=args.plots or accuracy.RIG_PLOTS, workdir=args.workdir,
                 tops=args.rig_tops, floor=args.floor,
                 calibration_error=args.rig_calibration_error, roll=not args.rig_level,
-                progress=show_rig)
+                noise=not args.rig_nominal_noise, progress=show_rig)
             r = rr["summary"]
             u = r["unflagged"]
             print(f"RIGS {len(rr['rigs'])} random rigs, {r['plots']} plots, mean over plots: "

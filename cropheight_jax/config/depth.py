@@ -93,6 +93,17 @@ class DepthConfig:
     disparity_noise_px: float = 0.08
     """RMS sub-pixel disparity error (pixels, > 0). Default: typical of active stereo
     matching."""
+    depth_noise: str = "auto"
+    """Depth noise sigma(z) = noise_1m z^2 the edge-aware mean (``depth_smooth_k_sigma``),
+    the row histograms and the ground check scale with: "auto" (the stereo model
+    ``disparity_noise_px`` / (fx ``stereo_baseline_m``), raised to the session's estimate
+    where the sensor is noisier, ``pipelines.depth_row.session_noise``: a sensor's noise
+    depends on its model, its settings and the light), "estimate" (the estimate, also
+    where it is below the model) or "config" (the model only, the rule before).
+    Measured: docs/measurements.md, eighth round."""
+    depth_noise_lag_px: int = 2
+    """Pixel lag of the second difference of inverse depth the noise is estimated from
+    (``kernels.geometry.depth_noise_1m``; >= 1)."""
     ground_plane: GroundPlane = "calibration"
     """The ground that heights are measured above: "calibration" (the plane the session's
     ``mast_height_m`` and ``camera_pitch_deg`` give, as the paper; the engine checks it
@@ -263,6 +274,9 @@ class DepthConfig:
         need(self.ground_plane in ("calibration", "fitted", "auto"),
              "ground_plane must be 'calibration', 'fitted' or 'auto', "
              f"got {self.ground_plane!r}")
+        need(self.depth_noise in ("auto", "estimate", "config"),
+             f"depth_noise must be 'auto', 'estimate' or 'config', got {self.depth_noise!r}")
+        need(self.depth_noise_lag_px >= 1, "depth_noise_lag_px must be >= 1")
         need(self.front_row in ("session", "mode", "radial", "none"),
              f"front_row must be 'session', 'mode', 'radial' or 'none', got {self.front_row!r}")
         need(self.row_sample_frames >= 1, "row_sample_frames must be >= 1")

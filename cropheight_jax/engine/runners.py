@@ -181,6 +181,8 @@ class DepthRunner:
     methods = ("frames", "registered")
     #: the session's measured row (set by prepare(); None unless front_row="session")
     row = None
+    #: the session's depth noise at 1 m (m; set by prepare(); NaN: the config's)
+    noise_1m = math.nan
 
     def __init__(self, session: Session, config: RunConfig):
         from cropheight_jax.pipelines import depth
@@ -214,6 +216,14 @@ class DepthRunner:
         from cropheight_jax.pipelines import depth_row
         out = {}
         resumed = saved is not None and "row__z_m" in saved
+        if saved is not None and "noise__1m" in saved:
+            self.noise_1m = float(saved["noise__1m"])
+        elif saved is not None and "ground__fit" in saved:
+            self.noise_1m = math.nan    # a run from before the estimate: resumed as it was
+        else:
+            self.noise_1m = depth_row.session_noise(
+                self._read_samples, self.session.n_frames,
+                float(self.session.calibration["depth_scale_m"]), cfg=self.cfg)
 
         def estimate_row():
             if self.cfg.front_row != "session":
@@ -223,7 +233,8 @@ class DepthRunner:
             else:
                 self.row = depth_row.session_row(self._read_samples, self.session.n_frames,
                                                  self.calib, cfg=self.cfg,
-                                                 prior_m=self.session.row_distance_m)
+                                                 prior_m=self.session.row_distance_m,
+                                                 noise_1m=self.noise_1m)
 
         estimate_row()
         if saved is not None and "ground__fit" in saved:
@@ -242,6 +253,7 @@ class DepthRunner:
         if self.row is not None:
             out.update(self.row.to_arrays())
         out["ground__fit"] = self.ground
+        out["noise__1m"] = np.float64(self.noise_1m)
         return out
 
     @property
@@ -290,13 +302,16 @@ class DepthRunner:
             return none
         c = self.session.calibration
         stack = self._read_samples(sample_indices(self.session.n_frames, DEPTH_SAMPLE_FRAMES))
+        z = self._row_distance()
+        # the sensor's own noise (the estimate; none: the fixed inlier distance)
+        inlier = dc.ground_inlier_m(self.noise_1m, mast_height_m=float(c["mast_height_m"]),
+                                    z_m=z)
         try:
             fit = dc.session_ground_fit(stack, fx=c["fx"], fy=c["fy"], cx=c["cx"], cy=c["cy"],
                                         depth_scale_m=c["depth_scale_m"],
-                                        n_points=GROUND_CHECK_POINTS)
+                                        n_points=GROUND_CHECK_POINTS, inlier_m=inlier)
         except ValueError:           # no valid depth, or no plane: unknown, not flagged
             return none
-        z = self._row_distance()
         rig = dict(camera_pitch_deg=fit.camera_pitch_deg, mast_height_m=fit.mast_height_m)
         off = dc.ground_offset_at(c, **rig, roll_deg=fit.roll_deg, z_m=z)
         edges = [dc.ground_offset_at(c, **rig, roll_deg=fit.roll_deg, z_m=z, x_m=x)
@@ -335,6 +350,10 @@ class DepthRunner:
         d = {"calibration": dict(self.session.calibration)}
         if self.row is not None:
             d["measured_row"] = self.row.describe()
+        used = float(self.pipe.noise_at_1m(self.calib, cfg=self.cfg, noise_1m=self.noise_1m))
+        d["depth_noise_1m_m"] = {
+            "used": round(used, 6), "mode": self.cfg.depth_noise,
+            "estimated": round(self.noise_1m, 6) if math.isfinite(self.noise_1m) else None}
         d["frames_estimator"] = self.pipe.frames_estimator(self.plot_cfg)
         d["plant_spacing_m"] = {
             "value": self.plot_cfg.plant_spacing_m,
@@ -355,13 +374,15 @@ class DepthRunner:
         B = batch.frames.shape[0]
         row = self.row.prior(batch.start, B) if self.row is not None \
             else self.pipe.no_row_prior(B, cfg=self.cfg)
+        noise = np.float32(self.noise_1m)
         arrays, calib = (batch.frames, batch.valid, batch.plot_index, row.z_m), self.calib
         if self.sharding is not None:  # frames split over the devices, state/calib replicated
             state, arrays, calib = self.sharding.place_step(state, arrays, calib)
         # sharded: stages 1-4 as one vmapped computation, so the partitioner splits them
         fmap = "map" if self.sharding is None else "vmap"
         state, fr = self.pipe.process_batch(state, *arrays[:3], calib,
-                                            self.pipe.RowPrior(arrays[3], row.spacing_m),
+                                            self.pipe.RowPrior(arrays[3], row.spacing_m,
+                                                               noise),
                                             cfg=self.cfg, frame_map=fmap)
         n = batch.count
         out = {}

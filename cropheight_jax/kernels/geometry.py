@@ -19,7 +19,7 @@ from __future__ import annotations
 
 import jax.numpy as jnp
 
-from cropheight_jax.kernels import signal1d
+from cropheight_jax.kernels import contours, signal1d
 
 _F32 = jnp.float32
 
@@ -401,6 +401,44 @@ def grid_resample_at(values: jnp.ndarray, aux: jnp.ndarray, x_m: jnp.ndarray,
     empty = out == -jnp.inf
     nan = jnp.asarray(jnp.nan, values.dtype)
     return jnp.where(empty, nan, out), jnp.where(empty, jnp.asarray(jnp.nan, aux.dtype), at)
+
+
+#: Robust sigma of a normal sample from its median absolute value (1 / Phi^-1(3/4)).
+MAD_TO_SIGMA = 1.4826
+
+
+def depth_noise_1m(depth: jnp.ndarray, depth_scale_m, *, lag: int = 2,
+                   row_stride: int = 4) -> jnp.ndarray:
+    """Depth noise standard deviation at 1 m (m) of one stereo depth frame, from its pixels.
+
+    Stereo depth noise is a constant disparity noise, so ``sigma(z) = noise_1m * z**2``
+    and the inverse depth ``w = 1 / z`` carries noise of standard deviation
+    ``noise_1m`` (1/m) everywhere. On a plane ``w`` is linear in the image
+    coordinates (pinhole), so the second difference along a row,
+    ``w[u - lag] - 2 w[u] + w[u + lag]``, is noise alone there, of standard deviation
+    ``sqrt(6) * noise_1m`` for independent pixels; its median absolute value over the
+    frame (``MAD_TO_SIGMA``) is robust to the depth edges and curved surfaces, which
+    are a minority of the triplets.
+
+    Args:
+      depth: (H, W) uint16 depth (0 = no measurement).
+      depth_scale_m: () float metres per depth unit.
+      lag: pixel step of the second difference (static, >= 1; larger lags see noise
+        correlated over neighbouring pixels, as a stereo matcher's window makes it).
+      row_stride: every ``row_stride``-th image row is used (static, >= 1).
+
+    Returns:
+      () float32 noise at 1 m (m); NaN when no triplet of measured pixels exists.
+    """
+    if lag < 1 or row_stride < 1:
+        raise ValueError(f"lag and row_stride must be >= 1, got {lag}, {row_stride}")
+    d = jnp.asarray(depth)[::row_stride]
+    ok = d > 0
+    w = jnp.where(ok, 1.0 / (d.astype(_F32) * jnp.asarray(depth_scale_m, _F32)), 0.0)
+    second = w[:, :-2 * lag] - 2.0 * w[:, lag:-lag] + w[:, 2 * lag:]
+    both = ok[:, :-2 * lag] & ok[:, lag:-lag] & ok[:, 2 * lag:]
+    mad = contours.masked_median(jnp.abs(second).reshape(-1), both.reshape(-1))
+    return (MAD_TO_SIGMA / jnp.sqrt(_F32(6.0))) * mad
 
 
 def _edge_aware_pass(zq: jnp.ndarray, k_tol, radius: int, axis: int) -> jnp.ndarray:

@@ -197,9 +197,13 @@ class RowPrior(NamedTuple):
       z_m: (B,) float32 the followed row's distance Z at each frame (m); NaN = no
         session estimate (the frame's own nearest mode is used).
       spacing_m: () float32 row spacing the band is scaled by (m).
+      noise_1m: () float32 the session's depth noise at 1 m (m,
+        :func:`cropheight_jax.pipelines.depth_row.session_noise`); NaN = the config's
+        (``disparity_noise_px``, ``stereo_baseline_m``).
     """
     z_m: jnp.ndarray
     spacing_m: jnp.ndarray
+    noise_1m: jnp.ndarray = jnp.float32(jnp.nan)
 
 
 def no_row_prior(batch: int, *, cfg: DepthConfig) -> RowPrior:
@@ -207,13 +211,29 @@ def no_row_prior(batch: int, *, cfg: DepthConfig) -> RowPrior:
     return RowPrior(jnp.full((batch,), jnp.nan, jnp.float32), jnp.float32(cfg.row_spacing_m))
 
 
-def robot_planes(depth: jnp.ndarray, calib: DepthCalib, *, cfg: DepthConfig):
+def noise_at_1m(calib: DepthCalib, *, cfg: DepthConfig, noise_1m=jnp.nan) -> jnp.ndarray:
+    """() float32 depth noise at 1 m (m) the step smooths with: the config's stereo model
+    ``disparity_noise_px / (fx * stereo_baseline_m)``, raised to the session's estimate
+    ``noise_1m`` where that is larger (``cfg.depth_noise = "auto"``) or replaced by it
+    (``"estimate"``); the model where ``noise_1m`` is not finite."""
+    model = jnp.asarray(cfg.disparity_noise_px / (calib.fx * cfg.stereo_baseline_m),
+                        jnp.float32)
+    est = jnp.asarray(noise_1m, jnp.float32)
+    if cfg.depth_noise == "auto":
+        est = jnp.maximum(est, model)
+    return jnp.where(jnp.isfinite(est) & (est > 0), est, model).astype(jnp.float32)
+
+
+def robot_planes(depth: jnp.ndarray, calib: DepthCalib, *, cfg: DepthConfig,
+                 noise_1m=jnp.nan):
     """Stages 1-2 of one frame: deprojection, noise reduction, robot-frame transform.
 
     Args:
       depth: (H, W) uint16.
       calib: the session's calibration.
       cfg: static config.
+      noise_1m: () the session's depth noise at 1 m (m; NaN: the config's,
+        :func:`noise_at_1m`).
 
     Returns:
       (X, Y, Z, z, valid): (H, W) float32 planes (m) and the (H, W) bool valid mask.
@@ -221,8 +241,8 @@ def robot_planes(depth: jnp.ndarray, calib: DepthCalib, *, cfg: DepthConfig):
     x, y, z, valid = geometry.deproject(depth, calib.fx, calib.fy, calib.cx, calib.cy,
                                         calib.depth_scale_m)
     if cfg.depth_smooth_radius > 0:
-        noise_1m = cfg.disparity_noise_px / (calib.fx * cfg.stereo_baseline_m)
-        z = geometry.edge_aware_mean(z, valid, noise_1m, radius=cfg.depth_smooth_radius,
+        noise = noise_at_1m(calib, cfg=cfg, noise_1m=noise_1m)
+        z = geometry.edge_aware_mean(z, valid, noise, radius=cfg.depth_smooth_radius,
                                      k_sigma=cfg.depth_smooth_k_sigma)
         x, y = geometry.camera_xy(z, calib.fx, calib.fy, calib.cx, calib.cy)
     X, Y, Z = geometry.to_robot_frame(x, y, z, calib.camera_pitch_deg, calib.mast_height_m,
@@ -244,7 +264,7 @@ def _nearest_mode(counts, cfg: DepthConfig):
 
 
 def frame_planes(depth: jnp.ndarray, calib: DepthCalib, *, cfg: DepthConfig,
-                 z_prior=jnp.nan, spacing_m=None) -> FramePlanes:
+                 z_prior=jnp.nan, spacing_m=None, noise_1m=jnp.nan) -> FramePlanes:
     """Deprojection, robot-frame transform and front-row filter of one frame.
 
     Args:
@@ -254,11 +274,12 @@ def frame_planes(depth: jnp.ndarray, calib: DepthCalib, *, cfg: DepthConfig,
       z_prior: () the session's followed row at this frame (``front_row="session"``;
         NaN: none, the frame's nearest mode is used).
       spacing_m: () row spacing the band is scaled by (default ``cfg.row_spacing_m``).
+      noise_1m: () the session's depth noise at 1 m (m; NaN: the config's).
 
     Returns:
       :class:`FramePlanes`.
     """
-    X, Y, Z, z, valid = robot_planes(depth, calib, cfg=cfg)
+    X, Y, Z, z, valid = robot_planes(depth, calib, cfg=cfg, noise_1m=noise_1m)
     spacing = cfg.row_spacing_m if spacing_m is None else spacing_m
     if cfg.front_row in ("session", "mode"):
         counts = row_histogram(Y, Z, valid, cfg=cfg)
@@ -311,14 +332,15 @@ def row_line(Y: jnp.ndarray, Z: jnp.ndarray, mask: jnp.ndarray) -> jnp.ndarray:
 
 
 def frame_contour(depth: jnp.ndarray, calib: DepthCalib, *, cfg: DepthConfig,
-                  z_prior=jnp.nan, spacing_m=None):
+                  z_prior=jnp.nan, spacing_m=None, noise_1m=jnp.nan):
     """One depth frame to its height contour (stage 4: per-column max of Y).
 
     Args:
       depth: (H, W) uint16.
       calib: the session's calibration.
       cfg: static config.
-      z_prior, spacing_m: the session's row at this frame (see :func:`frame_planes`).
+      z_prior, spacing_m, noise_1m: the session's row at this frame and its depth noise
+        (see :func:`frame_planes`).
 
     Returns:
       (contour (K,), contour_x (K,), z_front (), coverage (), contour_z (K,)) float32;
@@ -327,7 +349,7 @@ def frame_contour(depth: jnp.ndarray, calib: DepthCalib, *, cfg: DepthConfig,
       highest pixel (NaN where the contour is).
     """
     X, Y, Z, z, _, zf, mask = frame_planes(depth, calib, cfg=cfg, z_prior=z_prior,
-                                           spacing_m=spacing_m)
+                                           spacing_m=spacing_m, noise_1m=noise_1m)
     if cfg.grid == "metric":
         ymax, xat, zat, Zat = geometry.column_max(Y, mask, X, z, Z)
         grid = metric_grid(cfg)
@@ -416,7 +438,8 @@ def _process(state: DepthState, depth, valid, plot_index, calib: DepthCalib, row
     B = depth.shape[0]
 
     def one(a):
-        return frame_contour(a[0], calib, cfg=cfg, z_prior=a[1], spacing_m=row.spacing_m)
+        return frame_contour(a[0], calib, cfg=cfg, z_prior=a[1], spacing_m=row.spacing_m,
+                             noise_1m=row.noise_1m)
     args = (depth, row.z_m)
     run = jax.vmap(one) if frame_map == "vmap" else (lambda a: jax.lax.map(one, a))
     contour, contour_x, zf, cov, ztop = run(args)
@@ -527,7 +550,8 @@ def process_batch(state: DepthState, depth, valid, plot_index, calib: DepthCalib
     if row is None:
         row = no_row_prior(depth.shape[0], cfg=cfg)
     row = RowPrior(jnp.asarray(row.z_m, jnp.float32).reshape(depth.shape[:1]),
-                   jnp.asarray(row.spacing_m, jnp.float32))
+                   jnp.asarray(row.spacing_m, jnp.float32),
+                   jnp.asarray(row.noise_1m, jnp.float32).reshape(()))
     return _process(state, depth, jnp.asarray(valid, bool),
                     jnp.asarray(plot_index, jnp.int32), calib, row, cfg=cfg, frame_map=frame_map)
 

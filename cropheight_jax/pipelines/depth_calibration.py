@@ -219,12 +219,37 @@ def estimate_pitch_and_height(depth, *, fx: float, fy: float, cx: float, cy: flo
                      offset_m=float(off), inlier_fraction=float(frac), rms_m=float(rms))
 
 
+#: Smallest inlier distance (m) of the ground fit, and the ground's height noise (standard
+#: deviations) it widens to (:func:`ground_inlier_m`).
+GROUND_INLIER_M = 0.03
+GROUND_INLIER_SIGMAS = 1.0
+
+
+def ground_inlier_m(noise_1m: float, *, mast_height_m: float, z_m: float) -> float:
+    """The ground fit's inlier distance (m) for a depth noise ``noise_1m`` (m at 1 m).
+
+    A ground point at range ``r`` (here the ground at the row's distance ``z_m``
+    from a camera ``mast_height_m`` up) has depth noise ``noise_1m r**2`` along its
+    ray, which points down by ``asin(h / r)``: height noise ``noise_1m r h``. The
+    inlier distance is :data:`GROUND_INLIER_SIGMAS` of it, at least
+    :data:`GROUND_INLIER_M` (so a noisier sensor does not push the lowest-surface fit,
+    which penalises points below the plane, under the ground).
+    """
+    h = float(mast_height_m)
+    r = math.hypot(h, float(z_m))
+    sigma = float(noise_1m) * r * h
+    if not math.isfinite(sigma):
+        return GROUND_INLIER_M
+    return max(GROUND_INLIER_M, GROUND_INLIER_SIGMAS * sigma)
+
+
 #: (frames, rows, columns) of the canvas :func:`session_ground_fit` thins frames onto
 GROUND_CANVAS = (8, 128, 128)
 
 
 def session_ground_fit(frames, *, fx: float, fy: float, cx: float, cy: float,
-                       depth_scale_m: float, n_points: int = 16384) -> GroundFit:
+                       depth_scale_m: float, n_points: int = 16384,
+                       inlier_m: float = GROUND_INLIER_M) -> GroundFit:
     """:func:`estimate_pitch_and_height` with one compiled program for every frame shape.
 
     The frames are thinned by the smallest stride (8 or more) that fits them onto the
@@ -237,6 +262,7 @@ def session_ground_fit(frames, *, fx: float, fy: float, cx: float, cy: float,
       frames: (S, H, W) uint16 depth frames (the first GROUND_CANVAS[0] are used).
       fx, fy, cx, cy, depth_scale_m: the session's intrinsics and depth scale.
       n_points: points the fit sees.
+      inlier_m: plane inlier distance (m; :func:`ground_inlier_m`).
 
     Returns:
       :class:`GroundFit` in the frames' own (full-resolution) terms.
@@ -256,7 +282,7 @@ def session_ground_fit(frames, *, fx: float, fy: float, cx: float, cy: float,
     canvas[:small.shape[0], :small.shape[1], :small.shape[2]] = small
     return estimate_pitch_and_height(canvas, fx=fx / stride, fy=fy / stride, cx=cx / stride,
                                      cy=cy / stride, depth_scale_m=depth_scale_m, stride=1,
-                                     n_points=n_points)
+                                     n_points=n_points, inlier_m=inlier_m)
 
 
 def _fixed_count(p: np.ndarray, v: np.ndarray, n: int) -> tuple[np.ndarray, np.ndarray]:

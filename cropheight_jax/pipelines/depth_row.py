@@ -19,6 +19,10 @@ spread over it, then followed slowly:
    ``row_track_m`` of the session's row, a running median over 5 sampled
    frames, interpolated to every frame (:meth:`SessionRow.at`).
 
+The session's depth noise (``DepthConfig.depth_noise = "auto"``) is estimated from
+frames spread over it too (:func:`session_noise`): the median over them of each
+frame's :func:`~cropheight_jax.kernels.geometry.depth_noise_1m`.
+
 Design notes: ``docs/depth_method.md``.
 """
 from __future__ import annotations
@@ -66,10 +70,12 @@ class SessionRow(NamedTuple):
             return np.full(f.shape, np.nan, np.float32)
         return np.interp(f, self.frame, self.track_m).astype(np.float32)
 
-    def prior(self, start: int, batch: int) -> P.RowPrior:
+    def prior(self, start: int, batch: int, noise_1m: float = math.nan) -> P.RowPrior:
         """The :class:`~cropheight_jax.pipelines.depth.RowPrior` of a batch of ``batch``
-        frames from frame ``start``."""
-        return P.RowPrior(self.at(np.arange(start, start + batch)), np.float32(self.spacing_m))
+        frames from frame ``start`` (with the session's depth noise ``noise_1m``, NaN:
+        the config's)."""
+        return P.RowPrior(self.at(np.arange(start, start + batch)), np.float32(self.spacing_m),
+                          np.float32(noise_1m))
 
     def to_arrays(self) -> dict[str, np.ndarray]:
         """The row as arrays (for checkpoints; :meth:`from_arrays` reads them back)."""
@@ -97,12 +103,60 @@ def _r(v) -> float | None:
 
 
 @functools.partial(jax.jit, static_argnames=("cfg",))
-def frame_histograms(depth, calib: P.DepthCalib, *, cfg: DepthConfig) -> jnp.ndarray:
-    """(S, nb) float32 row histograms of S depth frames (uint16 (S, H, W))."""
+def frame_histograms(depth, calib: P.DepthCalib, noise_1m=jnp.nan, *,
+                     cfg: DepthConfig) -> jnp.ndarray:
+    """(S, nb) float32 row histograms of S depth frames (uint16 (S, H, W)), with the
+    session's depth noise at 1 m ``noise_1m`` (m; NaN: the config's)."""
     def one(d):
-        _, Y, Z, _, valid = P.robot_planes(d, calib, cfg=cfg)
+        _, Y, Z, _, valid = P.robot_planes(d, calib, cfg=cfg, noise_1m=noise_1m)
         return P.row_histogram(Y, Z, valid, cfg=cfg)
     return jax.lax.map(one, jnp.asarray(depth))
+
+
+#: frames sampled evenly over a session for its depth noise (:func:`session_noise`)
+NOISE_SAMPLE_FRAMES = 16
+
+
+@functools.partial(jax.jit, static_argnames=("lag",))
+def frame_noise(depth, depth_scale_m, *, lag: int) -> jnp.ndarray:
+    """(S,) float32 depth noise at 1 m (m) of S depth frames (uint16 (S, H, W)),
+    :func:`~cropheight_jax.kernels.geometry.depth_noise_1m` of each."""
+    return jax.lax.map(lambda d: geometry.depth_noise_1m(d, depth_scale_m, lag=lag),
+                       jnp.asarray(depth))
+
+
+def noise_sample_frames(n_frames: int, frames=None) -> np.ndarray:
+    """(S,) int64 the frames :func:`session_noise` samples: :data:`NOISE_SAMPLE_FRAMES`
+    evenly over ``frames`` (sorted; default all ``n_frames``), or all of them if fewer."""
+    cand = np.arange(n_frames) if frames is None else np.asarray(frames, np.int64).reshape(-1)
+    k = NOISE_SAMPLE_FRAMES
+    if cand.size <= k:
+        return cand.astype(np.int64)
+    return cand[np.unique(np.linspace(0, cand.size - 1, k).round().astype(np.int64))]
+
+
+def session_noise(read: Callable[[np.ndarray], np.ndarray], n_frames: int,
+                  depth_scale_m: float, *, cfg: DepthConfig, frames=None) -> float:
+    """The session's depth noise at 1 m (m): the median over :data:`NOISE_SAMPLE_FRAMES`
+    frames sampled evenly over it of each frame's estimate; NaN (the config's stereo
+    model is used) with ``cfg.depth_noise = "config"`` or where no frame has one.
+
+    Args:
+      read: returns the (S, H, W) uint16 frames at sorted indices.
+      n_frames: frames in the session.
+      depth_scale_m: metres per depth unit.
+      cfg: the method's config (``depth_noise``, ``depth_noise_lag_px``).
+      frames: the frame indices to sample from (sorted; default all ``n_frames``).
+    """
+    if cfg.depth_noise == "config":
+        return math.nan
+    idx = noise_sample_frames(n_frames, frames)
+    if idx.size == 0:
+        return math.nan
+    est = np.asarray(frame_noise(read(idx), np.float32(depth_scale_m),
+                                 lag=cfg.depth_noise_lag_px), np.float64)
+    est = est[np.isfinite(est) & (est > 0)]
+    return float(np.median(est)) if est.size else math.nan
 
 
 def _modes(h: np.ndarray, *, cfg: DepthConfig) -> np.ndarray:
@@ -197,7 +251,7 @@ def _running_nanmedian(v: np.ndarray, n: int) -> np.ndarray:
 
 def session_row(read: Callable[[np.ndarray], np.ndarray], n_frames: int, calib: P.DepthCalib,
                 *, cfg: DepthConfig, prior_m: float | None = None,
-                frames=None) -> SessionRow:
+                frames=None, noise_1m: float = math.nan) -> SessionRow:
     """Samples ``cfg.row_sample_frames`` frames evenly over a session and estimates its row.
 
     Args:
@@ -207,6 +261,8 @@ def session_row(read: Callable[[np.ndarray], np.ndarray], n_frames: int, calib: 
       cfg: the method's config.
       prior_m: the session's ``row_distance_m`` attribute, if it has one.
       frames: the frame indices to sample from (sorted; default all ``n_frames``).
+      noise_1m: the session's depth noise at 1 m (:func:`session_noise`; NaN: the
+        config's).
     """
     k = cfg.row_sample_frames
     cand = np.arange(n_frames) if frames is None else np.asarray(frames, np.int64).reshape(-1)
@@ -214,5 +270,5 @@ def session_row(read: Callable[[np.ndarray], np.ndarray], n_frames: int, calib: 
         cand[np.unique(np.linspace(0, cand.size - 1, k).round().astype(np.int64))]
     if idx.size == 0:
         return estimate_session_row(np.zeros((0, 1)), idx, cfg=cfg, prior_m=prior_m)
-    hists = np.asarray(frame_histograms(read(idx), calib, cfg=cfg))
+    hists = np.asarray(frame_histograms(read(idx), calib, np.float32(noise_1m), cfg=cfg))
     return estimate_session_row(hists, idx, cfg=cfg, prior_m=prior_m)

@@ -264,6 +264,8 @@ class DepthScene:
     #: (H*W,) canvas pixel each pixel of a rolled camera sees (None: no roll; ``cam`` is
     #: then the camera itself, else the level camera of the wider canvas)
     roll_index: np.ndarray | None = None
+    #: the sensor's depth noise standard deviation at 1 m (m; grows with z**2)
+    noise_sigma_1m_m: float = NOISE_SIGMA_1M_M
     _tiles: OrderedDict = field(default_factory=OrderedDict, repr=False)
     _cache: dict = field(default_factory=dict, repr=False)
 
@@ -318,7 +320,8 @@ def build_scene(*, plot_order: Sequence[int], plot_height_m, setup: "str | Rig",
                 gap_m: Sequence[float] | None = None,
                 missing_plant_p: float = MISSING_PLANT_P,
                 plant_spacing_m: float = PLANT_SPACING_M,
-                height_cv: "float | Sequence[float]" = PLANT_HEIGHT_CV) -> DepthScene:
+                height_cv: "float | Sequence[float]" = PLANT_HEIGHT_CV,
+                noise_sigma_1m_m: float = NOISE_SIGMA_1M_M) -> DepthScene:
     """Lays out the plots, plants and camera path of a depth session.
 
     Args:
@@ -341,10 +344,14 @@ def build_scene(*, plot_order: Sequence[int], plot_height_m, setup: "str | Rig",
       height_cv: relative standard deviation of the plant heights around their plot's
         mean: a scalar or one per plot row (P,), like ``plot_height_m``; a plot's value
         holds for its segment of every row.
+      noise_sigma_1m_m: the sensor's depth noise standard deviation at 1 m (m, > 0;
+        :data:`NOISE_SIGMA_1M_M`), growing with z**2.
 
     Returns:
       A :class:`DepthScene`.
     """
+    if not (np.isfinite(noise_sigma_1m_m) and noise_sigma_1m_m > 0):
+        raise ValueError(f"noise_sigma_1m_m must be > 0, got {noise_sigma_1m_m!r}")
     rig = Rig.from_setup(setup)
     order, heights = _check_args(plot_order, plot_height_m, rig, frames_per_plot,
                                  alley_frames, frame_shape, back_height_m, height_cv,
@@ -449,7 +456,8 @@ def build_scene(*, plot_order: Sequence[int], plot_height_m, setup: "str | Rig",
     return DepthScene(calibration=calibration, frame_shape=(H, W), x_cam_m=x_cam,
                       plot_index=plot_index, timestamp_s=timestamp, row_z_m=row_z,
                       plot_x_m=plot_x, segment_mean_m=seg_mean, plants=plants, leaves=leaves,
-                      truth=truth, seed=int(seed), cam=cam, roll_index=roll_index)
+                      truth=truth, seed=int(seed), cam=cam, roll_index=roll_index,
+                      noise_sigma_1m_m=float(noise_sigma_1m_m))
 
 
 def _make_leaves(plants: Mapping[str, np.ndarray], rng: np.random.Generator) -> dict:
@@ -802,7 +810,8 @@ def _sensor(scene: DepthScene, keys: np.ndarray, i: int) -> np.ndarray:
         uu = (np.arange(u0, u1) - cu) / ru
         vv = (np.arange(v0, v1) - cv) / rv
         drop[v0:v1, u0:u1] |= (uu[None, :] ** 2 + vv[:, None] ** 2) <= 1
-    zn = z + np.float32(NOISE_SIGMA_1M_M) * z * z * rng.standard_normal((H, W), dtype=np.float32)
+    zn = z + np.float32(scene.noise_sigma_1m_m) * z * z * rng.standard_normal((H, W),
+                                                                             dtype=np.float32)
     drop |= (zn > MAX_RANGE_M) | (zn <= 0.1)
     q = np.round(zn / np.float32(DEPTH_SCALE_M))
     return np.where(drop, 0, np.clip(q, 1, 65535)).astype(np.uint16)
@@ -860,7 +869,8 @@ def write_depth_session(f: h5py.File, name: str, *, plot_order: Sequence[int], p
                         plant_spacing_m: float = PLANT_SPACING_M,
                         height_cv: "float | Sequence[float]" = PLANT_HEIGHT_CV,
                         write_row_distance: bool = False,
-                        write_plant_spacing: bool = False) -> None:
+                        write_plant_spacing: bool = False,
+                        noise_sigma_1m_m: float = NOISE_SIGMA_1M_M) -> None:
     """Renders and writes ``/sessions/<name>`` (modality ``depth``) with truth.
 
     Frames are rendered and written in chunks (memory does not grow with the
@@ -881,7 +891,7 @@ def write_depth_session(f: h5py.File, name: str, *, plot_order: Sequence[int], p
                         seed=seed, frames_per_plot=frames_per_plot, alley_frames=alley_frames,
                         frame_shape=frame_shape, back_height_m=back_height_m, gap_m=gap_m,
                         missing_plant_p=missing_plant_p, plant_spacing_m=plant_spacing_m,
-                        height_cv=height_cv)
+                        height_cv=height_cv, noise_sigma_1m_m=noise_sigma_1m_m)
     ds = create_session(f, name, modality="depth", date=date, n_frames=scene.n_frames,
                         frame_shape=scene.frame_shape, plot_index=scene.plot_index,
                         calibration=scene.calibration, timestamp_s=scene.timestamp_s,
@@ -920,6 +930,10 @@ PLANT_HEIGHT_CV_RANGE = (0.03, 0.12)
 #: uniform in +- these (a mast measured to a few cm, a pitch read off an inclinometer).
 CALIBRATION_ERROR_MAST_M = 0.06
 CALIBRATION_ERROR_PITCH_DEG = 1.5
+#: A random rig's sensor noise: :data:`NOISE_SIGMA_1M_M` times a factor log-uniform in this
+#: range (a RealSense D435 at 640 px and 87 deg is ~1.7 times it; sunlight, a wide lens or a
+#: low resolution raise the disparity noise, a narrow lens or a better matcher lower it).
+NOISE_FACTOR_RANGE = (0.5, 4.0)
 #: A random rig's camera roll about its optical axis (degrees), uniform in +- this: a mast
 #: on a tractor or a gantry on uneven ground leans sideways by a degree or two.
 RIG_ROLL_DEG = 4.0
@@ -930,6 +944,14 @@ def rig_roll(seed: int) -> float:
     of its own (the rig's other draws and its planting do not depend on it)."""
     rng = np.random.default_rng(np.random.SeedSequence([int(seed), 0x416, 3]))
     return round(float(rng.uniform(-RIG_ROLL_DEG, RIG_ROLL_DEG)), 2)
+
+
+def rig_noise(seed: int) -> float:
+    """The sensor noise at 1 m (m, :data:`NOISE_FACTOR_RANGE`) of random rig ``seed``, from a
+    stream of its own (the rig's other draws and its planting do not depend on it)."""
+    rng = np.random.default_rng(np.random.SeedSequence([int(seed), 0x416, 4]))
+    lo, hi = NOISE_FACTOR_RANGE
+    return round(NOISE_SIGMA_1M_M * float(np.exp(rng.uniform(math.log(lo), math.log(hi)))), 6)
 
 
 def calibration_error(seed: int) -> tuple[float, float]:
@@ -957,6 +979,8 @@ class RandomSession:
     frame_shape: tuple[int, int] = (480, 640)
     plant_spacing_m: float = PLANT_SPACING_M
     height_cv: np.ndarray = field(default_factory=lambda: np.zeros(0))   # (P,)
+    #: the sensor's noise at 1 m (m); None: the nominal :data:`NOISE_SIGMA_1M_M` (not drawn)
+    noise_sigma_1m_m: float | None = None
 
     def describe(self, *, with_calibration_error: bool = False) -> dict:
         """The conditions as plain numbers (a random field's ``synthetic_rig``), with the
@@ -966,6 +990,8 @@ class RandomSession:
              "plant_spacing_m": round(self.plant_spacing_m, 4),
              "height_cv": [round(float(v), 4) for v in self.height_cv],
              "row_distance_prior": self.write_row_distance}
+        if self.noise_sigma_1m_m is not None:
+            d["noise_sigma_1m_m"] = self.noise_sigma_1m_m
         if with_calibration_error:
             dh, dp = calibration_error(self.seed)
             d["calibration_error"] = {"mast_height_m": dh, "camera_pitch_deg": dp,
@@ -1042,7 +1068,8 @@ def random_rig(rng: np.random.Generator, *, frame_shape=(480, 640)) -> Rig:
 
 
 def random_session(seed: int, *, n_plots: int = 4, frame_shape=(480, 640),
-                   tops: str = "in_view", roll: bool = True) -> RandomSession:
+                   tops: str = "in_view", roll: bool = True,
+                   noise: bool = True) -> RandomSession:
     """The conditions of a random depth session: a rig and a season, deterministic in ``seed``.
 
     One plot is short (:data:`SHORT_PLOT_M`) in front of rows
@@ -1057,7 +1084,8 @@ def random_session(seed: int, *, n_plots: int = 4, frame_shape=(480, 640),
     the session's plant spacing (:data:`PLANT_SPACING_RANGE_M`) and each plot's
     plant-height CV (:data:`PLANT_HEIGHT_CV_RANGE`), from a stream of their own (the
     rig does not depend on them); so is the camera's roll (:func:`rig_roll`; ``roll=False``
-    keeps the camera level). Half the sessions carry the nominal
+    keeps the camera level), and so is the sensor's noise (:func:`rig_noise`; ``noise=False``
+    keeps the nominal :data:`NOISE_SIGMA_1M_M`). Half the sessions carry the nominal
     ``row_distance_m``; :func:`cropheight_jax.synth.field.make_random_depth_field`
     writes every session's ``plant_spacing_m`` (a trial's seeding is known).
     """
@@ -1097,7 +1125,7 @@ def random_session(seed: int, *, n_plots: int = 4, frame_shape=(480, 640),
                          missing_plant_p=float(rng.uniform(*MISSING_P_RANGE)),
                          write_row_distance=bool(rng.random() < 0.5),
                          frame_shape=tuple(frame_shape), plant_spacing_m=spacing,
-                         height_cv=cv)
+                         height_cv=cv, noise_sigma_1m_m=rig_noise(seed) if noise else None)
 
 
 def build_random_scene(rs: RandomSession, *, frames_per_plot: int = 30,
@@ -1108,4 +1136,6 @@ def build_random_scene(rs: RandomSession, *, frames_per_plot: int = 30,
                        frames_per_plot=frames_per_plot, alley_frames=alley_frames,
                        frame_shape=rs.frame_shape, back_height_m=rs.back_height_m,
                        gap_m=rs.gap_m, missing_plant_p=rs.missing_plant_p,
-                       plant_spacing_m=rs.plant_spacing_m, height_cv=rs.height_cv)
+                       plant_spacing_m=rs.plant_spacing_m, height_cv=rs.height_cv,
+                       noise_sigma_1m_m=NOISE_SIGMA_1M_M if rs.noise_sigma_1m_m is None
+                       else rs.noise_sigma_1m_m)

@@ -124,7 +124,8 @@ def make_synthetic_field(path: str | os.PathLike, *, modality: str = "both", n_p
 def make_random_depth_field(path: str | os.PathLike, *, seeds, n_plots: int = 4,
                             frames_per_plot: int = 30, depth_shape=(480, 640),
                             compression: str = "lzf", tops: str = "in_view",
-                            calibration_error: bool = False, roll: bool = True) -> str:
+                            calibration_error: bool = False, roll: bool = True,
+                            noise: bool = True) -> str:
     """Writes a season file of random depth rigs (one session per seed) and returns its path.
 
     Session ``rig_<seed>`` is :func:`cropheight_jax.synth.depth.random_session` of that
@@ -137,7 +138,9 @@ def make_random_depth_field(path: str | os.PathLike, *, seeds, n_plots: int = 4,
     rendered it by :func:`cropheight_jax.synth.depth.calibration_error` of its seed (a
     nominal calibration, as a real rig has), and its ``camera_roll_deg`` is left out (the
     roll is unknown). ``roll``: the rigs' cameras are rolled (:func:`cropheight_jax.synth.
-    depth.rig_roll`; False: level). The rig's conditions are in the session's
+    depth.rig_roll`; False: level). ``noise``: the sensors' noise levels are drawn
+    (:func:`cropheight_jax.synth.depth.rig_noise`, 0.5-4 times the nominal; False: the
+    nominal). The rig's conditions are in the session's
     ``synthetic_rig`` attribute (JSON, with ``calibration_error`` when drawn). Written
     atomically.
     """
@@ -154,7 +157,7 @@ def make_random_depth_field(path: str | os.PathLike, *, seeds, n_plots: int = 4,
         write_root(f, plot_ids, None, field=f"random depth rigs (seeds {seeds})")
         for j, s in enumerate(seeds):
             rs = sd.random_session(s, n_plots=n_plots, frame_shape=tuple(depth_shape),
-                                   tops=tops, roll=roll)
+                                   tops=tops, roll=roll, noise=noise)
             name = f"rig_{s}"
             sd.write_depth_session(
                 f, name, plot_order=list(range(j * n_plots, (j + 1) * n_plots)),
@@ -165,7 +168,9 @@ def make_random_depth_field(path: str | os.PathLike, *, seeds, n_plots: int = 4,
                 missing_plant_p=rs.missing_plant_p, plant_spacing_m=rs.plant_spacing_m,
                 height_cv=np.concatenate([np.full(j * n_plots, sd.PLANT_HEIGHT_CV),
                                           rs.height_cv]),
-                write_row_distance=rs.write_row_distance, write_plant_spacing=True)
+                write_row_distance=rs.write_row_distance, write_plant_spacing=True,
+                noise_sigma_1m_m=sd.NOISE_SIGMA_1M_M if rs.noise_sigma_1m_m is None
+                else rs.noise_sigma_1m_m)
             a = f["sessions"][name].attrs
             if calibration_error:
                 dh, dp = sd.calibration_error(s)

@@ -13,7 +13,7 @@ from cropheight_jax.config.depth import DepthConfig
 from cropheight_jax.synth import depth as sd
 from cropheight_jax import cpu_pool
 
-TINY = ["--seeds", "1", "--setups", "A", "--frames-per-plot", "4", "--plots", "2", "--rigs", "0"]
+TINY = ["--seeds", "1", "--setups", "A", "--frames-per-plot", "5", "--plots", "2", "--rigs", "0"]
 
 
 @pytest.fixture(autouse=True)
@@ -35,7 +35,7 @@ def test_accuracy_command_writes_what_it_measured(tmp_path, capsys):
     assert "not applied" in res["xla_cpu_threads"]["note"]
     assert 'frames_mean = "samples"' in res["config"]
     (row,) = res["sessions"]
-    assert (row["seed"], row["setup"]) == (1, "A") and row["frames"] >= 2 * 4   # + alleys
+    assert (row["seed"], row["setup"]) == (1, "A") and row["frames"] >= 2 * 5   # + alleys
     assert row["step_cpu_ms_per_frame"] > 0
     for k in ("method1_pct", "method2_pct", "count_pct"):
         assert np.isfinite(row[k]) and row[k] >= 0     # tiny sessions: far from accurate
@@ -43,7 +43,7 @@ def test_accuracy_command_writes_what_it_measured(tmp_path, capsys):
     assert f"method 1 {row['method1_pct']:.2f} %" in printed.splitlines()[-1]
     # the same numbers as the library function with that config
     lib = accuracy.depth_accuracy(DepthConfig(row_line_half_m=0.05, frames_mean="samples"),
-                                  seeds=[1], setups=["A"], frames_per_plot=4, n_plots=2)
+                                  seeds=[1], setups=["A"], frames_per_plot=5, n_plots=2)
     for k in ("method1_pct", "method2_pct", "count_pct"):
         np.testing.assert_allclose(lib["sessions"][0][k], row[k], rtol=1e-6)
 
@@ -155,7 +155,7 @@ def test_a_stale_rig_field_is_rendered_again(tmp_path, capsys):
     import h5py
     out, wd = tmp_path / "rigs.json", tmp_path / "wd"
     argv = ["accuracy", "--setups", "--rig-seeds", "5", "--plots", "2",
-            "--frames-per-plot", "4", "--workdir", str(wd), "--json", str(out), "--quiet"]
+            "--frames-per-plot", "5", "--workdir", str(wd), "--json", str(out), "--quiet"]
     assert main(argv) == 0
     first = json.loads(out.read_text())["random_rigs"]["plots"]
     (field,) = wd.glob("*.h5")

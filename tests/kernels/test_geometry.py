@@ -16,6 +16,7 @@ Tolerances:
 | metric grid resampling | float32 | NumPy loop | exact (max of copies), <= 2 samples may differ at exact bin edges |
 | edge-aware mean of depth | float32 | NumPy loop, float64 | rtol 1e-5, atol 2e-5 m |
 | prominences | float32 | scipy.signal.peak_prominences | exact (differences of inputs) |
+| depth noise at 1 m (median of inverse-depth second differences) | float32 | NumPy float64 | rtol 1e-3 |
 """
 from __future__ import annotations
 
@@ -551,3 +552,50 @@ class TestCameraXY(KernelChecks):
         c = _calib(rng)
         return (rng.uniform(0.5, 3, (H, W)).astype(np.float32), np.float32(c["fx"]),
                 np.float32(c["fy"]), np.float32(c["cx"]), np.float32(c["cy"]))
+
+
+# ----------------------------------------------------------------------- depth noise at 1 m
+def _plane_depth(rng, sigma_1m, scale, shape=(H, W)):
+    """Depth of a tilted plane seen by a pinhole camera, with noise sigma_1m * z**2."""
+    h, w = shape
+    v, u = np.mgrid[0:h, 0:w].astype(np.float64)
+    fx = 400.0
+    # plane n . p = d in camera coordinates: 1/z is linear in (u, v)
+    a, b, c = rng.uniform(-0.2, 0.2), rng.uniform(0.1, 0.4), 1.0
+    inv = (a * (u - w / 2) / fx + b * (h / 2 - v) / fx + c) / rng.uniform(1.5, 3.0)
+    z = 1.0 / inv
+    z = z + sigma_1m * z * z * rng.standard_normal(z.shape)
+    return np.clip(np.round(z / scale), 1, 65535).astype(np.uint16)
+
+
+@pytest.mark.parametrize("lag,row_stride", [(1, 1), (2, 4), (3, 2)])
+def test_depth_noise_1m_matches_numpy(lag, row_stride, rng):
+    from cropheight_jax.bench.reference import depth_noise_1m as ref
+    scale = 0.0001
+    d = _plane_depth(rng, 0.004, scale)
+    d[rng.random(d.shape) < 0.3] = 0
+    d[:, 20:30] = d[:, 20:30] // 2          # a depth edge: outliers the median ignores
+    got = float(geometry.depth_noise_1m(d, np.float32(scale), lag=lag, row_stride=row_stride))
+    np.testing.assert_allclose(got, ref(d, scale, lag=lag, row_stride=row_stride), rtol=1e-3)
+
+
+@pytest.mark.parametrize("sigma_1m", [0.001, 0.004, 0.012])
+def test_depth_noise_1m_recovers_a_plane_s_noise(sigma_1m, rng):
+    d = _plane_depth(rng, sigma_1m, 0.0001, shape=(240, 320))
+    got = float(geometry.depth_noise_1m(d, np.float32(0.0001)))
+    np.testing.assert_allclose(got, sigma_1m, rtol=0.08)
+
+
+def test_depth_noise_1m_is_nan_without_measured_triplets():
+    d = np.zeros((H, W), np.uint16)
+    d[:, ::3] = 1000                        # no three measured pixels 2 apart
+    assert np.isnan(float(geometry.depth_noise_1m(d, np.float32(0.001))))
+    with pytest.raises(ValueError, match="lag"):
+        geometry.depth_noise_1m(d, 0.001, lag=0)
+
+
+class TestDepthNoise1m(KernelChecks):
+    kernel = staticmethod(geometry.depth_noise_1m)
+
+    def make_args(self, rng):
+        return _plane_depth(rng, 0.004, 0.0001), np.float32(0.0001)

@@ -119,3 +119,13 @@ def test_pitch_height_from_plane_orientation():
     for s in (1, -1):                                  # either orientation of the normal
         p, h, r = dc.pitch_height_from_plane(s * n, s * -2.5)
         assert abs(p - 40) < 1e-9 and abs(h - 2.5) < 1e-12 and abs(r) < 1e-9
+
+
+def test_ground_inlier_widens_with_the_noise_at_the_ground():
+    from cropheight_jax.pipelines.depth_calibration import (GROUND_INLIER_M, GROUND_INLIER_SIGMAS,
+                                                            ground_inlier_m)
+    assert ground_inlier_m(1e-4, mast_height_m=3.0, z_m=1.0) == GROUND_INLIER_M
+    assert ground_inlier_m(float("nan"), mast_height_m=3.0, z_m=1.0) == GROUND_INLIER_M
+    r = (3.0 ** 2 + 1.0 ** 2) ** 0.5
+    assert ground_inlier_m(0.01, mast_height_m=3.0, z_m=1.0) == pytest.approx(
+        GROUND_INLIER_SIGMAS * 0.01 * r * 3.0)

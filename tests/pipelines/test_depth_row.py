@@ -200,3 +200,72 @@ def test_view_edges_of_a_rolled_camera(roll):
             assert along.min() < top < along.max()
         else:
             np.testing.assert_allclose(along, top, atol=1e-9)
+
+
+# ------------------------------------------------------------------------ session noise
+def _noisy_planes(rng, sigma_1m, n=20, shape=(120, 160)):
+    """n frames of a tilted plane (1/z linear in the pixel) with noise sigma_1m * z**2."""
+    h, w = shape
+    v, u = np.mgrid[0:h, 0:w].astype(np.float64)
+    inv = (0.3 * (h / 2 - v) / 300 + 1.0) / 2.5
+    z = 1 / inv
+    out = z[None] + sigma_1m * z[None] ** 2 * rng.standard_normal((n, h, w))
+    d = np.clip(np.round(out / 0.0001), 1, 65535).astype(np.uint16)
+    d[rng.random(d.shape) < 0.1] = 0
+    return d
+
+
+@pytest.mark.parametrize("sigma_1m", [0.002, 0.01])
+def test_session_noise_is_the_frames_noise(sigma_1m, rng):
+    frames = _noisy_planes(rng, sigma_1m)
+    calls = []
+
+    def read(idx):
+        calls.append(np.asarray(idx))
+        return frames[idx]
+
+    got = R.session_noise(read, len(frames), 0.0001, cfg=CFG)
+    assert got == pytest.approx(sigma_1m, rel=0.08)
+    assert calls[0].size == min(R.NOISE_SAMPLE_FRAMES, len(frames))
+    np.testing.assert_array_equal(calls[0], R.noise_sample_frames(len(frames)))
+    assert math.isnan(R.session_noise(read, len(frames), 0.0001,
+                                      cfg=DepthConfig(depth_noise="config")))
+    assert math.isnan(R.session_noise(read, 0, 0.0001, cfg=CFG))
+    assert R.noise_sample_frames(100, frames=np.arange(10, 20)).tolist() == list(range(10, 20))
+
+
+def test_depth_noise_config_is_checked():
+    with pytest.raises(ValueError, match="depth_noise"):
+        DepthConfig(depth_noise="estimated")
+    with pytest.raises(ValueError, match="depth_noise_lag_px"):
+        DepthConfig(depth_noise_lag_px=0)
+
+
+def test_the_step_smooths_with_the_session_noise(rng):
+    """robot_planes (the step's smoothing) takes the session's noise where one is given;
+    NaN is the config's stereo model, and the model's own value gives the same planes."""
+    import jax.numpy as jnp
+
+    from cropheight_jax.pipelines import depth as P
+    d = _noisy_planes(rng, 0.006, n=1)[0]
+    calib = P.DepthCalib.from_attrs(dict(fx=300.0, fy=300.0, cx=80.0, cy=60.0,
+                                         depth_scale_m=0.0001, camera_pitch_deg=45.0,
+                                         mast_height_m=2.5))
+    model = CFG.disparity_noise_px / (300.0 * CFG.stereo_baseline_m)
+    assert float(P.noise_at_1m(calib, cfg=CFG)) == pytest.approx(model, rel=1e-6)
+    assert float(P.noise_at_1m(calib, cfg=CFG, noise_1m=0.01)) == pytest.approx(0.01)
+    # "auto": the model is a floor; "estimate": the estimate as it is
+    assert float(P.noise_at_1m(calib, cfg=CFG, noise_1m=0.001)) == pytest.approx(model, rel=1e-6)
+    est_cfg = DepthConfig(depth_noise="estimate")
+    assert float(P.noise_at_1m(calib, cfg=est_cfg, noise_1m=0.001)) == pytest.approx(0.001)
+    assert float(P.noise_at_1m(calib, cfg=est_cfg)) == pytest.approx(model, rel=1e-6)
+    base = P.robot_planes(jnp.asarray(d), calib, cfg=CFG)
+    same = P.robot_planes(jnp.asarray(d), calib, cfg=CFG, noise_1m=jnp.float32(model))
+    wide = P.robot_planes(jnp.asarray(d), calib, cfg=CFG, noise_1m=jnp.float32(0.05))
+    np.testing.assert_array_equal(np.asarray(base[3]), np.asarray(same[3]))
+    z0, zw = np.asarray(base[3]), np.asarray(wide[3])
+    ok = d > 0
+    assert not np.array_equal(z0, zw)
+    # a wider tolerance averages more neighbours: the plane's depth is smoother
+    assert np.std(np.diff(zw, axis=1)[ok[:, 1:] & ok[:, :-1]]) < \
+        np.std(np.diff(z0, axis=1)[ok[:, 1:] & ok[:, :-1]])

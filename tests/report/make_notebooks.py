@@ -283,8 +283,13 @@ d = jnp.asarray(session.read(f, f + 1)[0])
 x, y, z, valid = jit(geometry.deproject)(d, calib.fx, calib.fy, calib.cx, calib.cy,
                                          calib.depth_scale_m)
 if getattr(cfg, "depth_smooth_radius", 0) > 0:
-    # stereo noise reduction: edge-aware mean of z (tolerance grows with z^2), then x, y again
-    noise_1m = cfg.disparity_noise_px / (calib.fx * cfg.stereo_baseline_m)
+    # stereo noise reduction: edge-aware mean of z (tolerance grows with z^2), then x, y
+    # again; the noise is the session's, estimated from its frames (the stereo model's at least)
+    from cropheight_jax.pipelines import depth_row
+    est = depth_row.session_noise(session.read_frames, session.n_frames,
+                                  session.calibration["depth_scale_m"], cfg=cfg)
+    noise_1m = depth.noise_at_1m(calib, cfg=cfg, noise_1m=est)
+    print(f"depth noise at 1 m: estimated {1e3 * est:.2f} mm, smoothing with {1e3 * float(noise_1m):.2f} mm")
     z = jit(geometry.edge_aware_mean, "radius", "k_sigma")(
         z, valid, noise_1m, radius=cfg.depth_smooth_radius, k_sigma=cfg.depth_smooth_k_sigma)
     x, y = jit(geometry.camera_xy)(z, calib.fx, calib.fy, calib.cx, calib.cy)

@@ -230,3 +230,30 @@ def test_random_field_file_out_of_view(tmp_path):
             want = sd.random_session(s, frame_shape=(48, 64), tops="any")
             assert got == want.describe()["plot_height_m"]
             assert got != sd.random_session(s, frame_shape=(48, 64)).describe()["plot_height_m"]
+
+
+def test_sensor_noise_is_drawn_apart_and_rendered():
+    """Each random rig's sensor noise comes from a stream of its own (the rig and its
+    planting are those of the nominal-noise session), log-uniform over NOISE_FACTOR_RANGE,
+    and the frames carry it: the noise the engine estimates from them is the drawn one."""
+    from cropheight_jax.kernels import geometry
+    noise = np.array([sd.rig_noise(s) for s in range(1, 61)])
+    assert np.array_equal(noise, [sd.rig_noise(s) for s in range(1, 61)])   # deterministic
+    lo, hi = (f * sd.NOISE_SIGMA_1M_M for f in sd.NOISE_FACTOR_RANGE)
+    assert np.all((noise >= lo * 0.999) & (noise <= hi * 1.001))
+    assert noise.min() < 0.8 * sd.NOISE_SIGMA_1M_M and noise.max() > 2.5 * sd.NOISE_SIGMA_1M_M
+    a, b = sd.random_session(5), sd.random_session(5, noise=False)
+    assert a.rig == b.rig and a.noise_sigma_1m_m == sd.rig_noise(5)
+    assert b.noise_sigma_1m_m is None and "noise_sigma_1m_m" not in b.describe()
+    da, db = dict(a.describe()), b.describe()
+    assert da.pop("noise_sigma_1m_m") == a.noise_sigma_1m_m and da == db
+    for rs in (dataclasses.replace(a, noise_sigma_1m_m=0.001),
+               dataclasses.replace(a, noise_sigma_1m_m=0.008)):
+        scene = sd.build_random_scene(rs, frames_per_plot=2, alley_frames=0)
+        d = sd.render_depth_frames(scene, [0, 1])
+        est = np.median([float(geometry.depth_noise_1m(x, scene.calibration["depth_scale_m"]))
+                         for x in d])
+        assert est == pytest.approx(rs.noise_sigma_1m_m, rel=0.25)
+    with pytest.raises(ValueError, match="noise_sigma_1m_m"):
+        sd.build_scene(plot_order=[0], plot_height_m=[1.0], setup="A", seed=0,
+                       frames_per_plot=2, noise_sigma_1m_m=0.0)
