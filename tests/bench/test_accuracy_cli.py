@@ -149,6 +149,28 @@ def test_rig_tops_reaches_the_generator(monkeypatch, capsys):
     assert e.value.code == 2 and "invalid choice" in capsys.readouterr().err
 
 
+def test_rig_nominal_noise_reaches_the_generator(monkeypatch, tmp_path):
+    """``--rig-nominal-noise`` asks the random rigs for the nominal sensor noise (default:
+    each rig's drawn); a field of one kind is not reused for the other."""
+    seen = []
+
+    def fake(config, **kw):
+        seen.append(kw["noise"])
+        raise SystemExit(0)                               # stop before any rendering
+    monkeypatch.setattr(accuracy, "random_rig_accuracy", fake)
+    base = ["accuracy", "--setups", "--rig-seeds", "5", "--plots", "2"]
+    for extra, want in (([], True), (["--rig-nominal-noise"], False)):
+        with pytest.raises(SystemExit):
+            main(base + extra)
+        assert seen[-1] is want
+    monkeypatch.undo()
+    from cropheight_jax.synth.field import make_random_depth_field
+    field = make_random_depth_field(tmp_path / "n.h5", seeds=[5], n_plots=2,
+                                    frames_per_plot=2, depth_shape=(48, 64), noise=False)
+    assert accuracy._field_matches(field, [5], n_plots=2, tops="in_view", noise=False)
+    assert not accuracy._field_matches(field, [5], n_plots=2, tops="in_view")
+
+
 def test_a_stale_rig_field_is_rendered_again(tmp_path, capsys):
     """A field in --workdir that the generator would no longer draw (another version's
     plot heights) is not reused: it is rendered again and its old results dropped."""
