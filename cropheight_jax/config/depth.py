@@ -24,6 +24,7 @@ Strip = Literal["travel", "full"]
 PlotMean = Literal["censored", "seen"]
 FramesMean = Literal["censored", "samples"]
 GroundPlane = Literal["calibration", "fitted", "auto"]
+DepthNoise = Literal["auto", "estimate", "config"]
 
 
 def _odd_samples(length_m: float, step_m: float) -> int:
@@ -93,7 +94,7 @@ class DepthConfig:
     disparity_noise_px: float = 0.08
     """RMS sub-pixel disparity error (pixels, > 0). Default: typical of active stereo
     matching."""
-    depth_noise: str = "auto"
+    depth_noise: DepthNoise = "auto"
     """Depth noise sigma(z) = noise_1m z^2 the edge-aware mean (``depth_smooth_k_sigma``),
     the row histograms and the ground check scale with: "auto" (the stereo model
     ``disparity_noise_px`` / (fx ``stereo_baseline_m``), raised to the session's estimate

@@ -54,7 +54,7 @@ def test_the_session_noise_is_estimated_and_used(field):
     noise = {n: s["depth_noise_1m_m"] for n, s in auto.run_json["sessions"].items()}
     for n, sigma in NOISE.items():
         assert noise[n]["mode"] == "auto"
-        assert noise[n]["estimated"] == pytest.approx(sigma, rel=0.2)
+        assert noise[n]["estimated"] == pytest.approx(sigma, rel=0.15)
     model = config.run_json["sessions"]["noisy"]["depth_noise_1m_m"]
     assert model["estimated"] is None and model["mode"] == "config"
     # the nominal sensor is quieter than the model: the model is kept, the same numbers

@@ -253,7 +253,7 @@ def test_sensor_noise_is_drawn_apart_and_rendered():
         d = sd.render_depth_frames(scene, [0, 1])
         est = np.median([float(geometry.depth_noise_1m(x, scene.calibration["depth_scale_m"]))
                          for x in d])
-        assert est == pytest.approx(rs.noise_sigma_1m_m, rel=0.25)
+        assert est == pytest.approx(rs.noise_sigma_1m_m, rel=0.15)   # 3-15 % high: curvature
     with pytest.raises(ValueError, match="noise_sigma_1m_m"):
         sd.build_scene(plot_order=[0], plot_height_m=[1.0], setup="A", seed=0,
                        frames_per_plot=2, noise_sigma_1m_m=0.0)
