@@ -210,7 +210,7 @@ WRONG_FRAC = 0.10
 
 def _field_matches(path: str, seeds, *, n_plots: int, tops: str,
                    calibration_error: bool = False, roll: bool = True,
-                   noise: bool = True) -> bool:
+                   noise: bool = True, frame_shape=None) -> bool:
     """Whether the random-rig field at ``path`` holds exactly the sessions the generator
     draws now for ``seeds`` (a field left by another version of the generator does not)."""
     import json
@@ -227,7 +227,8 @@ def _field_matches(path: str, seeds, *, n_plots: int, tops: str,
     except (OSError, KeyError, ValueError):
         return False
     want = {f"rig_{s}": json.loads(json.dumps(
-        sd.random_session(s, n_plots=n_plots, tops=tops, roll=roll, noise=noise).describe(
+        sd.random_session(s, n_plots=n_plots, tops=tops, roll=roll, noise=noise,
+                          frame_shape=frame_shape).describe(
             with_calibration_error=calibration_error))) for s in seeds}
     return got == want
 
@@ -345,7 +346,7 @@ def random_rig_accuracy(config, *, seeds: Sequence[int] = REPORT_SEEDS,
                         frames_per_plot: int = FRAMES_PER_PLOT, n_plots: int = RIG_PLOTS,
                         workdir: str | None = None, tops: str = "in_view",
                         floor: bool = False, calibration_error: bool = False,
-                        roll: bool = True, noise: bool = True,
+                        roll: bool = True, noise: bool = True, frame_shape=None,
                         progress: Callable[[dict], None] | None = None) -> dict:
     """The engine's accuracy and QA flags on random rigs (one session per seed).
 
@@ -378,6 +379,9 @@ def random_rig_accuracy(config, *, seeds: Sequence[int] = REPORT_SEEDS,
       noise: the rigs' sensor noise levels are drawn
         (:func:`cropheight_jax.synth.depth.rig_noise`, 0.5-4 times the nominal); False: the
         nominal noise (the rigs before it).
+      frame_shape: every rig's depth frame size ``(H, W)``; None (default): each rig's own
+        (:func:`cropheight_jax.synth.depth.rig_frame_shape`; before it every rig had
+        480x640).
       progress: called with each rig's row.
 
     Returns:
@@ -413,18 +417,22 @@ def random_rig_accuracy(config, *, seeds: Sequence[int] = REPORT_SEEDS,
             tag += "_level"
         if not noise:
             tag += "_nominalnoise"
+        if frame_shape is not None:
+            frame_shape = (int(frame_shape[0]), int(frame_shape[1]))
+            tag += f"_{frame_shape[0]}x{frame_shape[1]}"
         if len(tag) > 80:
             import hashlib
             tag = "rigs_" + hashlib.sha256(tag.encode()).hexdigest()[:16]
         field = os.path.join(wd, tag + ".h5")
         out = os.path.join(wd, tag + "_results")
         if not _field_matches(field, seeds, n_plots=n_plots, tops=tops,
-                              calibration_error=calibration_error, roll=roll, noise=noise):
+                              calibration_error=calibration_error, roll=roll, noise=noise,
+                              frame_shape=frame_shape):
             shutil.rmtree(out, ignore_errors=True)       # results of another field
             make_random_depth_field(field, seeds=seeds, n_plots=n_plots,
                                     frames_per_plot=frames_per_plot, tops=tops,
                                     calibration_error=calibration_error, roll=roll,
-                                    noise=noise)
+                                    noise=noise, depth_shape=frame_shape)
         res = process_season(field, out, config=config, progress=False)
         floors = random_rig_floor(field, out, config) if floor else {}
         with h5py.File(field, "r") as f:

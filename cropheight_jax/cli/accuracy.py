@@ -12,6 +12,12 @@ from cropheight_jax.cli.reporting import guard
 from cropheight_jax.errors import CropHeightError
 
 
+def _frame_size(rig: dict) -> str:
+    """A random rig's depth frame size as W x H (640x480 for a row without one)."""
+    h, w = rig.get("frame_shape", (480, 640))
+    return f"{w}x{h}"
+
+
 def _accuracy_setup(args):
     """The accuracy commands' config (``--config`` then each ``--set``), their ``--json``
     directory checked, and the XLA pool sized as process_season.py sizes it (for the
@@ -65,6 +71,10 @@ def cmd_accuracy(argv: Sequence[str], prog: str = "cropheight accuracy") -> int:
                    help="the random rigs' sensors all at the nominal depth noise (default: "
                    "each rig's noise drawn 0.5-4 times it, which the engine estimates per "
                    "session with depth.depth_noise=auto)")
+    p.add_argument("--rig-frame-size", type=positive_int, nargs=2, metavar=("H", "W"),
+                   help="every random rig's depth frames H x W pixels (default: each rig's "
+                   "drawn from real sensor modes, 424x240 to 1280x720, "
+                   "synth.depth.FRAME_SHAPES)")
     p.add_argument("--floor", action="store_true",
                    help="also give method 2's floor on the random rigs: its plot means had it "
                    "measured every plant it saw exactly (true heights; the plants hidden "
@@ -79,6 +89,9 @@ def cmd_accuracy(argv: Sequence[str], prog: str = "cropheight accuracy") -> int:
     p.add_argument("--quiet", action="store_true", help="print the summary line only")
     add_common(p)
     args = p.parse_args(argv)
+    if args.rig_frame_size and min(args.rig_frame_size) < 8:
+        p.error(f"--rig-frame-size needs H, W >= 8, got {args.rig_frame_size[0]} "
+                f"{args.rig_frame_size[1]}")
 
     def run():
         import json
@@ -125,6 +138,7 @@ def cmd_accuracy(argv: Sequence[str], prog: str = "cropheight accuracy") -> int:
                           f"{r['row_distance_m']:.2f} m spacing {r['row_spacing_m']:.2f} m "
                           f"plants {r.get('plant_spacing_m', math.nan):.3f} m "
                           f"noise {1e3 * r.get('noise_sigma_1m_m', NOMINAL_NOISE):.1f} mm "
+                          f"frames {_frame_size(r)} "
                           f"{r['stage']:5s}: method 1 {r['method1_pct']:5.2f} %  method 2 "
                           f"{r['method2_pct']:5.2f} %  count {r['count_pct']:5.2f} %  worst plot "
                           f"{r['worst_plot_pct']:5.1f} %  flagged {r['flagged']}", flush=True)
@@ -134,7 +148,9 @@ def cmd_accuracy(argv: Sequence[str], prog: str = "cropheight accuracy") -> int:
                 n_plots=args.plots or accuracy.RIG_PLOTS, workdir=args.workdir,
                 tops=args.rig_tops, floor=args.floor,
                 calibration_error=args.rig_calibration_error, roll=not args.rig_level,
-                noise=not args.rig_nominal_noise, progress=show_rig)
+                noise=not args.rig_nominal_noise,
+                frame_shape=tuple(args.rig_frame_size) if args.rig_frame_size else None,
+                progress=show_rig)
             r = rr["summary"]
             u = r["unflagged"]
             print(f"RIGS {len(rr['rigs'])} random rigs, {r['plots']} plots, mean over plots: "

@@ -27,8 +27,9 @@ def cmd_synth(argv: Sequence[str], prog: str = "cropheight synth") -> int:
     p.add_argument("--random-passes", type=int, default=0, metavar="N",
                    help="side sessions: N random passes (crop, background, scale, ground row, "
                    "camera, 4 plots with height steps; from --seed) instead of the 3 scenes")
-    p.add_argument("--depth-shape", type=positive_int, nargs=2, default=(480, 640),
-                   metavar=("H", "W"))
+    p.add_argument("--depth-shape", type=positive_int, nargs=2, default=None,
+                   metavar=("H", "W"), help="depth frames (default 480 640; with "
+                   "--random-rigs each rig's own, synth.depth.FRAME_SHAPES)")
     p.add_argument("--compression", choices=("none", "lzf", "gzip", "blosc"), default="lzf")
     p.add_argument("--random-rigs", type=positive_int, metavar="N",
                    help="instead: N depth sessions of random rigs (synth.depth.random_session, "
@@ -50,14 +51,16 @@ def cmd_synth(argv: Sequence[str], prog: str = "cropheight synth") -> int:
         if args.random_rigs:
             make_random_depth_field(args.out, seeds=range(args.seed, args.seed + args.random_rigs),
                                     n_plots=args.plots or 4, frames_per_plot=args.frames_per_plot,
-                                    depth_shape=tuple(args.depth_shape),
+                                    depth_shape=tuple(args.depth_shape)
+                                    if args.depth_shape else None,
                                     compression=args.compression)
             print(args.out)
             return EXIT_OK
         make_synthetic_field(args.out, modality=args.modality, n_plots=args.plots or 7,
                              frames_per_plot=args.frames_per_plot, seed=args.seed,
                              side_shape=tuple(args.side_shape) if args.side_shape else None,
-                             depth_shape=tuple(args.depth_shape), compression=args.compression,
+                             depth_shape=tuple(args.depth_shape or (480, 640)),
+                             compression=args.compression,
                              geo=args.geo, random_passes=args.random_passes)
         print(args.out)
         return EXIT_OK

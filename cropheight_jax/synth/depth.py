@@ -934,6 +934,15 @@ CALIBRATION_ERROR_PITCH_DEG = 1.5
 #: range (a RealSense D435 at 640 px and 87 deg is ~1.7 times it; sunlight, a wide lens or a
 #: low resolution raise the disparity noise, a narrow lens or a better matcher lower it).
 NOISE_FACTOR_RANGE = (0.5, 4.0)
+#: Depth frame sizes (H, W) a random rig's sensor streams, one drawn per rig (uniformly):
+#: RealSense D4xx modes (424x240, 640x360, 640x480, 848x480, 1280x720), an OAK-D's 640x400,
+#: an Azure Kinect's narrow (640x576) and binned wide (512x512) modes. Pixel footprints
+#: at the row differ 3-fold between modes (1.5 times larger to 2 times smaller than at
+#: 640x480: fx grows with the width) and aspect ratios from 16:9 to 1:1 (the vertical
+#: view the rig fits).
+FRAME_SHAPES: tuple[tuple[int, int], ...] = (
+    (240, 424), (360, 640), (400, 640), (480, 640), (480, 848), (576, 640), (512, 512),
+    (720, 1280))
 #: A random rig's camera roll about its optical axis (degrees), uniform in +- this: a mast
 #: on a tractor or a gantry on uneven ground leans sideways by a degree or two.
 RIG_ROLL_DEG = 4.0
@@ -952,6 +961,14 @@ def rig_noise(seed: int) -> float:
     rng = np.random.default_rng(np.random.SeedSequence([int(seed), 0x416, 4]))
     lo, hi = NOISE_FACTOR_RANGE
     return round(NOISE_SIGMA_1M_M * float(np.exp(rng.uniform(math.log(lo), math.log(hi)))), 6)
+
+
+def rig_frame_shape(seed: int) -> tuple[int, int]:
+    """The depth frame size ``(H, W)`` of random rig ``seed`` (one of :data:`FRAME_SHAPES`),
+    from a stream of its own (the planting, roll and noise do not depend on it; the rig's
+    draws are repeated until it sees its row in a frame of this shape)."""
+    rng = np.random.default_rng(np.random.SeedSequence([int(seed), 0x416, 5]))
+    return FRAME_SHAPES[int(rng.integers(len(FRAME_SHAPES)))]
 
 
 def calibration_error(seed: int) -> tuple[float, float]:
@@ -989,7 +1006,8 @@ class RandomSession:
              "plot_height_m": [round(float(v), 3) for v in self.plot_height_m],
              "plant_spacing_m": round(self.plant_spacing_m, 4),
              "height_cv": [round(float(v), 4) for v in self.height_cv],
-             "row_distance_prior": self.write_row_distance}
+             "row_distance_prior": self.write_row_distance,
+             "frame_shape": [int(v) for v in self.frame_shape]}
         if self.noise_sigma_1m_m is not None:
             d["noise_sigma_1m_m"] = self.noise_sigma_1m_m
         if with_calibration_error:
@@ -1046,16 +1064,22 @@ def view_top_m(rig: Rig, frame_shape, z_m: float) -> float:
     return rig.mast_height_m - z_m * math.tan(down)
 
 
+#: Most rigs :func:`random_rig` draws before it gives up on a frame shape (every mode of
+#: :data:`FRAME_SHAPES` needs a few to a few tens).
+RIG_DRAWS_MAX = 10_000
+
+
 def random_rig(rng: np.random.Generator, *, frame_shape=(480, 640)) -> Rig:
     """A rig drawn uniformly from :data:`RIG_RANGES` that sees its measured row.
 
     Draws are repeated until the measured row (from 0.15 m up to 1 m, or the
     camera's reach) lies inside the frame: pitch, mast and row distance are
     drawn independently, as a user mounts a camera, and only rigs that cannot
-    see the row they measure are discarded.
+    see the row they measure are discarded (ValueError after
+    :data:`RIG_DRAWS_MAX` draws: a frame no rig of the ranges sees its row in).
     """
     R = RIG_RANGES
-    while True:
+    for _ in range(RIG_DRAWS_MAX):
         u = {k: rng.uniform(*v) for k, v in R.items() if k != "principal_offset"}
         off = tuple(float(x) for x in rng.uniform(*R["principal_offset"], size=2))
         rig = Rig(mast_height_m=round(u["mast_height_m"], 3),
@@ -1065,9 +1089,11 @@ def random_rig(rng: np.random.Generator, *, frame_shape=(480, 640)) -> Rig:
                   hfov_deg=round(u["hfov_deg"], 2), principal_offset=off, n_rows=3)
         if _row_in_view(rig, frame_shape, min(1.0, rig.mast_height_m - 0.6)):
             return rig
+    raise ValueError(f"no rig of RIG_RANGES sees its row in a {frame_shape[0]}x"
+                     f"{frame_shape[1]} frame ({RIG_DRAWS_MAX} draws)")
 
 
-def random_session(seed: int, *, n_plots: int = 4, frame_shape=(480, 640),
+def random_session(seed: int, *, n_plots: int = 4, frame_shape=None,
                    tops: str = "in_view", roll: bool = True,
                    noise: bool = True) -> RandomSession:
     """The conditions of a random depth session: a rig and a season, deterministic in ``seed``.
@@ -1085,7 +1111,10 @@ def random_session(seed: int, *, n_plots: int = 4, frame_shape=(480, 640),
     plant-height CV (:data:`PLANT_HEIGHT_CV_RANGE`), from a stream of their own (the
     rig does not depend on them); so is the camera's roll (:func:`rig_roll`; ``roll=False``
     keeps the camera level), and so is the sensor's noise (:func:`rig_noise`; ``noise=False``
-    keeps the nominal :data:`NOISE_SIGMA_1M_M`). Half the sessions carry the nominal
+    keeps the nominal :data:`NOISE_SIGMA_1M_M`). The depth frame size is drawn too
+    (:func:`rig_frame_shape`, when ``frame_shape`` is None, the default; an ``(H, W)``,
+    both >= 8, pins it), and the rig and the cap on plot heights depend on it (the rig is
+    drawn until it sees its row in that frame). Half the sessions carry the nominal
     ``row_distance_m``; :func:`cropheight_jax.synth.field.make_random_depth_field`
     writes every session's ``plant_spacing_m`` (a trial's seeding is known).
     """
@@ -1093,6 +1122,10 @@ def random_session(seed: int, *, n_plots: int = 4, frame_shape=(480, 640),
         raise ValueError("n_plots must be >= 2 (a short and a tall plot)")
     if tops not in TOPS:
         raise ValueError(f"tops must be one of {TOPS}, got {tops!r}")
+    frame_shape = rig_frame_shape(seed) if frame_shape is None else (
+        int(frame_shape[0]), int(frame_shape[1]))
+    if min(frame_shape) < 8:
+        raise ValueError(f"frame_shape must be (H, W) with H, W >= 8, got {frame_shape}")
     rng = np.random.default_rng(np.random.SeedSequence([int(seed), 0x416]))
     rig = random_rig(rng, frame_shape=frame_shape)
     if roll:

@@ -122,7 +122,7 @@ def make_synthetic_field(path: str | os.PathLike, *, modality: str = "both", n_p
 
 
 def make_random_depth_field(path: str | os.PathLike, *, seeds, n_plots: int = 4,
-                            frames_per_plot: int = 30, depth_shape=(480, 640),
+                            frames_per_plot: int = 30, depth_shape=None,
                             compression: str = "lzf", tops: str = "in_view",
                             calibration_error: bool = False, roll: bool = True,
                             noise: bool = True) -> str:
@@ -140,9 +140,10 @@ def make_random_depth_field(path: str | os.PathLike, *, seeds, n_plots: int = 4,
     roll is unknown). ``roll``: the rigs' cameras are rolled (:func:`cropheight_jax.synth.
     depth.rig_roll`; False: level). ``noise``: the sensors' noise levels are drawn
     (:func:`cropheight_jax.synth.depth.rig_noise`, 0.5-4 times the nominal; False: the
-    nominal). The rig's conditions are in the session's
-    ``synthetic_rig`` attribute (JSON, with ``calibration_error`` when drawn). Written
-    atomically.
+    nominal). ``depth_shape``: every session's frame size ``(H, W)``; None (default):
+    each rig's own (:func:`cropheight_jax.synth.depth.rig_frame_shape`). The rig's
+    conditions are in the session's ``synthetic_rig`` attribute (JSON, with
+    ``calibration_error`` when drawn). Written atomically.
     """
     import json
 
@@ -156,14 +157,14 @@ def make_random_depth_field(path: str | os.PathLike, *, seeds, n_plots: int = 4,
     with _atomic_h5(path) as f:
         write_root(f, plot_ids, None, field=f"random depth rigs (seeds {seeds})")
         for j, s in enumerate(seeds):
-            rs = sd.random_session(s, n_plots=n_plots, frame_shape=tuple(depth_shape),
+            rs = sd.random_session(s, n_plots=n_plots, frame_shape=depth_shape,
                                    tops=tops, roll=roll, noise=noise)
             name = f"rig_{s}"
             sd.write_depth_session(
                 f, name, plot_order=list(range(j * n_plots, (j + 1) * n_plots)),
                 plot_height_m=np.concatenate([np.full(j * n_plots, 1.0), rs.plot_height_m]),
                 setup=rs.rig, seed=s, date="2026-08-01", frames_per_plot=frames_per_plot,
-                frame_shape=tuple(depth_shape), compression=compression,
+                frame_shape=rs.frame_shape, compression=compression,
                 back_height_m=rs.back_height_m, gap_m=rs.gap_m,
                 missing_plant_p=rs.missing_plant_p, plant_spacing_m=rs.plant_spacing_m,
                 height_cv=np.concatenate([np.full(j * n_plots, sd.PLANT_HEIGHT_CV),

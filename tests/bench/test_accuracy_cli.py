@@ -130,15 +130,22 @@ def test_set_up_b_keeps_its_seed_whatever_is_asked():
         accuracy.depth_accuracy(DepthConfig(), setups=["C"], **kw)
 
 
-def test_rig_tops_reaches_the_generator(monkeypatch, capsys):
-    """``--rig-tops any`` asks the random rigs for plots that may reach out of the view
-    (default ``in_view``); anything else is refused by the parser."""
+def _record(monkeypatch, key: str) -> list:
+    """Replaces accuracy.random_rig_accuracy by a fake that records the ``key`` argument the
+    CLI passed and stops before any rendering; returns the list it appends to."""
     seen = []
 
     def fake(config, **kw):
-        seen.append(kw["tops"])
-        raise SystemExit(0)                               # stop before any rendering
+        seen.append(kw[key])
+        raise SystemExit(0)
     monkeypatch.setattr(accuracy, "random_rig_accuracy", fake)
+    return seen
+
+
+def test_rig_tops_reaches_the_generator(monkeypatch, capsys):
+    """``--rig-tops any`` asks the random rigs for plots that may reach out of the view
+    (default ``in_view``); anything else is refused by the parser."""
+    seen = _record(monkeypatch, "tops")
     base = ["accuracy", "--setups", "--rig-seeds", "5", "--plots", "2"]
     for extra, want in (([], "in_view"), (["--rig-tops", "any"], "any")):
         with pytest.raises(SystemExit):
@@ -152,12 +159,7 @@ def test_rig_tops_reaches_the_generator(monkeypatch, capsys):
 def test_rig_nominal_noise_reaches_the_generator(monkeypatch, tmp_path):
     """``--rig-nominal-noise`` asks the random rigs for the nominal sensor noise (default:
     each rig's drawn); a field of one kind is not reused for the other."""
-    seen = []
-
-    def fake(config, **kw):
-        seen.append(kw["noise"])
-        raise SystemExit(0)                               # stop before any rendering
-    monkeypatch.setattr(accuracy, "random_rig_accuracy", fake)
+    seen = _record(monkeypatch, "noise")
     base = ["accuracy", "--setups", "--rig-seeds", "5", "--plots", "2"]
     for extra, want in (([], True), (["--rig-nominal-noise"], False)):
         with pytest.raises(SystemExit):
@@ -167,8 +169,34 @@ def test_rig_nominal_noise_reaches_the_generator(monkeypatch, tmp_path):
     from cropheight_jax.synth.field import make_random_depth_field
     field = make_random_depth_field(tmp_path / "n.h5", seeds=[5], n_plots=2,
                                     frames_per_plot=2, depth_shape=(48, 64), noise=False)
-    assert accuracy._field_matches(field, [5], n_plots=2, tops="in_view", noise=False)
+    kw = dict(n_plots=2, tops="in_view", frame_shape=(48, 64))
+    assert accuracy._field_matches(field, [5], noise=False, **kw)
+    assert not accuracy._field_matches(field, [5], **kw)
+
+
+def test_rig_frame_size_reaches_the_generator(monkeypatch, tmp_path, capsys):
+    """``--rig-frame-size H W`` pins every random rig's depth frames (default: each rig's
+    own, None); a field of one frame size is not reused for another."""
+    seen = _record(monkeypatch, "frame_shape")
+    base = ["accuracy", "--setups", "--rig-seeds", "5", "--plots", "2"]
+    for extra, want in (([], None), (["--rig-frame-size", "240", "424"], (240, 424))):
+        with pytest.raises(SystemExit):
+            main(base + extra)
+        assert seen[-1] == want
+    for bad in (["--rig-frame-size", "240"], ["--rig-frame-size", "0", "424"],
+                ["--rig-frame-size", "4", "424"]):
+        with pytest.raises(SystemExit) as e:
+            main(base + bad)
+        assert e.value.code == 2
+    capsys.readouterr()
+    monkeypatch.undo()
+    from cropheight_jax.synth.field import make_random_depth_field
+    field = make_random_depth_field(tmp_path / "s.h5", seeds=[5], n_plots=2,
+                                    frames_per_plot=1, depth_shape=(48, 64))
+    assert accuracy._field_matches(field, [5], n_plots=2, tops="in_view", frame_shape=(48, 64))
     assert not accuracy._field_matches(field, [5], n_plots=2, tops="in_view")
+    assert not accuracy._field_matches(field, [5], n_plots=2, tops="in_view",
+                                       frame_shape=(64, 48))
 
 
 def test_a_stale_rig_field_is_rendered_again(tmp_path, capsys):

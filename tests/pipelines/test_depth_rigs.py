@@ -1,14 +1,16 @@
 """The depth method on rigs it was not built on: short plots before tall rows, and back.
 
 Each rig of :data:`RIGS` (a steep 70 deg pitch, a 90 deg field of view, a 1.9 m mast, a
-row 0.5 m from the camera) passes a 0.3-0.5 m plot in front of rows over 1.5 m tall and a
-tall plot in front of short rows; the session's row is estimated as the engine does
+row 0.5 m from the camera; and the 90 deg rig at 424 x 240 px, :data:`RIG_FRAME_SHAPE`,
+the smallest frames the random rigs draw) passes a 0.3-0.5 m plot in front of rows over
+1.5 m tall and a tall plot in front of short rows; the session's row is estimated as the
+engine does
 (``front_row="session"``). Truth is known by construction (synth.depth).
 
 | what | reference | tolerance |
 | --- | --- | --- |
 | front-row distance used, every frame | the rig's row distance | 0.12 m (plants stand +-1.5 cm around it; the band centre is the near side of the plants) |
-| plot mean, method 2 (registered) | mean of the plot's true plant heights | 3 % |
+| plot mean, method 2 (registered) | mean of the plot's true plant heights | 3 %; 5 % at 424 x 240 px (a pixel there spans 1.2 cm at the plants, 3 % of a 0.4 m plant, and the 5-tap edge-aware mean 2.4 cm each side: the short plot reads -3.4 / -1.3 % on seeds 3 / 4, -1.6 / +0.8 % at 480 x 640; docs/measurements.md, ninth round) |
 | plot mean, method 1 (frames) | the same | 5 % (its peaks read short plants 2-4 % low at 90 deg and 0.5 m rows) |
 """
 import numpy as np
@@ -28,22 +30,28 @@ RIGS = {
     "row_0.5m": sd.Rig(mast_height_m=2.5, camera_pitch_deg=60.0, row_distance_m=0.5,
                        row_spacing_m=0.65, hfov_deg=80.0),
 }
+RIGS["wide_90deg_424x240"] = RIGS["wide_90deg"]
+#: Depth frame sizes (H, W) of the rigs that are not 480 x 640 (a RealSense's modes).
+RIG_FRAME_SHAPE = {"wide_90deg_424x240": (240, 424)}
+#: Method 2's tolerance where it is not 3 % (see the table above).
+METHOD2_TOL = {"wide_90deg_424x240": 0.05}
 
 
-def _scene(rig, seed):
+def _scene(rig, seed, frame_shape=(480, 640)):
     tall = min(1.4, (rig.mast_height_m - 0.25) / (1 + 2.5 * sd.PLANT_HEIGHT_CV))
     behind_short = min(1.6, (rig.mast_height_m - 0.12) / (1 + 2.5 * sd.PLANT_HEIGHT_CV))
     assert behind_short > 1.5
     back = np.array([[behind_short, 0.45], [behind_short, 0.5]])
     return sd.build_scene(plot_order=[0, 1], plot_height_m=[0.4, tall], setup=rig, seed=seed,
-                          frames_per_plot=20, alley_frames=3, back_height_m=back)
+                          frames_per_plot=20, alley_frames=3, back_height_m=back,
+                          frame_shape=frame_shape)
 
 
 @pytest.mark.slow
 @pytest.mark.parametrize("name", sorted(RIGS))
 def test_short_before_tall_and_tall_before_short(name):
     rig = RIGS[name]
-    sc = _scene(rig, seed=3)
+    sc = _scene(rig, seed=3, frame_shape=RIG_FRAME_SHAPE.get(name, (480, 640)))
     # private precondition of the synthetic rig (no public function states it): row in view
     assert sd._row_in_view(rig, sc.frame_shape, 1.0)
     depth = sd.render_depth_frames(sc)
@@ -52,5 +60,5 @@ def test_short_before_tall_and_tall_before_short(name):
     zf = res["front_row_z_m"][sc.plot_index >= 0]
     assert np.all(np.abs(zf - rig.row_distance_m) < 0.12), (zf.min(), zf.max())
     e1, e2, _ = A.plot_errors(res, sc.plot_index, sc.truth, cfg, signed=True)
-    assert np.all(np.abs(e2) < 0.03), (e1, e2)
+    assert np.all(np.abs(e2) < METHOD2_TOL.get(name, 0.03)), (e1, e2)
     assert np.all(np.abs(e1) < 0.05), (e1, e2)

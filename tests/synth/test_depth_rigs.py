@@ -257,3 +257,54 @@ def test_sensor_noise_is_drawn_apart_and_rendered():
     with pytest.raises(ValueError, match="noise_sigma_1m_m"):
         sd.build_scene(plot_order=[0], plot_height_m=[1.0], setup="A", seed=0,
                        frames_per_plot=2, noise_sigma_1m_m=0.0)
+
+
+def test_frame_size_is_drawn_apart_and_written(tmp_path):
+    """Each random rig's depth frame size is one of FRAME_SHAPES, from a stream of its own:
+    the planting, roll and noise are the pinned session's, the rig sees its row in frames
+    of that size, and the field writes each session at its own size."""
+    shapes = [sd.rig_frame_shape(s) for s in range(1, 121)]
+    assert shapes == [sd.rig_frame_shape(s) for s in range(1, 121)]          # deterministic
+    assert set(shapes) == set(sd.FRAME_SHAPES)                                # all drawn
+    for s in range(1, 31):
+        rs, pinned = sd.random_session(s), sd.random_session(s, frame_shape=(480, 640))
+        assert rs.frame_shape == sd.rig_frame_shape(s)
+        assert rs.describe()["frame_shape"] == list(rs.frame_shape)
+        assert pinned.describe()["frame_shape"] == [480, 640]
+        assert sd._row_in_view(rs.rig, rs.frame_shape, min(1.0, rs.rig.mast_height_m - 0.6))
+        assert rs.plant_spacing_m == pinned.plant_spacing_m
+        np.testing.assert_array_equal(rs.height_cv, pinned.height_cv)
+        assert rs.rig.camera_roll_deg == pinned.rig.camera_roll_deg == sd.rig_roll(s)
+        assert rs.noise_sigma_1m_m == pinned.noise_sigma_1m_m == sd.rig_noise(s)
+    # the draws of seeds 4 and 1 (the README's table has them): two small frames, fast
+    seeds = [4, 1]
+    assert [sd.rig_frame_shape(s) for s in seeds] == [(240, 424), (400, 640)]
+    p = make_random_depth_field(tmp_path / "sizes.h5", seeds=seeds, n_plots=2,
+                                frames_per_plot=1)
+    assert validate(p) == []
+    with h5py.File(p, "r") as f:
+        for s in seeds:
+            g = f["sessions"][f"rig_{s}"]
+            h, w = sd.rig_frame_shape(s)
+            assert g["depth"].shape[1:] == (h, w)
+            assert json.loads(g.attrs["synthetic_rig"]) == json.loads(json.dumps(
+                sd.random_session(s, n_plots=2).describe()))
+            want = sd.random_session(s, n_plots=2).rig.intrinsics((h, w))
+            assert g.attrs["fx"] == pytest.approx(want["fx"])
+            assert g.attrs["cy"] == pytest.approx(want["cy"])
+
+
+def test_synth_command_draws_or_pins_the_random_rigs_frame_size(tmp_path, capsys):
+    """``cropheight synth --random-rigs`` writes each rig at its drawn frame size, or every
+    one at ``--depth-shape``; a frame too small for any rig is exit 2."""
+    from cropheight_jax.cli import main
+    argv = ["--random-rigs", "1", "--seed", "4", "--plots", "2", "--frames-per-plot", "1"]
+    drawn, pinned = tmp_path / "drawn.h5", tmp_path / "pinned.h5"
+    assert main(["synth", str(drawn), *argv]) == 0
+    assert main(["synth", str(pinned), *argv, "--depth-shape", "48", "64"]) == 0
+    with h5py.File(drawn, "r") as a, h5py.File(pinned, "r") as b:
+        assert a["sessions/rig_4/depth"].shape[1:] == sd.rig_frame_shape(4) == (240, 424)
+        assert b["sessions/rig_4/depth"].shape[1:] == (48, 64)
+    with pytest.raises(ValueError, match="H, W >= 8"):
+        sd.random_session(4, frame_shape=(4, 64))
+    capsys.readouterr()
