@@ -12,12 +12,6 @@ from cropheight_jax.cli.reporting import guard
 from cropheight_jax.errors import CropHeightError
 
 
-def _frame_size(rig: dict) -> str:
-    """A random rig's depth frame size as W x H (640x480 for a row without one)."""
-    h, w = rig.get("frame_shape", (480, 640))
-    return f"{w}x{h}"
-
-
 def _accuracy_setup(args):
     """The accuracy commands' config (``--config`` then each ``--set``), their ``--json``
     directory checked, and the XLA pool sized as process_season.py sizes it (for the
@@ -138,7 +132,7 @@ def cmd_accuracy(argv: Sequence[str], prog: str = "cropheight accuracy") -> int:
                           f"{r['row_distance_m']:.2f} m spacing {r['row_spacing_m']:.2f} m "
                           f"plants {r.get('plant_spacing_m', math.nan):.3f} m "
                           f"noise {1e3 * r.get('noise_sigma_1m_m', NOMINAL_NOISE):.1f} mm "
-                          f"frames {_frame_size(r)} "
+                          f"frames {r['frame_shape'][1]}x{r['frame_shape'][0]} "
                           f"{r['stage']:5s}: method 1 {r['method1_pct']:5.2f} %  method 2 "
                           f"{r['method2_pct']:5.2f} %  count {r['count_pct']:5.2f} %  worst plot "
                           f"{r['worst_plot_pct']:5.1f} %  flagged {r['flagged']}", flush=True)

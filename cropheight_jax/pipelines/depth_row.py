@@ -125,14 +125,19 @@ def frame_noise(depth, depth_scale_m, *, lag: int) -> jnp.ndarray:
                        jnp.asarray(depth))
 
 
-def noise_sample_frames(n_frames: int, frames=None) -> np.ndarray:
-    """(S,) int64 the frames :func:`session_noise` samples: :data:`NOISE_SAMPLE_FRAMES`
-    evenly over ``frames`` (sorted; default all ``n_frames``), or all of them if fewer."""
+def _even_sample(n_frames: int, k: int, frames=None) -> np.ndarray:
+    """(S,) int64 ``k`` frames spread evenly over ``frames`` (sorted; default all
+    ``n_frames``), or all of them if there are no more than ``k``."""
     cand = np.arange(n_frames) if frames is None else np.asarray(frames, np.int64).reshape(-1)
-    k = NOISE_SAMPLE_FRAMES
     if cand.size <= k:
         return cand.astype(np.int64)
     return cand[np.unique(np.linspace(0, cand.size - 1, k).round().astype(np.int64))]
+
+
+def noise_sample_frames(n_frames: int, frames=None) -> np.ndarray:
+    """(S,) int64 the frames :func:`session_noise` samples: :data:`NOISE_SAMPLE_FRAMES`
+    evenly over ``frames`` (sorted; default all ``n_frames``), or all of them if fewer."""
+    return _even_sample(n_frames, NOISE_SAMPLE_FRAMES, frames)
 
 
 def session_noise(read: Callable[[np.ndarray], np.ndarray], n_frames: int,
@@ -264,10 +269,7 @@ def session_row(read: Callable[[np.ndarray], np.ndarray], n_frames: int, calib: 
       noise_1m: the session's depth noise at 1 m (:func:`session_noise`; NaN: the
         config's).
     """
-    k = cfg.row_sample_frames
-    cand = np.arange(n_frames) if frames is None else np.asarray(frames, np.int64).reshape(-1)
-    idx = cand if cand.size <= k else \
-        cand[np.unique(np.linspace(0, cand.size - 1, k).round().astype(np.int64))]
+    idx = _even_sample(n_frames, cfg.row_sample_frames, frames)
     if idx.size == 0:
         return estimate_session_row(np.zeros((0, 1)), idx, cfg=cfg, prior_m=prior_m)
     hists = np.asarray(frame_histograms(read(idx), calib, np.float32(noise_1m), cfg=cfg))
