@@ -210,7 +210,7 @@ WRONG_FRAC = 0.10
 
 def _field_matches(path: str, seeds, *, n_plots: int, tops: str,
                    calibration_error: bool = False, roll: bool = True,
-                   noise: bool = True, frame_shape=None) -> bool:
+                   noise: bool = True, frame_shape=None, travel=None) -> bool:
     """Whether the random-rig field at ``path`` holds exactly the sessions the generator
     draws now for ``seeds`` (a field left by another version of the generator does not)."""
     import json
@@ -228,7 +228,7 @@ def _field_matches(path: str, seeds, *, n_plots: int, tops: str,
         return False
     want = {f"rig_{s}": json.loads(json.dumps(
         sd.random_session(s, n_plots=n_plots, tops=tops, roll=roll, noise=noise,
-                          frame_shape=frame_shape).describe(
+                          frame_shape=frame_shape, travel=travel).describe(
             with_calibration_error=calibration_error))) for s in seeds}
     return got == want
 
@@ -347,6 +347,7 @@ def random_rig_accuracy(config, *, seeds: Sequence[int] = REPORT_SEEDS,
                         workdir: str | None = None, tops: str = "in_view",
                         floor: bool = False, calibration_error: bool = False,
                         roll: bool = True, noise: bool = True, frame_shape=None,
+                        travel: float | None = None,
                         progress: Callable[[dict], None] | None = None) -> dict:
     """The engine's accuracy and QA flags on random rigs (one session per seed).
 
@@ -382,6 +383,9 @@ def random_rig_accuracy(config, *, seeds: Sequence[int] = REPORT_SEEDS,
       frame_shape: every rig's depth frame size ``(H, W)``; None (default): each rig's own
         (:func:`cropheight_jax.synth.depth.rig_frame_shape`; before it every rig had
         480x640).
+      travel: every pass's steady travel per frame (m); None (default): each rig's own
+        speed (:func:`cropheight_jax.synth.depth.rig_speed`; before it every pass moved
+        5 cm per frame), plots as long as ``frames_per_plot`` frames at 5 cm.
       progress: called with each rig's row.
 
     Returns:
@@ -420,6 +424,9 @@ def random_rig_accuracy(config, *, seeds: Sequence[int] = REPORT_SEEDS,
         if frame_shape is not None:
             frame_shape = (int(frame_shape[0]), int(frame_shape[1]))
             tag += f"_{frame_shape[0]}x{frame_shape[1]}"
+        if travel is not None:
+            travel = float(travel)
+            tag += f"_t{travel:g}"
         if len(tag) > 80:
             import hashlib
             tag = "rigs_" + hashlib.sha256(tag.encode()).hexdigest()[:16]
@@ -427,12 +434,12 @@ def random_rig_accuracy(config, *, seeds: Sequence[int] = REPORT_SEEDS,
         out = os.path.join(wd, tag + "_results")
         if not _field_matches(field, seeds, n_plots=n_plots, tops=tops,
                               calibration_error=calibration_error, roll=roll, noise=noise,
-                              frame_shape=frame_shape):
+                              frame_shape=frame_shape, travel=travel):
             shutil.rmtree(out, ignore_errors=True)       # results of another field
             make_random_depth_field(field, seeds=seeds, n_plots=n_plots,
                                     frames_per_plot=frames_per_plot, tops=tops,
                                     calibration_error=calibration_error, roll=roll,
-                                    noise=noise, depth_shape=frame_shape)
+                                    noise=noise, depth_shape=frame_shape, travel=travel)
         res = process_season(field, out, config=config, progress=False)
         floors = random_rig_floor(field, out, config) if floor else {}
         with h5py.File(field, "r") as f:

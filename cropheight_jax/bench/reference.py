@@ -534,27 +534,7 @@ class DepthReference:
 
     def shift(self, prev, cur) -> float:
         """Registration shift (samples) by a Python loop over candidate shifts."""
-        S, m0, M = self.S, self.m0, self.M
-        ref = prev[m0:m0 + M]
-        pad = np.concatenate([np.full(S, np.nan, F32), cur, np.full(S, np.nan, F32)])
-        losses = np.full(2 * S + 1, np.inf, F32)
-        for j, s in enumerate(range(-S, S + 1)):
-            win = pad[m0 - s + S:m0 - s + S + M]
-            ok = np.isfinite(win) & np.isfinite(ref)
-            n = int(ok.sum())
-            if n >= self.min_overlap:
-                losses[j] = np.abs(win[ok] - ref[ok]).sum(dtype=F32) / F32(n)
-        j = int(np.argmin(losses))
-        best = losses[j]
-        if not np.isfinite(best):
-            return math.nan
-        shift = float(j - S)
-        if S > 0 and 0 < j < 2 * S and np.isfinite(losses[j - 1]) and np.isfinite(losses[j + 1]):
-            lm, lp = losses[j - 1], losses[j + 1]
-            den = 2.0 * (max(lm, lp) - best)
-            if den > 0:
-                shift += float(np.clip((lm - lp) / den, -0.5, 0.5))
-        return shift
+        return _shift_samples(prev, cur, self.S, self.m0, self.M, self.min_overlap)
 
     def process(self, depth: np.ndarray, plot: int, z_prior: float = math.nan,
                 spacing_m: float | None = None) -> DepthFrame:
@@ -659,17 +639,78 @@ def _cluster_plants(pos, height, valid, coverage, *, radius, min_support, length
     return np.asarray(out_h, F32), np.asarray(out_x)
 
 
-def register_plot(frames: list[DepthFrame], *, cfg: DepthConfig) -> RegisteredPlot:
-    """Method 2 for one contiguous run of frames of one plot (mirrors the pipeline's)."""
-    k = cfg.grid_size
-    med = np.stack([f.med for f in frames])
-    sm = np.stack([f.smooth for f in frames])
+def _shift_samples(prev, cur, S: int, m0: int, M: int, min_overlap: int) -> float:
+    """Registration shift (samples) of ``cur`` onto ``prev`` by a Python loop over candidate
+    shifts ``-S..S`` (masked mean L1 over ``prev[m0:m0 + M]``, equiangular refinement)."""
+    ref = prev[m0:m0 + M]
+    pad = np.concatenate([np.full(S, np.nan, F32), cur, np.full(S, np.nan, F32)])
+    losses = np.full(2 * S + 1, np.inf, F32)
+    for j, s in enumerate(range(-S, S + 1)):
+        win = pad[m0 - s + S:m0 - s + S + M]
+        ok = np.isfinite(win) & np.isfinite(ref)
+        n = int(ok.sum())
+        if n >= min_overlap:
+            losses[j] = np.abs(win[ok] - ref[ok]).sum(dtype=F32) / F32(n)
+    j = int(np.argmin(losses))
+    best = losses[j]
+    if not np.isfinite(best):
+        return math.nan
+    shift = float(j - S)
+    if S > 0 and 0 < j < 2 * S and np.isfinite(losses[j - 1]) and np.isfinite(losses[j + 1]):
+        lm, lp = losses[j - 1], losses[j + 1]
+        den = 2.0 * (max(lm, lp) - best)
+        if den > 0:
+            shift += float(np.clip((lm - lp) / den, -0.5, 0.5))
+    return shift
+
+
+def _run_offsets(frames: list[DepthFrame], *, cfg: DepthConfig) -> tuple[np.ndarray, float]:
+    """A run's camera offsets and median travel (mirrors ``depth_plots.run_offsets``): the
+    chain of shifts, and with ``cfg.reg_baseline_m`` the frame pairs about that far apart,
+    by dense least squares."""
     sh = np.array([f.shift_m for f in frames], np.float64)
     steps = sh[1:].copy()
     fin = np.isfinite(steps)
     steps[~fin] = float(np.median(steps[fin])) if fin.any() else 0.0
     offset = np.concatenate([[0.0], np.cumsum(steps)])
     travel = abs(float(np.median(steps))) if steps.size else 0.0
+    n = len(frames)
+    if cfg.reg_baseline_m <= 0 or travel <= 0 or n < 3:
+        return offset, travel
+    lag = int(min(n - 1, math.floor(cfg.reg_baseline_m / travel + 1e-9)))
+    if lag < 2:
+        return offset, travel
+    k = cfg.grid_size
+    half = cfg.samples("middle_half")
+    m0 = max(k // 2 - half, 0)
+    M = min(2 * half + 1, k - m0)
+    mo = max(int(math.ceil(cfg.reg_min_overlap * M)), 1)
+    rows, rhs, wts = [], [], []
+    for a in range(n - 1):                                  # a Python loop over pairs
+        rows.append((a, a + 1))
+        rhs.append(steps[a])
+        wts.append(1.0 if fin[a] else 1e-3)
+    for a in range(n - lag):
+        d = _shift_samples(frames[a].smooth, frames[a + lag].smooth, cfg.samples("max_shift"),
+                           m0, M, mo) * cfg.grid_step_m
+        if np.isfinite(d) and abs(d - (offset[a + lag] - offset[a])) <= 0.01:   # 1 cm gate
+            rows.append((a, a + lag))
+            rhs.append(d)
+            wts.append(1.0)
+    A = np.zeros((len(rows), n))
+    for r, (a, b) in enumerate(rows):
+        A[r, b], A[r, a] = 1.0, -1.0
+    w = np.sqrt(np.asarray(wts))
+    x = np.linalg.lstsq(A[:, 1:] * w[:, None], np.asarray(rhs) * w, rcond=None)[0]
+    return np.concatenate([[0.0], x]), travel
+
+
+def register_plot(frames: list[DepthFrame], *, cfg: DepthConfig) -> RegisteredPlot:
+    """Method 2 for one contiguous run of frames of one plot (mirrors the pipeline's)."""
+    k = cfg.grid_size
+    med = np.stack([f.med for f in frames])
+    sm = np.stack([f.smooth for f in frames])
+    offset, travel = _run_offsets(frames, cfg=cfg)
     step = cfg.grid_step_m
     x_first = float(metric_grid(cfg)[0])
     rel = np.round(offset / step).astype(np.int64)

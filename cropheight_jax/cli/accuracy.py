@@ -69,6 +69,11 @@ def cmd_accuracy(argv: Sequence[str], prog: str = "cropheight accuracy") -> int:
                    help="every random rig's depth frames H x W pixels (default: each rig's "
                    "drawn from real sensor modes, 424x240 to 1280x720, "
                    "synth.depth.FRAME_SHAPES)")
+    p.add_argument("--rig-travel", type=float, metavar="M",
+                   help="every random rig's pass at a steady M metres per frame (default: "
+                   "each pass's speed drawn, 1-15 cm per frame, swinging along the pass, a "
+                   "third of them stopping once; synth.depth.rig_speed; 0.05: the passes "
+                   "before it)")
     p.add_argument("--floor", action="store_true",
                    help="also give method 2's floor on the random rigs: its plot means had it "
                    "measured every plant it saw exactly (true heights; the plants hidden "
@@ -83,6 +88,9 @@ def cmd_accuracy(argv: Sequence[str], prog: str = "cropheight accuracy") -> int:
     p.add_argument("--quiet", action="store_true", help="print the summary line only")
     add_common(p)
     args = p.parse_args(argv)
+    if args.rig_travel is not None and not (math.isfinite(args.rig_travel)
+                                            and 0 < args.rig_travel <= 1):
+        p.error(f"--rig-travel needs 0 < M <= 1 (metres per frame), got {args.rig_travel}")
     if args.rig_frame_size and min(args.rig_frame_size) < 8:
         p.error(f"--rig-frame-size needs H, W >= 8, got {args.rig_frame_size[0]} "
                 f"{args.rig_frame_size[1]}")
@@ -133,6 +141,8 @@ def cmd_accuracy(argv: Sequence[str], prog: str = "cropheight accuracy") -> int:
                           f"plants {r.get('plant_spacing_m', math.nan):.3f} m "
                           f"noise {1e3 * r.get('noise_sigma_1m_m', NOMINAL_NOISE):.1f} mm "
                           f"frames {r['frame_shape'][1]}x{r['frame_shape'][0]} "
+                          f"travel {100 * r.get('travel_m', 0.05):.1f} cm"
+                          f"{' stop' if r.get('stop_frames') else ''} "
                           f"{r['stage']:5s}: method 1 {r['method1_pct']:5.2f} %  method 2 "
                           f"{r['method2_pct']:5.2f} %  count {r['count_pct']:5.2f} %  worst plot "
                           f"{r['worst_plot_pct']:5.1f} %  flagged {r['flagged']}", flush=True)
@@ -144,7 +154,7 @@ def cmd_accuracy(argv: Sequence[str], prog: str = "cropheight accuracy") -> int:
                 calibration_error=args.rig_calibration_error, roll=not args.rig_level,
                 noise=not args.rig_nominal_noise,
                 frame_shape=tuple(args.rig_frame_size) if args.rig_frame_size else None,
-                progress=show_rig)
+                travel=args.rig_travel, progress=show_rig)
             r = rr["summary"]
             u = r["unflagged"]
             print(f"RIGS {len(rr['rigs'])} random rigs, {r['plots']} plots, mean over plots: "

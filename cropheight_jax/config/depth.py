@@ -182,6 +182,14 @@ class DepthConfig:
     reg_max_shift_m: float = 0.25
     """Largest shift searched between consecutive frames (m, > 0). Default: 1.5 m/s at 6
     Hz."""
+    reg_baseline_m: float = 0.0
+    """Long-baseline registration (m, >= 0; at most ``reg_max_shift_m``): in a run of frames
+    whose median travel is at most half of it, each frame is also registered against the
+    frame about this far on (0.15 m was tried), and the run's camera offsets are the
+    least-squares fit of both sets of shifts (a slow pass chains many small shifts, whose
+    errors add up: a plant seen by a hundred frames may be smeared over centimetres).
+    Default 0: the consecutive shifts only (the paper; on the tuning rigs with their
+    speeds drawn the long baseline cost a little, see ``docs/depth_method.md``)."""
     reg_middle_half_m: float = 0.5
     """Half-width of the contour's middle range compared between frames (m, > 0)."""
     reg_max_shift_px: int = 60
@@ -321,6 +329,8 @@ class DepthConfig:
         need(0 <= self.mode_min_prominence <= 1, "mode_min_prominence must be in [0, 1]")
         need(0 < self.reg_middle_frac <= 1, "reg_middle_frac must be in (0, 1]")
         need(0 < self.reg_min_overlap <= 1, "reg_min_overlap must be in (0, 1]")
+        need(0 <= self.reg_baseline_m <= self.reg_max_shift_m,
+             "reg_baseline_m must be in [0, reg_max_shift_m]")
         need(0 <= self.cluster_min_support <= 1, "cluster_min_support must be in [0, 1]")
         need(self.mode_smooth_bins >= 0, "mode_smooth_bins must be >= 0")
         for name in ("mode_stride", "grid_size", "grid_max_span", "peak_half_window",

@@ -441,17 +441,17 @@ class DepthRunner:
             # parts of older runs lack the tops' Z: no leaf test there
             cz = None if any(v is None for v in run["contour_z_m"]) \
                 else np.concatenate(run["contour_z_m"])
+            contour, shift = np.concatenate(run["contour_m"]), np.concatenate(run["shift_m"])
+            offsets = self.pipe.run_offsets(contour, shift, cfg=self.plot_cfg)
             # the plot's means are fitted once from its pooled runs (plot_mean below)
-            res = self.pipe.register_plot(np.concatenate(run["contour_m"]), contour_x,
-                                          np.concatenate(run["shift_m"]), cfg=self.plot_cfg,
-                                          fit_mean=False, contour_z_m=cz)
+            res = self.pipe.register_plot(contour, contour_x, shift, cfg=self.plot_cfg,
+                                          fit_mean=False, contour_z_m=cz, offsets=offsets)
             estimator[:] = [res.estimator]
             fp = self.pipe.frames_plot(np.concatenate(run["peak_height_m"]),
-                                       np.concatenate(run["peak_x_m"]),
-                                       np.concatenate(run["contour_m"]), contour_x,
-                                       np.concatenate(run["shift_m"]), cfg=self.plot_cfg,
-                                       fit_mean=False, gaps_m=res.gaps_m,
-                                       reference_m=res.plant_height_m, leaves_m=res.leaf_x_m)
+                                       np.concatenate(run["peak_x_m"]), contour, contour_x,
+                                       shift, cfg=self.plot_cfg, fit_mean=False,
+                                       gaps_m=res.gaps_m, reference_m=res.plant_height_m,
+                                       leaves_m=res.leaf_x_m, offsets=offsets)
             frame_plants.setdefault(run_plot, []).append(
                 np.asarray(fp.plant_height_m, np.float64))
             bounds["frames"].setdefault(run_plot, []).append(fp.hidden_bound_m)

@@ -560,7 +560,8 @@ def process_batch(state: DepthState, depth, valid, plot_index, calib: DepthCalib
 _PLOT_NAMES = frozenset({
     "FramesPlot", "PlotEvidence", "RegisteredPlot", "censored_mean", "frames_estimator",
     "frames_plot", "frames_plot_mean", "hidden_plant_positions", "leaf_tops", "plot_qa",
-    "register_plot", "registered_plot_mean", "view_bottom_height", "view_top_height"})
+    "register_plot", "registered_plot_mean", "RunOffsets", "run_offsets", "view_bottom_height",
+    "view_top_height"})
 
 
 def __getattr__(name: str):

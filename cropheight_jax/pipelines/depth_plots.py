@@ -35,7 +35,7 @@ import numpy as np
 
 from cropheight_jax.config.depth import DepthConfig
 from cropheight_jax.kernels import censored, peaks, registration, signal1d
-from cropheight_jax.pipelines.depth import metric_grid, sample_step, smooth_contours
+from cropheight_jax.pipelines.depth import _shift_kw, metric_grid, sample_step, smooth_contours
 
 
 class RegisteredPlot(NamedTuple):
@@ -438,6 +438,134 @@ def _run_offsets(shift_m, F: int) -> tuple[np.ndarray, float]:
     return offset, travel
 
 
+#: A long-baseline shift that differs from the chain of consecutive shifts over the same
+#: frames by more than this (m) is taken for a wrong match and left out
+#: (:func:`run_offsets`; chosen on tuning seeds 900-931: at 3 cm a noisy rig's stopped
+#: frames let wrong matches through and one plot read 11 % off).
+REG_BASELINE_GATE_M = 0.01
+#: Weight of a missing consecutive shift (replaced by the run's median) in the fit: it only
+#: keeps the offsets defined where nothing else ties two frames together.
+REG_MISSING_WEIGHT = 1e-3
+
+
+class RunOffsets(NamedTuple):
+    """Camera offsets of a run's frames (:func:`run_offsets`).
+
+    Attributes:
+      offset_m: (F,) float64 camera position of each frame (m along travel from the
+        run's first camera).
+      travel_m: the run's median |consecutive shift| (m; 0 when none is known).
+      baseline_lag: frames between the long-baseline pairs (0: none used).
+      baseline_pairs: long-baseline pairs that entered the fit.
+    """
+    offset_m: np.ndarray
+    travel_m: float
+    baseline_lag: int = 0
+    baseline_pairs: int = 0
+
+
+@functools.partial(jax.jit, static_argnames=("cfg",))
+def _lag_shifts(contour, lag, *, cfg: DepthConfig):
+    """Shift (m) from frame ``f`` to frame ``f + lag`` of (F, K) contours, NaN past the end
+    (the per-frame step's search on the same smoothed contours; one compile per bucket)."""
+    _, sm = smooth_contours(contour, cfg=cfg)
+    F = sm.shape[0]
+    j = jnp.arange(F) + lag
+    cur = jnp.where((j < F)[:, None], sm[jnp.minimum(j, F - 1)], jnp.nan)
+    s, _ = jax.vmap(functools.partial(registration.shift_search,
+                                      **_shift_kw(sm.shape[-1], cfg)))(sm, cur)
+    return s * cfg.grid_step_m
+
+
+def _fit_offsets(F: int, i: np.ndarray, j: np.ndarray, d: np.ndarray, w: np.ndarray,
+                 x0: np.ndarray) -> np.ndarray:
+    """Least-squares offsets ``x`` (F,), ``x[0] = 0``, of the weighted equations
+    ``x[j] - x[i] = d`` (conjugate gradients on the normal equations from ``x0``; the
+    system is banded and connected, so it converges within F iterations)."""
+    def normal(x):
+        r = w * (x[j] - x[i])
+        g = np.bincount(j, r, minlength=F) - np.bincount(i, r, minlength=F)
+        g[0] = 0.0
+        return g
+    rhs = np.bincount(j, w * d, minlength=F) - np.bincount(i, w * d, minlength=F)
+    rhs[0] = 0.0
+    x = x0.astype(np.float64).copy()
+    x[0] = 0.0
+    r = rhs - normal(x)
+    p = r.copy()
+    rr = float(r @ r)
+    tol = 1e-24 * max(float(rhs @ rhs), 1e-30)
+    for _ in range(2 * F):
+        if rr <= tol:
+            break
+        q = normal(p)
+        a = rr / float(p @ q)
+        x += a * p
+        r -= a * q
+        rr_new = float(r @ r)
+        p = r + (rr_new / rr) * p
+        rr = rr_new
+    return x
+
+
+def run_offsets(contour_m, shift_m, *, cfg: DepthConfig) -> RunOffsets:
+    """The camera offsets of one contiguous run of frames of one plot.
+
+    The consecutive shifts (the per-frame step's ``shift_m``; ``shift_m[0]``, relative
+    to a frame before the run, is ignored and missing ones are replaced by the run's
+    median: constant travel speed) are chained. Each shift's error adds up along the
+    chain, and the more frames see a plant (a slow pass), the more its registered
+    positions spread. With ``cfg.reg_baseline_m`` > 0 and a median travel of at most
+    half of it, every frame is also registered against the frame ``L =
+    floor(reg_baseline_m / travel)`` on (the same shift search, on the same smoothed
+    contours); pairs more than :data:`REG_BASELINE_GATE_M` off the chain are left out,
+    and the offsets are the least-squares fit of both sets of shifts.
+
+    Args:
+      contour_m: (F, K) float32 the run's contours (:func:`process_batch`; metric grid).
+      shift_m: (F,) their shifts (m).
+      cfg: the method's config (``reg_baseline_m``; the shift search's).
+
+    Returns:
+      :class:`RunOffsets`.
+    """
+    contour = np.asarray(contour_m, np.float32)
+    F = contour.shape[0]
+    offset, travel = _run_offsets(shift_m, F)
+    steps = np.diff(offset)
+    fin = np.isfinite(np.asarray(shift_m, np.float64).reshape(-1)[1:])
+    if cfg.reg_baseline_m <= 0 or cfg.grid != "metric" or travel <= 0 or F < 3:
+        return RunOffsets(offset, travel)
+    lag = int(min(F - 1, math.floor(cfg.reg_baseline_m / travel + 1e-9)))
+    if lag < 2:
+        return RunOffsets(offset, travel)
+    Fb = _bucket(F)
+    cpad = np.full((Fb, contour.shape[1]), np.nan, np.float32)
+    cpad[:F] = contour
+    sl = np.asarray(_lag_shifts(cpad, jnp.int32(lag), cfg=_jit_cfg(cfg)), np.float64)[:F - lag]
+    ok = np.isfinite(sl) & (np.abs(sl - (offset[lag:] - offset[:-lag])) <= REG_BASELINE_GATE_M)
+    if not ok.any():
+        return RunOffsets(offset, travel, lag, 0)
+    a = np.arange(F - 1)
+    b = np.flatnonzero(ok)
+    i = np.concatenate([a, b])
+    j = np.concatenate([a + 1, b + lag])
+    d = np.concatenate([steps, sl[b]])
+    w = np.concatenate([np.where(fin, 1.0, REG_MISSING_WEIGHT), np.ones(b.size)])
+    return RunOffsets(_fit_offsets(F, i, j, d, w, offset), travel, lag, int(b.size))
+
+
+def _given_offsets(offsets, contour, shift_m, F: int, cfg: DepthConfig):
+    """``offsets`` (a :class:`RunOffsets` of the run) checked, or :func:`run_offsets`."""
+    if offsets is None:
+        return run_offsets(contour, shift_m, cfg=cfg)
+    _run_offsets(shift_m, F)            # the shifts are checked all the same
+    o = np.asarray(offsets.offset_m, np.float64)
+    if o.shape != (F,):
+        raise ValueError(f"offsets.offset_m must be ({F},), got {o.shape}")
+    return offsets
+
+
 def _run_stretch(offset: np.ndarray, travel: float) -> tuple[float, float]:
     """The stretch of row a run's cameras passed over: first to last camera ± half a
     travel (infinite when no travel is known: a single frame or no shift)."""
@@ -461,7 +589,8 @@ def _run_contours(contour_m, contour_x_m) -> tuple[np.ndarray, np.ndarray]:
 
 
 def register_plot(contour_m, contour_x_m, shift_m, *, cfg: DepthConfig,
-                  fit_mean: bool = True, contour_z_m=None) -> RegisteredPlot:
+                  fit_mean: bool = True, contour_z_m=None,
+                  offsets: RunOffsets | None = None) -> RegisteredPlot:
     """Method 2 for one contiguous run of frames of one plot.
 
     Args:
@@ -478,6 +607,8 @@ def register_plot(contour_m, contour_x_m, shift_m, *, cfg: DepthConfig,
         (:attr:`~cropheight_jax.pipelines.depth.DepthFrames.contour_z_m`): plants whose
         top stands off the row line are leaves (:func:`leaf_tops`); their stretches
         join ``gaps_m``. Default None: not tested.
+      offsets: the run's :func:`run_offsets` (computed once by a caller that also runs
+        :func:`frames_plot` on the run); default None: computed here.
 
     Returns:
       :class:`RegisteredPlot`. Plants are restricted to the stretch of row the
@@ -488,7 +619,8 @@ def register_plot(contour_m, contour_x_m, shift_m, *, cfg: DepthConfig,
     """
     contour, contour_x = _run_contours(contour_m, contour_x_m)
     F, k = contour.shape
-    offset, travel = _run_offsets(shift_m, F)
+    ro = _given_offsets(offsets, contour, shift_m, F, cfg)
+    offset, travel = ro.offset_m, ro.travel_m
     if cfg.grid == "metric":
         step = cfg.grid_step_m
         x_first = float(metric_grid(cfg)[0])
@@ -656,7 +788,8 @@ def _median_contours(contour, *, cfg: DepthConfig):
 
 def frames_plot(peak_height_m, peak_x_m, contour_m, contour_x_m, shift_m, *,
                 cfg: DepthConfig, fit_mean: bool = True, gaps_m=None,
-                reference_m=None, leaves_m=None) -> FramesPlot:
+                reference_m=None, leaves_m=None,
+                offsets: RunOffsets | None = None) -> FramesPlot:
     """Method 1's plot mean for one contiguous run of frames of one plot.
 
     A frame's peaks are the plants that stand out of its height profile, the
@@ -696,6 +829,8 @@ def frames_plot(peak_height_m, peak_x_m, contour_m, contour_x_m, shift_m, *,
         (:attr:`RegisteredPlot.leaf_x_m`): peaks within ``cfg.cluster_radius_frac``
         plant spacings of one are left out of the mean (as the registered method's
         plants, they may stand over a hidden plant); default none.
+      offsets: the run's :func:`run_offsets`, as :func:`register_plot`'s; default None:
+        computed here.
 
     Returns:
       :class:`FramesPlot`.
@@ -707,7 +842,8 @@ def frames_plot(peak_height_m, peak_x_m, contour_m, contour_x_m, shift_m, *,
     if ph.ndim != 2 or ph.shape[0] != F or px.shape != ph.shape:
         raise ValueError(f"peak_height_m and peak_x_m must both be ({F}, P), got "
                          f"{ph.shape} and {px.shape}")
-    offset, travel = _run_offsets(shift_m, F)
+    ro = _given_offsets(offsets, contour, shift_m, F, cfg)
+    offset, travel = ro.offset_m, ro.travel_m
     fin = np.isfinite(ph) & np.isfinite(px)
     h = ph[fin]
     x = (px.astype(np.float64) + offset[:, None])[fin]

@@ -321,7 +321,8 @@ def build_scene(*, plot_order: Sequence[int], plot_height_m, setup: "str | Rig",
                 missing_plant_p: float = MISSING_PLANT_P,
                 plant_spacing_m: float = PLANT_SPACING_M,
                 height_cv: "float | Sequence[float]" = PLANT_HEIGHT_CV,
-                noise_sigma_1m_m: float = NOISE_SIGMA_1M_M) -> DepthScene:
+                noise_sigma_1m_m: float = NOISE_SIGMA_1M_M,
+                speed: "PassSpeed | None" = None) -> DepthScene:
     """Lays out the plots, plants and camera path of a depth session.
 
     Args:
@@ -346,6 +347,9 @@ def build_scene(*, plot_order: Sequence[int], plot_height_m, setup: "str | Rig",
         holds for its segment of every row.
       noise_sigma_1m_m: the sensor's depth noise standard deviation at 1 m (m, > 0;
         :data:`NOISE_SIGMA_1M_M`), growing with z**2.
+      speed: the pass's speed (:class:`PassSpeed`: nominal travel per frame, a slow swing
+        along the pass, a stop); default None: :data:`TRAVEL_M` per frame. The frame
+        counts are the caller's (:func:`pass_frames` keeps a plot's length in metres).
 
     Returns:
       A :class:`DepthScene`.
@@ -373,17 +377,24 @@ def build_scene(*, plot_order: Sequence[int], plot_height_m, setup: "str | Rig",
         calibration["camera_roll_deg"] = float(rig.camera_roll_deg)
     rng = np.random.default_rng(np.random.SeedSequence([int(seed), 0x5D3]))
 
-    # camera path and frame -> plot
+    # camera path and frame -> plot (a stop adds its frames to its plot)
     S = order.size
-    n = S * fpp + (S - 1) * alley
-    steps = TRAVEL_M * np.clip(1 + TRAVEL_JITTER * rng.standard_normal(max(n - 1, 0)), 0.7, 1.3)
+    travel = TRAVEL_M if speed is None else float(speed.travel_m)
+    counts = np.full(S, fpp)
+    if speed is not None and speed.stop_frames > 0:
+        counts[int(speed.stop_plot) % S] += int(speed.stop_frames)
+    first = np.concatenate([[0], np.cumsum(counts + alley)[:-1]])
+    n = int(counts.sum()) + (S - 1) * alley
+    steps = travel * np.clip(1 + TRAVEL_JITTER * rng.standard_normal(max(n - 1, 0)), 0.7, 1.3)
+    if speed is not None:
+        steps = _speed_steps(steps, speed, first, counts, seed)
     x_cam = np.concatenate([[0.0], np.cumsum(steps)])
     plot_index = np.full(n, -1, np.int32)
     plot_x = np.empty((S, 2))
     for k in range(S):
-        a = k * (fpp + alley)
-        plot_index[a:a + fpp] = order[k]
-        plot_x[k] = x_cam[a] - TRAVEL_M / 2, x_cam[a + fpp - 1] + TRAVEL_M / 2
+        a, c = int(first[k]), int(counts[k])
+        plot_index[a:a + c] = order[k]
+        plot_x[k] = x_cam[a] - travel / 2, x_cam[a + c - 1] + travel / 2
     timestamp = np.arange(n) / FRAME_RATE_HZ
 
     # genotype means per row and segment
@@ -870,7 +881,8 @@ def write_depth_session(f: h5py.File, name: str, *, plot_order: Sequence[int], p
                         height_cv: "float | Sequence[float]" = PLANT_HEIGHT_CV,
                         write_row_distance: bool = False,
                         write_plant_spacing: bool = False,
-                        noise_sigma_1m_m: float = NOISE_SIGMA_1M_M) -> None:
+                        noise_sigma_1m_m: float = NOISE_SIGMA_1M_M,
+                        speed: "PassSpeed | None" = None) -> None:
     """Renders and writes ``/sessions/<name>`` (modality ``depth``) with truth.
 
     Frames are rendered and written in chunks (memory does not grow with the
@@ -891,7 +903,7 @@ def write_depth_session(f: h5py.File, name: str, *, plot_order: Sequence[int], p
                         seed=seed, frames_per_plot=frames_per_plot, alley_frames=alley_frames,
                         frame_shape=frame_shape, back_height_m=back_height_m, gap_m=gap_m,
                         missing_plant_p=missing_plant_p, plant_spacing_m=plant_spacing_m,
-                        height_cv=height_cv, noise_sigma_1m_m=noise_sigma_1m_m)
+                        height_cv=height_cv, noise_sigma_1m_m=noise_sigma_1m_m, speed=speed)
     ds = create_session(f, name, modality="depth", date=date, n_frames=scene.n_frames,
                         frame_shape=scene.frame_shape, plot_index=scene.plot_index,
                         calibration=scene.calibration, timestamp_s=scene.timestamp_s,
@@ -963,6 +975,83 @@ def rig_noise(seed: int) -> float:
     return round(NOISE_SIGMA_1M_M * float(np.exp(rng.uniform(math.log(lo), math.log(hi)))), 6)
 
 
+#: Nominal travel between frames (m) of a random rig's pass, drawn log-uniformly: 6 cm/s to
+#: 0.9 m/s at 6 Hz, 0.3 to 4.5 m/s at 30 Hz (a pushed cart to a tractor).
+TRAVEL_RANGE_M = (0.01, 0.15)
+#: Largest relative swing of a pass's speed (a slow sinusoid along the pass, its period
+#: drawn in metres of travel: the driver's speed drifts).
+SPEED_SWING_MAX = 0.35
+SPEED_PERIOD_M = (2.0, 8.0)
+#: Probability that a pass stops once inside a plot, the stop's length (frames) and the
+#: camera's vibration meanwhile (m per frame, s.d.; either way along the row).
+STOP_P = 0.3
+STOP_FRAMES = (4, 16)
+STOP_JITTER_M = 0.001
+
+
+@dataclass(frozen=True)
+class PassSpeed:
+    """How a pass moves (:func:`rig_speed`): the travel per frame and how it varies."""
+    travel_m: float = TRAVEL_M     # nominal travel between frames (m)
+    swing: float = 0.0             # relative amplitude of the slow speed change
+    period_m: float = 4.0          # its period (m of travel)
+    phase: float = 0.0             # its phase (rad)
+    stop_plot: int = 0             # the plot (in travel order) the pass stops in
+    stop_at: float = 0.5           # where in that plot's frames the stop starts (0..1)
+    stop_frames: int = 0           # frames standing still (0: no stop)
+
+    def describe(self) -> dict:
+        return {"travel_m": self.travel_m, "speed_swing": self.swing,
+                "speed_period_m": self.period_m, "stop_frames": self.stop_frames,
+                "stop_plot": self.stop_plot if self.stop_frames else None}
+
+
+def rig_speed(seed: int) -> PassSpeed:
+    """The pass's speed of random rig ``seed`` (:data:`TRAVEL_RANGE_M`, :data:`SPEED_SWING_MAX`,
+    :data:`STOP_P`), from a stream of its own (the rig, its planting, roll, noise and frame
+    size do not depend on it)."""
+    rng = np.random.default_rng(np.random.SeedSequence([int(seed), 0x416, 6]))
+    lo, hi = TRAVEL_RANGE_M
+    travel = round(float(np.exp(rng.uniform(math.log(lo), math.log(hi)))), 4)
+    swing = round(float(rng.uniform(0.0, SPEED_SWING_MAX)), 3)
+    period = round(float(rng.uniform(*SPEED_PERIOD_M)), 3)
+    phase = float(rng.uniform(0.0, 2 * math.pi))
+    stop = bool(rng.random() < STOP_P)
+    stop_plot = int(rng.integers(0, 64))
+    stop_at = float(rng.uniform(0.1, 0.8))
+    frames = int(rng.integers(STOP_FRAMES[0], STOP_FRAMES[1] + 1))
+    return PassSpeed(travel_m=travel, swing=swing, period_m=period, phase=phase,
+                     stop_plot=stop_plot, stop_at=stop_at, stop_frames=frames if stop else 0)
+
+
+def pass_frames(speed: "PassSpeed | None", frames_per_plot: int,
+                alley_frames: int) -> tuple[int, int]:
+    """Frames per plot and per alley at ``speed``'s travel for plots and alleys as long (m)
+    as ``frames_per_plot`` and ``alley_frames`` frames at :data:`TRAVEL_M` (at least 2 and 1)."""
+    if speed is None:
+        return int(frames_per_plot), int(alley_frames)
+    r = TRAVEL_M / float(speed.travel_m)
+    return (max(2, int(round(frames_per_plot * r))),
+            max(1, int(round(alley_frames * r))) if alley_frames > 0 else 0)
+
+
+def _speed_steps(steps: np.ndarray, speed: PassSpeed, first: np.ndarray, counts: np.ndarray,
+                 seed: int) -> np.ndarray:
+    """``steps`` (n - 1,) with ``speed``'s swing along the pass and its stop."""
+    out = steps.copy()
+    if speed.swing > 0 and out.size:
+        x = speed.travel_m * np.arange(out.size)
+        out *= 1 + speed.swing * np.sin(2 * math.pi * x / speed.period_m + speed.phase)
+    if speed.stop_frames > 0:
+        k = int(speed.stop_plot) % counts.size
+        room = int(counts[k]) - int(speed.stop_frames)
+        a = int(first[k]) + int(round(speed.stop_at * max(room - 1, 0)))
+        rng = np.random.default_rng(np.random.SeedSequence([int(seed), 0x5D3, 2]))
+        out[a:a + int(speed.stop_frames)] = STOP_JITTER_M * rng.standard_normal(
+            out[a:a + int(speed.stop_frames)].size)
+    return out
+
+
 def rig_frame_shape(seed: int) -> tuple[int, int]:
     """The depth frame size ``(H, W)`` of random rig ``seed`` (one of :data:`FRAME_SHAPES`),
     from a stream of its own (the planting, roll and noise do not depend on it; the rig's
@@ -998,6 +1087,8 @@ class RandomSession:
     height_cv: np.ndarray = field(default_factory=lambda: np.zeros(0))   # (P,)
     #: the sensor's noise at 1 m (m); None: the nominal :data:`NOISE_SIGMA_1M_M` (not drawn)
     noise_sigma_1m_m: float | None = None
+    #: how the pass moves; None: :data:`TRAVEL_M` per frame (not drawn)
+    speed: PassSpeed | None = None
 
     def describe(self, *, with_calibration_error: bool = False) -> dict:
         """The conditions as plain numbers (a random field's ``synthetic_rig``), with the
@@ -1010,6 +1101,8 @@ class RandomSession:
              "frame_shape": [int(v) for v in self.frame_shape]}
         if self.noise_sigma_1m_m is not None:
             d["noise_sigma_1m_m"] = self.noise_sigma_1m_m
+        if self.speed is not None:
+            d.update(self.speed.describe())
         if with_calibration_error:
             dh, dp = calibration_error(self.seed)
             d["calibration_error"] = {"mast_height_m": dh, "camera_pitch_deg": dp,
@@ -1095,7 +1188,7 @@ def random_rig(rng: np.random.Generator, *, frame_shape=(480, 640)) -> Rig:
 
 def random_session(seed: int, *, n_plots: int = 4, frame_shape=None,
                    tops: str = "in_view", roll: bool = True,
-                   noise: bool = True) -> RandomSession:
+                   noise: bool = True, travel: float | None = None) -> RandomSession:
     """The conditions of a random depth session: a rig and a season, deterministic in ``seed``.
 
     One plot is short (:data:`SHORT_PLOT_M`) in front of rows
@@ -1114,7 +1207,9 @@ def random_session(seed: int, *, n_plots: int = 4, frame_shape=None,
     keeps the nominal :data:`NOISE_SIGMA_1M_M`). The depth frame size is drawn too
     (:func:`rig_frame_shape`, when ``frame_shape`` is None, the default; an ``(H, W)``,
     both >= 8, pins it), and the rig and the cap on plot heights depend on it (the rig is
-    drawn until it sees its row in that frame). Half the sessions carry the nominal
+    drawn until it sees its row in that frame). So is the pass's speed (:func:`rig_speed`:
+    the travel per frame, a slow swing, a stop; ``travel`` in m pins a steady nominal
+    travel instead, 0.05 the passes before it). Half the sessions carry the nominal
     ``row_distance_m``; :func:`cropheight_jax.synth.field.make_random_depth_field`
     writes every session's ``plant_spacing_m`` (a trial's seeding is known).
     """
@@ -1126,6 +1221,13 @@ def random_session(seed: int, *, n_plots: int = 4, frame_shape=None,
         int(frame_shape[0]), int(frame_shape[1]))
     if min(frame_shape) < 8:
         raise ValueError(f"frame_shape must be (H, W) with H, W >= 8, got {frame_shape}")
+    if travel is None:
+        speed = rig_speed(seed)
+        speed = dataclasses.replace(speed, stop_plot=speed.stop_plot % n_plots)
+    elif np.isfinite(travel) and 0 < travel <= 1:
+        speed = PassSpeed(travel_m=float(travel))
+    else:
+        raise ValueError(f"travel must be in (0, 1] m, got {travel!r}")
     rng = np.random.default_rng(np.random.SeedSequence([int(seed), 0x416]))
     rig = random_rig(rng, frame_shape=frame_shape)
     if roll:
@@ -1158,15 +1260,19 @@ def random_session(seed: int, *, n_plots: int = 4, frame_shape=None,
                          missing_plant_p=float(rng.uniform(*MISSING_P_RANGE)),
                          write_row_distance=bool(rng.random() < 0.5),
                          frame_shape=tuple(frame_shape), plant_spacing_m=spacing,
-                         height_cv=cv, noise_sigma_1m_m=rig_noise(seed) if noise else None)
+                         height_cv=cv, noise_sigma_1m_m=rig_noise(seed) if noise else None,
+                         speed=speed)
 
 
 def build_random_scene(rs: RandomSession, *, frames_per_plot: int = 30,
                        alley_frames: int = 4) -> DepthScene:
-    """The scene of a :class:`RandomSession` (plots in order 0..P-1)."""
+    """The scene of a :class:`RandomSession` (plots in order 0..P-1; ``frames_per_plot`` and
+    ``alley_frames`` at :data:`TRAVEL_M`, scaled to the session's travel by
+    :func:`pass_frames`)."""
+    fpp, alley = pass_frames(rs.speed, frames_per_plot, alley_frames)
     return build_scene(plot_order=list(range(rs.plot_height_m.size)),
                        plot_height_m=rs.plot_height_m, setup=rs.rig, seed=rs.seed,
-                       frames_per_plot=frames_per_plot, alley_frames=alley_frames,
+                       frames_per_plot=fpp, alley_frames=alley, speed=rs.speed,
                        frame_shape=rs.frame_shape, back_height_m=rs.back_height_m,
                        gap_m=rs.gap_m, missing_plant_p=rs.missing_plant_p,
                        plant_spacing_m=rs.plant_spacing_m, height_cv=rs.height_cv,

@@ -125,7 +125,7 @@ def make_random_depth_field(path: str | os.PathLike, *, seeds, n_plots: int = 4,
                             frames_per_plot: int = 30, depth_shape=None,
                             compression: str = "lzf", tops: str = "in_view",
                             calibration_error: bool = False, roll: bool = True,
-                            noise: bool = True) -> str:
+                            noise: bool = True, travel: float | None = None) -> str:
     """Writes a season file of random depth rigs (one session per seed) and returns its path.
 
     Session ``rig_<seed>`` is :func:`cropheight_jax.synth.depth.random_session` of that
@@ -141,7 +141,10 @@ def make_random_depth_field(path: str | os.PathLike, *, seeds, n_plots: int = 4,
     depth.rig_roll`; False: level). ``noise``: the sensors' noise levels are drawn
     (:func:`cropheight_jax.synth.depth.rig_noise`, 0.5-4 times the nominal; False: the
     nominal). ``depth_shape``: every session's frame size ``(H, W)``; None (default):
-    each rig's own (:func:`cropheight_jax.synth.depth.rig_frame_shape`). The rig's
+    each rig's own (:func:`cropheight_jax.synth.depth.rig_frame_shape`). ``travel``: every
+    pass's steady travel per frame (m); None (default): each rig's own speed
+    (:func:`cropheight_jax.synth.depth.rig_speed`: travel per frame, swing, stop), with
+    ``frames_per_plot`` counted at 5 cm per frame (plots keep their length). The rig's
     conditions are in the session's ``synthetic_rig`` attribute (JSON, with
     ``calibration_error`` when drawn). Written atomically.
     """
@@ -158,20 +161,21 @@ def make_random_depth_field(path: str | os.PathLike, *, seeds, n_plots: int = 4,
         write_root(f, plot_ids, None, field=f"random depth rigs (seeds {seeds})")
         for j, s in enumerate(seeds):
             rs = sd.random_session(s, n_plots=n_plots, frame_shape=depth_shape,
-                                   tops=tops, roll=roll, noise=noise)
+                                   tops=tops, roll=roll, noise=noise, travel=travel)
+            fpp, alley = sd.pass_frames(rs.speed, frames_per_plot, 4)
             name = f"rig_{s}"
             sd.write_depth_session(
                 f, name, plot_order=list(range(j * n_plots, (j + 1) * n_plots)),
                 plot_height_m=np.concatenate([np.full(j * n_plots, 1.0), rs.plot_height_m]),
-                setup=rs.rig, seed=s, date="2026-08-01", frames_per_plot=frames_per_plot,
-                frame_shape=rs.frame_shape, compression=compression,
+                setup=rs.rig, seed=s, date="2026-08-01", frames_per_plot=fpp,
+                alley_frames=alley, frame_shape=rs.frame_shape, compression=compression,
                 back_height_m=rs.back_height_m, gap_m=rs.gap_m,
                 missing_plant_p=rs.missing_plant_p, plant_spacing_m=rs.plant_spacing_m,
                 height_cv=np.concatenate([np.full(j * n_plots, sd.PLANT_HEIGHT_CV),
                                           rs.height_cv]),
                 write_row_distance=rs.write_row_distance, write_plant_spacing=True,
                 noise_sigma_1m_m=sd.NOISE_SIGMA_1M_M if rs.noise_sigma_1m_m is None
-                else rs.noise_sigma_1m_m)
+                else rs.noise_sigma_1m_m, speed=rs.speed)
             a = f["sessions"][name].attrs
             if calibration_error:
                 dh, dp = sd.calibration_error(s)

@@ -199,6 +199,31 @@ def test_rig_frame_size_reaches_the_generator(monkeypatch, tmp_path, capsys):
                                        frame_shape=(64, 48))
 
 
+def test_rig_travel_reaches_the_generator(monkeypatch, tmp_path, capsys):
+    """``--rig-travel M`` pins every random pass's travel per frame (default: each pass's
+    own speed, None); anything not in (0, 1] m is exit 2; a field of one travel is not
+    reused for another."""
+    seen = _record(monkeypatch, "travel")
+    base = ["accuracy", "--setups", "--rig-seeds", "5", "--plots", "2"]
+    for extra, want in (([], None), (["--rig-travel", "0.05"], 0.05)):
+        with pytest.raises(SystemExit):
+            main(base + extra)
+        assert seen[-1] == want
+    for bad in ("0", "-0.1", "nan", "1.5", "fast"):
+        with pytest.raises(SystemExit) as e:
+            main(base + ["--rig-travel", bad])
+        assert e.value.code == 2
+    capsys.readouterr()
+    monkeypatch.undo()
+    from cropheight_jax.synth.field import make_random_depth_field
+    field = make_random_depth_field(tmp_path / "t.h5", seeds=[5], n_plots=2,
+                                    frames_per_plot=1, depth_shape=(48, 64), travel=0.1)
+    assert accuracy._field_matches(field, [5], n_plots=2, tops="in_view", frame_shape=(48, 64),
+                                   travel=0.1)
+    assert not accuracy._field_matches(field, [5], n_plots=2, tops="in_view",
+                                       frame_shape=(48, 64))
+
+
 def test_a_stale_rig_field_is_rendered_again(tmp_path, capsys):
     """A field in --workdir that the generator would no longer draw (another version's
     plot heights) is not reused: it is rendered again and its old results dropped."""

@@ -308,3 +308,62 @@ def test_synth_command_draws_or_pins_the_random_rigs_frame_size(tmp_path, capsys
     with pytest.raises(ValueError, match="H, W >= 8"):
         sd.random_session(4, frame_shape=(4, 64))
     capsys.readouterr()
+
+
+def test_pass_speed_is_drawn_apart_and_moves_the_camera():
+    """Each random pass's speed comes from a stream of its own (the rig, planting, roll,
+    noise and frame size are the pinned pass's): the travel per frame log-uniform over
+    TRAVEL_RANGE_M, a swing up to SPEED_SWING_MAX, a stop in about STOP_P of the passes;
+    the camera moves so (plots keep their length in metres), and a pinned 5 cm per frame
+    is the pass of the generator before it, plant by plant."""
+    speeds = [sd.rig_speed(s) for s in range(1, 121)]
+    assert speeds == [sd.rig_speed(s) for s in range(1, 121)]                # deterministic
+    t = np.array([v.travel_m for v in speeds])
+    lo, hi = sd.TRAVEL_RANGE_M
+    assert np.all((t >= lo * 0.999) & (t <= hi * 1.001))
+    assert t.min() < 0.015 and t.max() > 0.1 and 0.02 < np.median(t) < 0.06
+    assert all(0 <= v.swing <= sd.SPEED_SWING_MAX for v in speeds)
+    stops = [v for v in speeds if v.stop_frames]
+    assert 0.15 < len(stops) / len(speeds) < 0.45
+    assert all(sd.STOP_FRAMES[0] <= v.stop_frames <= sd.STOP_FRAMES[1] for v in stops)
+    for s in range(1, 21):
+        rs, pinned = sd.random_session(s), sd.random_session(s, travel=0.05)
+        assert rs.rig == pinned.rig and rs.frame_shape == pinned.frame_shape
+        assert rs.plant_spacing_m == pinned.plant_spacing_m
+        np.testing.assert_array_equal(rs.plot_height_m, pinned.plot_height_m)
+        assert rs.speed.travel_m == sd.rig_speed(s).travel_m
+        assert 0 <= rs.speed.stop_plot < 4
+        d = rs.describe()
+        assert d["travel_m"] == rs.speed.travel_m and d["stop_frames"] == rs.speed.stop_frames
+    # a slow pass that stops, and a fast one (scenes only: no rendering)
+    slow = sd.PassSpeed(travel_m=0.012, swing=0.3, period_m=3.0, stop_plot=1, stop_at=0.4,
+                        stop_frames=10)
+    fast = sd.PassSpeed(travel_m=0.14)
+    base = sd.random_session(3, n_plots=3)
+    lengths = {}
+    for sp in (slow, fast):
+        rs = dataclasses.replace(base, speed=sp)
+        sc = sd.build_random_scene(rs)
+        fpp, alley = sd.pass_frames(sp, 30, 4)
+        steps = np.diff(sc.x_cam_m)
+        counts = np.bincount(sc.plot_index[sc.plot_index >= 0], minlength=3)
+        assert list(counts) == [fpp + (sp.stop_frames if k == sp.stop_plot else 0)
+                                for k in range(3)]
+        moving = np.abs(steps) > 5 * sd.STOP_JITTER_M
+        assert np.median(steps[moving]) == pytest.approx(sp.travel_m, rel=0.1)
+        assert (~moving).sum() >= sp.stop_frames - 1
+        if sp.stop_frames:
+            still = np.flatnonzero(~moving)
+            assert np.all(sc.plot_index[still + 1] == sp.stop_plot)   # the stop is in its plot
+        lengths[sp.travel_m] = np.diff(sc.plot_x_m, axis=1).ravel()
+    # plots as long (m) at either speed as at 5 cm per frame, within the swing
+    assert np.all(np.abs(lengths[0.012] / 1.5 - 1) < 0.4)
+    assert np.all(np.abs(lengths[0.14] / 1.5 - 1) < 0.15)
+    a = sd.build_random_scene(sd.random_session(5, travel=0.05))
+    b = sd.build_random_scene(dataclasses.replace(sd.random_session(5), speed=None))
+    np.testing.assert_array_equal(a.x_cam_m, b.x_cam_m)
+    for k in a.plants:
+        np.testing.assert_array_equal(a.plants[k], b.plants[k])
+    for bad in (0.0, -0.05, float("nan"), 2.0):
+        with pytest.raises(ValueError, match="travel"):
+            sd.random_session(5, travel=bad)

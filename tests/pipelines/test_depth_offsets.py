@@ -1,0 +1,113 @@
+"""Long-baseline registration of a run's frames (``run_offsets``) against truth and NumPy."""
+import dataclasses
+
+import numpy as np
+import pytest
+
+from cropheight_jax.config.depth import DepthConfig
+from cropheight_jax.pipelines import depth as P
+from cropheight_jax.pipelines import depth_plots
+
+
+def _slow_pass(cfg, *, travel=0.015, n=100, seed=0):
+    """Frames cut from one known profile (plants 6 cm apart, domes with cusps between
+    them) every ``travel`` m: (frames (F, K), true offsets (F,))."""
+    rng = np.random.default_rng(seed)
+    x_world = np.arange(-3.0, 5.0, cfg.grid_step_m / 4)
+    plants = np.arange(0.03, 3.0, 0.06) + rng.uniform(-0.01, 0.01, 50)
+    hts = 1.0 + 0.05 * rng.standard_normal(plants.size)
+    prof = np.full(x_world.size, 0.5)
+    for p, h in zip(plants, hts):
+        prof = np.maximum(prof, h - 10.0 * (x_world - p) ** 2)
+    grid = P.metric_grid(cfg)
+    cams = travel * np.arange(n) * (1 + 0.1 * np.sin(np.arange(n) / 7.0))
+    frames = np.stack([np.interp(grid + c, x_world, prof) for c in cams]).astype(np.float32)
+    frames[:, np.abs(grid) > 1.2] = np.nan     # limited field of view
+    return frames, cams - cams[0]
+
+
+def test_run_offsets_undo_the_drift_of_a_slow_pass():
+    """Consecutive shifts 0.6 mm too long each (4 %) drift 6 cm over 100 frames; the
+    long-baseline pairs, measured on the frames themselves, bring it under 1 cm."""
+    cfg = DepthConfig(reg_baseline_m=0.15)
+    frames, truth = _slow_pass(cfg)
+    rng = np.random.default_rng(1)
+    shift = np.concatenate([[np.nan], np.diff(truth) + 6e-4
+                            + 5e-4 * rng.standard_normal(truth.size - 1)])
+    chain = np.concatenate([[0.0], np.cumsum(shift[1:])])
+    assert np.abs(chain - truth).max() > 0.05
+    ro = P.run_offsets(frames, shift, cfg=cfg)
+    assert ro.baseline_lag == int(cfg.reg_baseline_m // np.median(shift[1:]))
+    assert ro.baseline_pairs >= 0.8 * (truth.size - ro.baseline_lag)
+    assert ro.offset_m[0] == 0.0
+    assert np.abs(ro.offset_m - truth).max() < 0.01
+    np.testing.assert_allclose(ro.travel_m, np.median(np.abs(shift[1:])), rtol=1e-12)
+    # off, and a pass too fast for it: the chain itself
+    off = P.run_offsets(frames, shift, cfg=dataclasses.replace(cfg, reg_baseline_m=0.0))
+    np.testing.assert_array_equal(off.offset_m, chain)
+    assert off.baseline_lag == 0
+    fast = P.run_offsets(frames[::8], np.concatenate([[np.nan], np.diff(truth[::8])]), cfg=cfg)
+    np.testing.assert_allclose(fast.offset_m, truth[::8] - truth[0], atol=1e-12)
+    assert fast.baseline_lag == 0
+
+
+def test_run_offsets_keep_the_chain_where_pairs_disagree():
+    """A long-baseline pair more than REG_BASELINE_GATE_M off the chain is a wrong match
+    (here: frames of another profile), left out: the chain stands."""
+    cfg = DepthConfig(reg_baseline_m=0.15)
+    frames, truth = _slow_pass(cfg, n=40)
+    other, _ = _slow_pass(cfg, n=40, seed=5)
+    mixed = frames.copy()
+    mixed[20:26] = other[20:26]
+    shift = np.concatenate([[np.nan], np.diff(truth)])
+    ro = P.run_offsets(mixed, shift, cfg=cfg)
+    assert ro.baseline_pairs < 40 - ro.baseline_lag
+    assert np.abs(ro.offset_m - truth).max() < depth_plots.REG_BASELINE_GATE_M
+
+
+def test_fit_offsets_is_the_least_squares_solution():
+    """The conjugate-gradient fit against NumPy's dense least squares (float64)."""
+    rng = np.random.default_rng(3)
+    for F, lag in ((5, 2), (60, 7), (200, 13)):
+        i = np.concatenate([np.arange(F - 1), np.arange(F - lag)])
+        j = np.concatenate([np.arange(1, F), np.arange(lag, F)])
+        d = rng.normal(0.02, 0.005, i.size)
+        w = rng.uniform(0.5, 2.0, i.size)
+        w[rng.random(i.size) < 0.1] = depth_plots.REG_MISSING_WEIGHT
+        A = np.zeros((i.size, F))
+        A[np.arange(i.size), j] = 1.0
+        A[np.arange(i.size), i] -= 1.0
+        sw = np.sqrt(w)
+        want = np.concatenate([[0.0], np.linalg.lstsq(A[:, 1:] * sw[:, None], d * sw,
+                                                      rcond=None)[0]])
+        got = depth_plots._fit_offsets(F, i, j, d, w, np.zeros(F))
+        np.testing.assert_allclose(got, want, atol=1e-9)
+
+
+def test_registered_and_frames_methods_take_the_run_offsets():
+    """Given offsets are those computed inside; a wrong shape is an error; by default the
+    chain of consecutive shifts itself."""
+    cfg = DepthConfig(reg_baseline_m=0.15)
+    frames, truth = _slow_pass(cfg, n=30)
+    shift = np.concatenate([[np.nan], np.diff(truth) + 4e-4])
+    grid = P.metric_grid(cfg)
+    ro = P.run_offsets(frames, shift, cfg=cfg)
+    a = P.register_plot(frames, grid, shift, cfg=cfg)
+    b = P.register_plot(frames, grid, shift, cfg=cfg, offsets=ro)
+    np.testing.assert_array_equal(a.plant_x_m, b.plant_x_m)
+    assert a.plant_count == b.plant_count
+    bad = depth_plots.RunOffsets(np.zeros(3), 0.015)
+    with pytest.raises(ValueError, match="offset_m"):
+        P.register_plot(frames, grid, shift, cfg=cfg, offsets=bad)
+    with pytest.raises(ValueError, match="shift_m"):
+        P.run_offsets(frames, shift[:-1], cfg=cfg)
+    default = P.run_offsets(frames, shift, cfg=DepthConfig())
+    np.testing.assert_array_equal(default.offset_m,
+                                  np.concatenate([[0.0], np.cumsum(shift[1:])]))
+    assert default.baseline_lag == 0
+
+
+@pytest.mark.parametrize("v", [-0.01, 0.3, float("nan")])
+def test_reg_baseline_m_is_validated(v):
+    with pytest.raises(ValueError, match="reg_baseline_m"):
+        DepthConfig(reg_baseline_m=v)
