@@ -671,11 +671,13 @@ def _run_offsets(frames: list[DepthFrame], *, cfg: DepthConfig) -> tuple[np.ndar
     sh = np.array([f.shift_m for f in frames], np.float64)
     steps = sh[1:].copy()
     fin = np.isfinite(steps)
-    steps[~fin] = float(np.median(steps[fin])) if fin.any() else 0.0
+    moving = steps[fin & (np.abs(np.nan_to_num(steps)) >= 0.002)]    # a stop left out
+    med = float(np.median(moving if moving.size else steps[fin])) if fin.any() else 0.0
+    steps[~fin] = med
     offset = np.concatenate([[0.0], np.cumsum(steps)])
-    travel = abs(float(np.median(steps))) if steps.size else 0.0
+    travel = abs(med)
     n = len(frames)
-    if cfg.reg_baseline_m <= 0 or travel <= 0 or n < 3:
+    if cfg.reg_baseline_m <= 0 or travel <= 0 or n < 3 or n > 2048:
         return offset, travel
     lag = int(min(n - 1, math.floor(cfg.reg_baseline_m / travel + 1e-9)))
     if lag < 2:

@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import argparse
+import math
 import os
 from typing import Sequence
 
@@ -34,11 +35,17 @@ def cmd_synth(argv: Sequence[str], prog: str = "cropheight synth") -> int:
     p.add_argument("--random-rigs", type=positive_int, metavar="N",
                    help="instead: N depth sessions of random rigs (synth.depth.random_session, "
                    "seeds SEED..SEED+N-1; --plots plots each, default 4)")
+    p.add_argument("--rig-travel", type=float, metavar="M",
+                   help="with --random-rigs: every pass at a steady M metres per frame "
+                   "(default: each pass's own speed, synth.depth.rig_speed)")
     p.add_argument("--geo", action="store_true",
                    help="also write a field map (OUT_map.geojson) and GNSS tracks "
                    "(OUT_<session>.nmea/.csv), frame times in UTC (needs [gis])")
     add_common(p)
     args = p.parse_args(argv)
+    if args.rig_travel is not None and not (math.isfinite(args.rig_travel)
+                                            and 0 < args.rig_travel <= 1):
+        p.error(f"--rig-travel needs 0 < M <= 1 (metres per frame), got {args.rig_travel}")
 
     def run():
         from cropheight_jax.synth.field import make_random_depth_field, make_synthetic_field
@@ -53,7 +60,7 @@ def cmd_synth(argv: Sequence[str], prog: str = "cropheight synth") -> int:
                                     n_plots=args.plots or 4, frames_per_plot=args.frames_per_plot,
                                     depth_shape=tuple(args.depth_shape)
                                     if args.depth_shape else None,
-                                    compression=args.compression)
+                                    compression=args.compression, travel=args.rig_travel)
             print(args.out)
             return EXIT_OK
         make_synthetic_field(args.out, modality=args.modality, n_plots=args.plots or 7,

@@ -189,7 +189,8 @@ class DepthConfig:
     least-squares fit of both sets of shifts (a slow pass chains many small shifts, whose
     errors add up: a plant seen by a hundred frames may be smeared over centimetres).
     Default 0: the consecutive shifts only (the paper; on the tuning rigs with their
-    speeds drawn the long baseline cost a little, see ``docs/depth_method.md``)."""
+    speeds drawn the long baseline cost a little, see ``docs/depth_method.md``). The
+    metric grid only (``grid = "columns"`` keeps the chain)."""
     reg_middle_half_m: float = 0.5
     """Half-width of the contour's middle range compared between frames (m, > 0)."""
     reg_max_shift_px: int = 60

@@ -421,21 +421,37 @@ def _plot_mean(observed, bounds, *, censored: bool) -> float:
     return censored_mean(h, bounds) if censored else float(np.mean(h))
 
 
+#: A camera moving less than this (m) between frames stands still (a stop: the rig's
+#: vibration), and its steps are left out of the run's travel (:func:`_run_offsets`).
+STANDING_STEP_M = 0.002
+
+
+def _moving_median(steps: np.ndarray) -> float:
+    """Median of the finite ``steps`` the camera moved in (|step| >= STANDING_STEP_M),
+    of all finite ones when it never did; 0 when none is finite."""
+    st = steps[np.isfinite(steps)]
+    if not st.size:
+        return 0.0
+    moving = st[np.abs(st) >= STANDING_STEP_M]
+    return float(np.median(moving if moving.size else st))
+
+
 def _run_offsets(shift_m, F: int) -> tuple[np.ndarray, float]:
     """Camera offsets (F,) of a run's frames from its first camera, and the median travel.
 
-    ``shift_m[0]`` is ignored; missing shifts are replaced by the run's median
-    (constant travel speed; 0 when none is known).
+    ``shift_m[0]`` is ignored; missing shifts are replaced by the run's median step
+    while moving (constant travel speed; steps under :data:`STANDING_STEP_M`, a stop,
+    left out of it; 0 when none is known), which is also the travel returned.
     """
     sh = np.asarray(shift_m, np.float64).reshape(-1)
     if sh.shape != (F,):
         raise ValueError(f"shift_m must be ({F},), got {sh.shape}")
     steps = sh[1:].copy()
     fin = np.isfinite(steps)
-    steps[~fin] = float(np.median(steps[fin])) if fin.any() else 0.0
+    med = _moving_median(steps)
+    steps[~fin] = med
     offset = np.concatenate([[0.0], np.cumsum(steps)])
-    travel = abs(float(np.median(steps))) if steps.size else 0.0
-    return offset, travel
+    return offset, abs(med)
 
 
 #: A long-baseline shift that differs from the chain of consecutive shifts over the same
@@ -477,35 +493,22 @@ def _lag_shifts(contour, lag, *, cfg: DepthConfig):
     return s * cfg.grid_step_m
 
 
-def _fit_offsets(F: int, i: np.ndarray, j: np.ndarray, d: np.ndarray, w: np.ndarray,
-                 x0: np.ndarray) -> np.ndarray:
+#: Longest run (frames) the long-baseline fit solves; a longer one keeps the chain.
+REG_BASELINE_MAX_FRAMES = 2048
+
+
+def _fit_offsets(F: int, i: np.ndarray, j: np.ndarray, d: np.ndarray,
+                 w: np.ndarray) -> np.ndarray:
     """Least-squares offsets ``x`` (F,), ``x[0] = 0``, of the weighted equations
-    ``x[j] - x[i] = d`` (conjugate gradients on the normal equations from ``x0``; the
-    system is banded and connected, so it converges within F iterations)."""
-    def normal(x):
-        r = w * (x[j] - x[i])
-        g = np.bincount(j, r, minlength=F) - np.bincount(i, r, minlength=F)
-        g[0] = 0.0
-        return g
+    ``x[j] - x[i] = d``: the normal equations solved directly (float64; the system is
+    connected, so they are positive definite once ``x[0]`` is fixed)."""
+    n = np.zeros((F, F))
+    np.add.at(n, (i, i), w)
+    np.add.at(n, (j, j), w)
+    np.add.at(n, (i, j), -w)
+    np.add.at(n, (j, i), -w)
     rhs = np.bincount(j, w * d, minlength=F) - np.bincount(i, w * d, minlength=F)
-    rhs[0] = 0.0
-    x = x0.astype(np.float64).copy()
-    x[0] = 0.0
-    r = rhs - normal(x)
-    p = r.copy()
-    rr = float(r @ r)
-    tol = 1e-24 * max(float(rhs @ rhs), 1e-30)
-    for _ in range(2 * F):
-        if rr <= tol:
-            break
-        q = normal(p)
-        a = rr / float(p @ q)
-        x += a * p
-        r -= a * q
-        rr_new = float(r @ r)
-        p = r + (rr_new / rr) * p
-        rr = rr_new
-    return x
+    return np.concatenate([[0.0], np.linalg.solve(n[1:, 1:], rhs[1:])])
 
 
 def run_offsets(contour_m, shift_m, *, cfg: DepthConfig) -> RunOffsets:
@@ -519,10 +522,11 @@ def run_offsets(contour_m, shift_m, *, cfg: DepthConfig) -> RunOffsets:
     half of it, every frame is also registered against the frame ``L =
     floor(reg_baseline_m / travel)`` on (the same shift search, on the same smoothed
     contours); pairs more than :data:`REG_BASELINE_GATE_M` off the chain are left out,
-    and the offsets are the least-squares fit of both sets of shifts.
+    and the offsets are the least-squares fit of both sets of shifts (the metric grid
+    only, runs of up to :data:`REG_BASELINE_MAX_FRAMES` frames; else the chain).
 
     Args:
-      contour_m: (F, K) float32 the run's contours (:func:`process_batch`; metric grid).
+      contour_m: (F, K) float32 the run's contours (:func:`process_batch`).
       shift_m: (F,) their shifts (m).
       cfg: the method's config (``reg_baseline_m``; the shift search's).
 
@@ -530,11 +534,14 @@ def run_offsets(contour_m, shift_m, *, cfg: DepthConfig) -> RunOffsets:
       :class:`RunOffsets`.
     """
     contour = np.asarray(contour_m, np.float32)
+    if contour.ndim != 2:
+        raise ValueError(f"contour_m must be (F, K), got {contour.shape}")
     F = contour.shape[0]
     offset, travel = _run_offsets(shift_m, F)
     steps = np.diff(offset)
     fin = np.isfinite(np.asarray(shift_m, np.float64).reshape(-1)[1:])
-    if cfg.reg_baseline_m <= 0 or cfg.grid != "metric" or travel <= 0 or F < 3:
+    if (cfg.reg_baseline_m <= 0 or cfg.grid != "metric" or travel <= 0 or F < 3
+            or F > REG_BASELINE_MAX_FRAMES):
         return RunOffsets(offset, travel)
     lag = int(min(F - 1, math.floor(cfg.reg_baseline_m / travel + 1e-9)))
     if lag < 2:
@@ -552,7 +559,7 @@ def run_offsets(contour_m, shift_m, *, cfg: DepthConfig) -> RunOffsets:
     j = np.concatenate([a + 1, b + lag])
     d = np.concatenate([steps, sl[b]])
     w = np.concatenate([np.where(fin, 1.0, REG_MISSING_WEIGHT), np.ones(b.size)])
-    return RunOffsets(_fit_offsets(F, i, j, d, w, offset), travel, lag, int(b.size))
+    return RunOffsets(_fit_offsets(F, i, j, d, w), travel, lag, int(b.size))
 
 
 def _given_offsets(offsets, contour, shift_m, F: int, cfg: DepthConfig):

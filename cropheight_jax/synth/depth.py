@@ -1000,6 +1000,17 @@ class PassSpeed:
     stop_at: float = 0.5           # where in that plot's frames the stop starts (0..1)
     stop_frames: int = 0           # frames standing still (0: no stop)
 
+    def __post_init__(self):
+        ok = (math.isfinite(self.travel_m) and 0 < self.travel_m <= 1
+              and math.isfinite(self.swing) and 0 <= self.swing < 1
+              and math.isfinite(self.period_m) and self.period_m > 0
+              and math.isfinite(self.phase) and 0 <= self.stop_at <= 1
+              and int(self.stop_frames) >= 0 and int(self.stop_plot) >= 0)
+        if not ok:
+            raise ValueError(f"PassSpeed needs 0 < travel_m <= 1 m, 0 <= swing < 1, "
+                             f"period_m > 0, 0 <= stop_at <= 1, stop_frames and stop_plot "
+                             f">= 0; got {self}")
+
     def describe(self) -> dict:
         return {"travel_m": self.travel_m, "speed_swing": self.swing,
                 "speed_period_m": self.period_m, "stop_frames": self.stop_frames,
@@ -1027,11 +1038,12 @@ def rig_speed(seed: int) -> PassSpeed:
 def pass_frames(speed: "PassSpeed | None", frames_per_plot: int,
                 alley_frames: int) -> tuple[int, int]:
     """Frames per plot and per alley at ``speed``'s travel for plots and alleys as long (m)
-    as ``frames_per_plot`` and ``alley_frames`` frames at :data:`TRAVEL_M` (at least 2 and 1)."""
+    as ``frames_per_plot`` and ``alley_frames`` frames at :data:`TRAVEL_M` (at least 1
+    each; an alley of 0 frames stays 0)."""
     if speed is None:
         return int(frames_per_plot), int(alley_frames)
     r = TRAVEL_M / float(speed.travel_m)
-    return (max(2, int(round(frames_per_plot * r))),
+    return (max(1, int(round(frames_per_plot * r))),
             max(1, int(round(alley_frames * r))) if alley_frames > 0 else 0)
 
 
@@ -1227,7 +1239,7 @@ def random_session(seed: int, *, n_plots: int = 4, frame_shape=None,
     elif np.isfinite(travel) and 0 < travel <= 1:
         speed = PassSpeed(travel_m=float(travel))
     else:
-        raise ValueError(f"travel must be in (0, 1] m, got {travel!r}")
+        raise ValueError(f"travel must be in (0, 1] m per frame, got {travel!r}")
     rng = np.random.default_rng(np.random.SeedSequence([int(seed), 0x416]))
     rig = random_rig(rng, frame_shape=frame_shape)
     if roll:

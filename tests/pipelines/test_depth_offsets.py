@@ -9,9 +9,9 @@ from cropheight_jax.pipelines import depth as P
 from cropheight_jax.pipelines import depth_plots
 
 
-def _slow_pass(cfg, *, travel=0.015, n=100, seed=0):
+def _slow_pass(cfg, *, travel=0.015, n=100, seed=0, x0=0.0):
     """Frames cut from one known profile (plants 6 cm apart, domes with cusps between
-    them) every ``travel`` m: (frames (F, K), true offsets (F,))."""
+    them) every ``travel`` m, the cameras ``x0`` on: (frames (F, K), true offsets (F,))."""
     rng = np.random.default_rng(seed)
     x_world = np.arange(-3.0, 5.0, cfg.grid_step_m / 4)
     plants = np.arange(0.03, 3.0, 0.06) + rng.uniform(-0.01, 0.01, 50)
@@ -21,7 +21,8 @@ def _slow_pass(cfg, *, travel=0.015, n=100, seed=0):
         prof = np.maximum(prof, h - 10.0 * (x_world - p) ** 2)
     grid = P.metric_grid(cfg)
     cams = travel * np.arange(n) * (1 + 0.1 * np.sin(np.arange(n) / 7.0))
-    frames = np.stack([np.interp(grid + c, x_world, prof) for c in cams]).astype(np.float32)
+    frames = np.stack([np.interp(grid + c + x0, x_world, prof)
+                       for c in cams]).astype(np.float32)
     frames[:, np.abs(grid) > 1.2] = np.nan     # limited field of view
     return frames, cams - cams[0]
 
@@ -41,7 +42,8 @@ def test_run_offsets_undo_the_drift_of_a_slow_pass():
     assert ro.baseline_pairs >= 0.8 * (truth.size - ro.baseline_lag)
     assert ro.offset_m[0] == 0.0
     assert np.abs(ro.offset_m - truth).max() < 0.01
-    np.testing.assert_allclose(ro.travel_m, np.median(np.abs(shift[1:])), rtol=1e-12)
+    moving = shift[1:][np.abs(shift[1:]) >= depth_plots.STANDING_STEP_M]
+    np.testing.assert_allclose(ro.travel_m, np.median(moving), rtol=1e-12)
     # off, and a pass too fast for it: the chain itself
     off = P.run_offsets(frames, shift, cfg=dataclasses.replace(cfg, reg_baseline_m=0.0))
     np.testing.assert_array_equal(off.offset_m, chain)
@@ -56,13 +58,16 @@ def test_run_offsets_keep_the_chain_where_pairs_disagree():
     (here: frames of another profile), left out: the chain stands."""
     cfg = DepthConfig(reg_baseline_m=0.15)
     frames, truth = _slow_pass(cfg, n=40)
-    other, _ = _slow_pass(cfg, n=40, seed=5)
+    other, _ = _slow_pass(cfg, n=40, x0=0.03)         # half a plant spacing on
     mixed = frames.copy()
     mixed[20:26] = other[20:26]
     shift = np.concatenate([[np.nan], np.diff(truth)])
     ro = P.run_offsets(mixed, shift, cfg=cfg)
-    assert ro.baseline_pairs < 40 - ro.baseline_lag
-    assert np.abs(ro.offset_m - truth).max() < depth_plots.REG_BASELINE_GATE_M
+    lag = ro.baseline_lag
+    touching = sum(1 for a in range(40 - lag) if 20 <= a < 26 or 20 <= a + lag < 26)
+    assert lag >= 2 and ro.baseline_pairs <= 40 - lag - touching // 2
+    # the chain is exact here: the wrong matches left out do not pull it
+    assert np.abs(ro.offset_m - truth).max() < 2e-3
 
 
 def test_fit_offsets_is_the_least_squares_solution():
@@ -80,7 +85,7 @@ def test_fit_offsets_is_the_least_squares_solution():
         sw = np.sqrt(w)
         want = np.concatenate([[0.0], np.linalg.lstsq(A[:, 1:] * sw[:, None], d * sw,
                                                       rcond=None)[0]])
-        got = depth_plots._fit_offsets(F, i, j, d, w, np.zeros(F))
+        got = depth_plots._fit_offsets(F, i, j, d, w)
         np.testing.assert_allclose(got, want, atol=1e-9)
 
 
@@ -96,6 +101,16 @@ def test_registered_and_frames_methods_take_the_run_offsets():
     b = P.register_plot(frames, grid, shift, cfg=cfg, offsets=ro)
     np.testing.assert_array_equal(a.plant_x_m, b.plant_x_m)
     assert a.plant_count == b.plant_count
+    ph = np.full((30, 2), np.nan, np.float32)
+    px = np.full((30, 2), np.nan, np.float32)
+    ph[::3, 0], px[::3, 0] = 1.0, 0.0
+    fa = P.frames_plot(ph, px, frames, grid, shift, cfg=cfg)
+    fb = P.frames_plot(ph, px, frames, grid, shift, cfg=cfg, offsets=ro)
+    np.testing.assert_allclose(fb.peak_x_m, ro.offset_m[::3], atol=1e-6)   # placed by them
+    np.testing.assert_array_equal(fa.peak_x_m, fb.peak_x_m)
+    with pytest.raises(ValueError, match="offset_m"):
+        P.frames_plot(ph, px, frames, grid, shift, cfg=cfg,
+                      offsets=depth_plots.RunOffsets(np.zeros(3), 0.015))
     bad = depth_plots.RunOffsets(np.zeros(3), 0.015)
     with pytest.raises(ValueError, match="offset_m"):
         P.register_plot(frames, grid, shift, cfg=cfg, offsets=bad)
@@ -111,3 +126,36 @@ def test_registered_and_frames_methods_take_the_run_offsets():
 def test_reg_baseline_m_is_validated(v):
     with pytest.raises(ValueError, match="reg_baseline_m"):
         DepthConfig(reg_baseline_m=v)
+
+
+def test_run_offsets_match_the_numpy_reference():
+    """The engine's offsets against the reference's (its own shift search loop and dense
+    least squares), on a slow pass with biased shifts and a block of frames without a
+    contour (tied to the rest by the weak missing-shift equations only)."""
+    from cropheight_jax.bench import reference as ref
+    cfg = DepthConfig(reg_baseline_m=0.15)
+    frames, truth = _slow_pass(cfg, n=60)
+    frames[30:42] = np.nan
+    shift = np.concatenate([[np.nan], np.diff(truth) + 5e-4])
+    shift[30:43] = np.nan
+    ro = P.run_offsets(frames, shift, cfg=cfg)
+    assert ro.baseline_lag >= 2 and ro.baseline_pairs > 0
+    _, sm = (np.asarray(v) for v in P.smooth_contours(frames, cfg=cfg))
+    fr = [ref.DepthFrame(frames[k], sm[k], sm[k], np.zeros(0, np.float32),
+                         np.zeros(0, np.float32), float(shift[k]), 1.0) for k in range(60)]
+    want, travel = ref._run_offsets(fr, cfg=cfg)
+    np.testing.assert_allclose(ro.offset_m, want, atol=1e-5)
+    assert ro.travel_m == pytest.approx(travel, rel=1e-12)
+
+
+def test_a_stop_is_not_the_runs_travel():
+    """More than half a run standing still (a stop): the travel is the median step while
+    moving, so missing shifts are filled with it, not with the rig's vibration."""
+    steps = np.concatenate([np.full(8, 0.12), 0.0005 * np.sin(np.arange(12)), [np.nan], [0.12]])
+    shift = np.concatenate([[np.nan], steps])
+    offset, travel = depth_plots._run_offsets(shift, shift.size)
+    assert travel == pytest.approx(0.12)
+    assert offset[-1] - offset[-3] == pytest.approx(0.24)           # the missing one filled
+    still = np.concatenate([[np.nan], np.full(5, 0.001)])
+    assert depth_plots._run_offsets(still, 6)[1] == pytest.approx(0.001)   # never moving
+    assert depth_plots._run_offsets(np.full(4, np.nan), 4)[1] == 0.0

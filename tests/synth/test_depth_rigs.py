@@ -307,6 +307,18 @@ def test_synth_command_draws_or_pins_the_random_rigs_frame_size(tmp_path, capsys
         assert b["sessions/rig_4/depth"].shape[1:] == (48, 64)
     with pytest.raises(ValueError, match="H, W >= 8"):
         sd.random_session(4, frame_shape=(4, 64))
+    steady = tmp_path / "steady.h5"
+    assert main(["synth", str(steady), *argv, "--depth-shape", "48", "64",
+                 "--rig-travel", "0.1"]) == 0
+    with h5py.File(steady, "r") as f:
+        rig = json.loads(f["sessions/rig_4"].attrs["synthetic_rig"])
+        assert rig["travel_m"] == 0.1 and rig["stop_frames"] == 0
+        cams = f["sessions/rig_4/truth/camera_x_m"][:]
+        assert np.median(np.diff(cams)) == pytest.approx(0.1, rel=0.15)
+    for bad in ("0", "-1", "nan"):
+        with pytest.raises(SystemExit) as e:
+            main(["synth", str(steady), *argv, "--rig-travel", bad])
+        assert e.value.code == 2
     capsys.readouterr()
 
 
@@ -351,7 +363,7 @@ def test_pass_speed_is_drawn_apart_and_moves_the_camera():
                                 for k in range(3)]
         moving = np.abs(steps) > 5 * sd.STOP_JITTER_M
         assert np.median(steps[moving]) == pytest.approx(sp.travel_m, rel=0.1)
-        assert (~moving).sum() >= sp.stop_frames - 1
+        assert (~moving).sum() == sp.stop_frames
         if sp.stop_frames:
             still = np.flatnonzero(~moving)
             assert np.all(sc.plot_index[still + 1] == sp.stop_plot)   # the stop is in its plot
@@ -364,6 +376,16 @@ def test_pass_speed_is_drawn_apart_and_moves_the_camera():
     np.testing.assert_array_equal(a.x_cam_m, b.x_cam_m)
     for k in a.plants:
         np.testing.assert_array_equal(a.plants[k], b.plants[k])
+    # the scene of the generator before the speed was drawn (cdf1902), by its sums
+    for fpp, cams, heights in ((30, 427.9496254401534, 133.75691918730462),
+                               (1, 5.963929728627783, 12.03301680706855)):
+        sc = sd.build_random_scene(sd.random_session(5, travel=0.05), frames_per_plot=fpp)
+        assert float(sc.x_cam_m.sum()) == pytest.approx(cams, rel=1e-12)
+        assert float(sc.plants["height"].sum()) == pytest.approx(heights, rel=1e-12)
+    for bad in (dict(travel_m=0.0), dict(swing=1.0), dict(period_m=0.0), dict(stop_at=1.5),
+                dict(stop_frames=-1)):
+        with pytest.raises(ValueError, match="PassSpeed"):
+            sd.PassSpeed(**bad)
     for bad in (0.0, -0.05, float("nan"), 2.0):
         with pytest.raises(ValueError, match="travel"):
             sd.random_session(5, travel=bad)
