@@ -379,12 +379,7 @@ class DepthReference:
         self.k = cfg.grid_size
         self.n_med, self.n_ham = cfg.samples("median"), cfg.samples("hamming")
         self.L = cfg.samples("peak")
-        S = cfg.samples("max_shift")
-        half = cfg.samples("middle_half")
-        m0 = max(self.k // 2 - half, 0)
-        M = min(2 * half + 1, self.k - m0)
-        self.S, self.m0, self.M = S, m0, M
-        self.min_overlap = max(int(math.ceil(cfg.reg_min_overlap * M)), 1)
+        self.S, self.m0, self.M, self.min_overlap = _shift_window(cfg)
         # carried state (the pipeline's DepthState)
         self.prev_smooth = np.full(self.k, np.nan, F32)
         self.prev_plot = -1
@@ -639,6 +634,16 @@ def _cluster_plants(pos, height, valid, coverage, *, radius, min_support, length
     return np.asarray(out_h, F32), np.asarray(out_x)
 
 
+def _shift_window(cfg: DepthConfig) -> tuple[int, int, int, int]:
+    """The shift search's ``(max shift S, middle start m0, middle length M, fewest finite
+    pairs)`` on the metric grid (samples)."""
+    k = cfg.grid_size
+    half = cfg.samples("middle_half")
+    m0 = max(k // 2 - half, 0)
+    M = min(2 * half + 1, k - m0)
+    return cfg.samples("max_shift"), m0, M, max(int(math.ceil(cfg.reg_min_overlap * M)), 1)
+
+
 def _shift_samples(prev, cur, S: int, m0: int, M: int, min_overlap: int) -> float:
     """Registration shift (samples) of ``cur`` onto ``prev`` by a Python loop over candidate
     shifts ``-S..S`` (masked mean L1 over ``prev[m0:m0 + M]``, equiangular refinement)."""
@@ -682,19 +687,15 @@ def _run_offsets(frames: list[DepthFrame], *, cfg: DepthConfig) -> tuple[np.ndar
     lag = int(min(n - 1, math.floor(cfg.reg_baseline_m / travel + 1e-9)))
     if lag < 2:
         return offset, travel
-    k = cfg.grid_size
-    half = cfg.samples("middle_half")
-    m0 = max(k // 2 - half, 0)
-    M = min(2 * half + 1, k - m0)
-    mo = max(int(math.ceil(cfg.reg_min_overlap * M)), 1)
+    S, m0, M, mo = _shift_window(cfg)
     rows, rhs, wts = [], [], []
     for a in range(n - 1):                                  # a Python loop over pairs
         rows.append((a, a + 1))
         rhs.append(steps[a])
         wts.append(1.0 if fin[a] else 1e-3)
     for a in range(n - lag):
-        d = _shift_samples(frames[a].smooth, frames[a + lag].smooth, cfg.samples("max_shift"),
-                           m0, M, mo) * cfg.grid_step_m
+        d = _shift_samples(frames[a].smooth, frames[a + lag].smooth, S, m0, M,
+                           mo) * cfg.grid_step_m
         if np.isfinite(d) and abs(d - (offset[a + lag] - offset[a])) <= 0.01:   # 1 cm gate
             rows.append((a, a + lag))
             rhs.append(d)

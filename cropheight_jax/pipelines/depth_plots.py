@@ -422,7 +422,8 @@ def _plot_mean(observed, bounds, *, censored: bool) -> float:
 
 
 #: A camera moving less than this (m) between frames stands still (a stop: the rig's
-#: vibration), and its steps are left out of the run's travel (:func:`_run_offsets`).
+#: vibration), and its steps are left out of the run's travel (:func:`_run_offsets`):
+#: under half a grid sample (``grid_step_m`` 5 mm), below what the shift search resolves.
 STANDING_STEP_M = 0.002
 
 
@@ -566,7 +567,8 @@ def _given_offsets(offsets, contour, shift_m, F: int, cfg: DepthConfig):
     """``offsets`` (a :class:`RunOffsets` of the run) checked, or :func:`run_offsets`."""
     if offsets is None:
         return run_offsets(contour, shift_m, cfg=cfg)
-    _run_offsets(shift_m, F)            # the shifts are checked all the same
+    if np.shape(np.asarray(shift_m).reshape(-1)) != (F,):
+        raise ValueError(f"shift_m must be ({F},), got {np.shape(shift_m)}")
     o = np.asarray(offsets.offset_m, np.float64)
     if o.shape != (F,):
         raise ValueError(f"offsets.offset_m must be ({F},), got {o.shape}")

@@ -38,12 +38,12 @@ def test_run_offsets_undo_the_drift_of_a_slow_pass():
     chain = np.concatenate([[0.0], np.cumsum(shift[1:])])
     assert np.abs(chain - truth).max() > 0.05
     ro = P.run_offsets(frames, shift, cfg=cfg)
-    assert ro.baseline_lag == int(cfg.reg_baseline_m // np.median(shift[1:]))
+    moving = shift[1:][np.abs(shift[1:]) >= depth_plots.STANDING_STEP_M]
+    np.testing.assert_allclose(ro.travel_m, np.median(moving), rtol=1e-12)
+    assert ro.baseline_lag == int(cfg.reg_baseline_m // np.median(moving))
     assert ro.baseline_pairs >= 0.8 * (truth.size - ro.baseline_lag)
     assert ro.offset_m[0] == 0.0
     assert np.abs(ro.offset_m - truth).max() < 0.01
-    moving = shift[1:][np.abs(shift[1:]) >= depth_plots.STANDING_STEP_M]
-    np.testing.assert_allclose(ro.travel_m, np.median(moving), rtol=1e-12)
     # off, and a pass too fast for it: the chain itself
     off = P.run_offsets(frames, shift, cfg=dataclasses.replace(cfg, reg_baseline_m=0.0))
     np.testing.assert_array_equal(off.offset_m, chain)
