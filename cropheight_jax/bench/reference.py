@@ -725,6 +725,8 @@ def register_plot(frames: list[DepthFrame], *, cfg: DepthConfig) -> RegisteredPl
     lo_m = float(offset.min()) - travel / 2
     hi_m = float(offset.max()) + travel / 2
     L = cfg.samples("peak")
+    if cfg.reg_peak_frac > 0:       # a peak dominates reg_peak_frac of a plant spacing
+        L = max(L, int(round(cfg.reg_peak_frac * cfg.plant_spacing_m / step)))
     if cfg.registered_estimator == "global":
         gsm, _ = _stitch(sm, start, G)
         gpos = (origin + np.arange(G) * step).astype(F32)

@@ -223,6 +223,13 @@ class DepthConfig:
     mean; all runs of frames of a plot are fitted together,
     ``pipelines.depth.registered_plot_mean``) or "seen" (the mean of
     ``plant_height_m``)."""
+    reg_peak_frac: float = 0.25
+    """Half-window of the registered method's per-frame peaks as a fraction of
+    ``plant_spacing_m`` (in [0, 0.5); metric grid), where wider than
+    ``peak_half_window_m``: a peak must dominate this much of the row on either side, so
+    a flat stretch of leaves (noise bumps every centimetre) does not outnumber a plant's
+    apex beside it. 0: ``peak_half_window_m`` only. Default: chosen on tuning seeds
+    900-963 among 0.2-0.4 (``docs/measurements.md``, eleventh round)."""
     cluster_radius_frac: float = 0.5
     """A peak joins a cluster within this fraction of ``plant_spacing_m`` of its centre
     (> 0)."""
@@ -333,6 +340,7 @@ class DepthConfig:
         need(0 <= self.reg_baseline_m <= self.reg_max_shift_m,
              "reg_baseline_m must be in [0, reg_max_shift_m]")
         need(0 <= self.cluster_min_support <= 1, "cluster_min_support must be in [0, 1]")
+        need(0 <= self.reg_peak_frac < 0.5, "reg_peak_frac must be in [0, 0.5)")
         need(self.mode_smooth_bins >= 0, "mode_smooth_bins must be >= 0")
         for name in ("mode_stride", "grid_size", "grid_max_span", "peak_half_window",
                      "max_peaks", "reg_max_shift_px"):

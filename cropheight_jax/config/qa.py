@@ -45,6 +45,20 @@ class QAConfig:
     ``camera_roll_deg``, absent = 0) (0: no check). Chosen on set-up A, not on the reported
     rigs: an unknown roll of 2 deg moved a short plot's mean <= 2.7 %, 4 deg <= 5.1 %; the
     fit finds the roll within 0.25 deg."""
+    depth_drift_frac: float = 0.015
+    """registration_drift: the chained offsets of the plot's frames disagree with direct
+    shifts over about 0.15 m by more than this fraction of the distance travelled (median
+    over the plot's pairs; 0: no check). Chosen on tuning seeds 900-963 (largest good
+    plot 1.0 %) and the slow-pass probe (its 52 % plot 2.1 %, the next 0.8 %)."""
+    depth_max_gap_cover: float = 0.4
+    """large_gaps: the registered method took more than this fraction of the plot's
+    stretch of row for gaps (empty row under arching leaves; 1: no check). Chosen on tuning
+    seeds 900-963: the two plots above it (0.42, 0.50) are flagged otherwise, the next
+    covers 0.31; the generator's gaps cover at most a third of a plot."""
+    depth_low_plant_frac: float = 0.5
+    """low_plants: a registered plant lower than this fraction of the plot's median plant
+    height (at least 3 plants; 0: no check). Chosen on tuning seeds 900-963, where no plot
+    has one (dropping such plants changed no tuning plot, tenth round)."""
     depth_max_gap_frac: float = 0.1
     """row_gaps: more than this fraction of a plot's registered contour, between its first
     and last plant, lower than 0.3 of its median plant height (empty row)."""
@@ -75,11 +89,11 @@ class QAConfig:
         if self.min_frames < 0:
             raise ValueError("min_frames must be >= 0")
         for k in ("min_valid_frac", "depth_row_off_frac", "depth_min_coverage",
-                  "depth_max_gap_frac"):
+                  "depth_max_gap_frac", "depth_low_plant_frac", "depth_max_gap_cover"):
             if not 0.0 <= getattr(self, k) <= 1.0:
                 raise ValueError(f"{k} must be in [0, 1]")
         for k in ("depth_row_moved_m", "depth_camera_margin_m", "depth_disagree_frac",
-                  "depth_ground_offset_m", "depth_roll_deg"):
+                  "depth_ground_offset_m", "depth_roll_deg", "depth_drift_frac"):
             if not getattr(self, k) >= 0:
                 raise ValueError(f"{k} must be >= 0")
         # ---- side_rgb ----

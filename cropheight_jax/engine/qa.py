@@ -68,6 +68,25 @@ FLAGS: dict[str, QAFlag] = {f.name: f for f in (
            "from one side of the frame to the other and heights read a few % off",
            "|roll of the ground plane fitted to the session's sampled frames - the "
            "calibration's camera_roll_deg (absent: 0)| > qa.depth_roll_deg"),
+    QAFlag("registration_drift", "depth",
+           "the chain of consecutive frame-to-frame shifts that places the plot's frames "
+           "along the row drifts from the shifts measured directly over a longer baseline "
+           "(a slow, noisy pass): each plant's registered positions smear, plants merge or "
+           "split, and the registered count and means may be far off",
+           "|median over the plot's frame pairs about 0.15 m apart of (direct shift - "
+           "chained offsets) / distance travelled| > qa.depth_drift_frac (at least 10 "
+           "pairs; passes faster than 7.5 cm per frame are not checked)"),
+    QAFlag("large_gaps", "depth",
+           "the registered method took a large part of the plot's row for empty row under "
+           "arching leaves: its plants there are not counted and the means stand on the "
+           "rest; a run of genuinely shorter plants may have been taken for leaves",
+           "the gaps cover more than qa.depth_max_gap_cover of the plot's stretch of row"),
+    QAFlag("low_plants", "depth",
+           "the registered method took something far lower than the plot's plants for a "
+           "plant (the ground or a leaf in an empty stretch of row, or a dwarf off-type): "
+           "the plot's mean may be low",
+           "a registered plant lower than qa.depth_low_plant_frac of the plot's median "
+           "plant height (at least 3 plants)"),
     QAFlag("few_plants", "depth",
            "few plants were resolved on the plot: its mean carries large sampling error",
            "fewer than qa.depth_min_plants plants seen by the method"),

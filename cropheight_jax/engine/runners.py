@@ -425,6 +425,8 @@ class DepthRunner:
         frame_plants: dict[int, list[np.ndarray]] = {}
         counts: dict[int, int] = {}
         gaps: dict[int, list[int]] = {}
+        # the long-baseline pairs' residuals against each run's offsets, pooled per plot
+        drift: dict[int, list[np.ndarray]] = {}
         # per-frame QA evidence per plot: frame index, row used, band coverage, has contour
         frame_qa: dict[int, list[tuple]] = {}
         # hidden plants' upper bounds, pooled per plot (methods 1 and 2)
@@ -443,6 +445,8 @@ class DepthRunner:
                 else np.concatenate(run["contour_z_m"])
             contour, shift = np.concatenate(run["contour_m"]), np.concatenate(run["shift_m"])
             offsets = self.pipe.run_offsets(contour, shift, cfg=self.plot_cfg)
+            if offsets.check_residual is not None:
+                drift.setdefault(run_plot, []).append(offsets.check_residual)
             # the plot's means are fitted once from its pooled runs (plot_mean below)
             res = self.pipe.register_plot(contour, contour_x, shift, cfg=self.plot_cfg,
                                           fit_mean=False, contour_z_m=cz, offsets=offsets)
@@ -458,9 +462,12 @@ class DepthRunner:
             bounds["registered"].setdefault(run_plot, []).append(res.hidden_bound_m)
             plants.setdefault(run_plot, []).append(np.asarray(res.plant_height_m, np.float64))
             counts[run_plot] = counts.get(run_plot, 0) + int(res.plant_count)
-            g = gaps.setdefault(run_plot, [0, 0])
+            g = gaps.setdefault(run_plot, [0, 0, 0.0, 0.0])
             g[0] += res.gap_samples
             g[1] += res.low_samples
+            if np.isfinite(res.stretch_m):
+                g[2] += res.gap_length_m
+                g[3] += res.stretch_m
 
         pos = 0
         for part in parts:
@@ -514,7 +521,7 @@ class DepthRunner:
             fidx = np.concatenate([q[0] for q in fq]) if fq else np.zeros(0, np.int64)
             zf = np.concatenate([q[1] for q in fq]) if fq else np.zeros(0)
             ref = self.row.at(fidx) if self.row is not None else np.full(zf.shape, z_ref)
-            g = gaps.get(p, [0, 0])
+            g = gaps.get(p, [0, 0, 0.0, 0.0])
             z_med = float(np.nanmedian(ref)) if np.isfinite(ref).any() else np.nan
             ev = self.pipe.PlotEvidence(
                 frames=int(fidx.size),
@@ -528,7 +535,9 @@ class DepthRunner:
                 view_top_m=self.pipe.view_top_height(self.calibration, z_med),
                 view_bottom_m=self.pipe.view_bottom_height(
                     self.calibration, z_med, rows=int(self.session.frame_shape[0])),
-                ground_offset_m=float(self.ground[2]), roll_error_deg=self.roll_error_deg)
+                ground_offset_m=float(self.ground[2]), roll_error_deg=self.roll_error_deg,
+                drift_residual=np.concatenate(drift.get(p, [np.zeros(0)])),
+                gap_cover=g[2] / g[3] if g[3] > 0 else 0.0)
             flags = self.pipe.plot_qa(ev, qa=self.qa)
             out.append(PlotSamples(p, "frames", pk, None, m1, qa_flags=flags))
             out.append(PlotSamples(p, "registered", pl, counts.get(p, 0), m2, qa_flags=flags))

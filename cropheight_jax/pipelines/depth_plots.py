@@ -68,6 +68,9 @@ class RegisteredPlot(NamedTuple):
       leaf_x_m: (L,) float64 registered positions of the clusters taken for leaves
         (:func:`leaf_tops`), not plants; method 1 drops its peaks there
         (:func:`frames_plot`'s ``leaves_m``).
+      gap_length_m, stretch_m: the length of row (m) the gaps cover within the run's
+        stretch (overlaps counted once), and the stretch's length (NaN: unbounded);
+        the ``large_gaps`` QA flag.
     """
     plant_height_m: np.ndarray
     plant_x_m: np.ndarray
@@ -82,6 +85,19 @@ class RegisteredPlot(NamedTuple):
     low_samples: int = 0
     gaps_m: np.ndarray = np.zeros((0, 2))
     leaf_x_m: np.ndarray = np.zeros(0)
+    gap_length_m: float = 0.0
+    stretch_m: float = math.nan
+
+
+def covered_length(spans, lo_m: float, hi_m: float) -> float:
+    """Length (m) of the union of ``spans`` ((G, 2) [start, end]) within [lo_m, hi_m]."""
+    g = np.clip(np.asarray(spans, np.float64).reshape(-1, 2), lo_m, hi_m)
+    g = g[np.argsort(g[:, 0], kind="stable")]
+    if not g.size:
+        return 0.0
+    end = np.maximum.accumulate(g[:, 1])
+    start = np.maximum(g[:, 0], np.concatenate([[-np.inf], end[:-1]]))
+    return float(np.sum(np.maximum(g[:, 1] - start, 0.0)))
 
 
 #: A gap's heights lie at least this fraction under the plants' level (leaves arch a fifth or
@@ -123,11 +139,21 @@ def _bucket(n: int, lo: int = 8) -> int:
     return b
 
 
-@functools.partial(jax.jit, static_argnames=("cfg", "G", "radius"))
+def registered_peak_samples(cfg: DepthConfig) -> int:
+    """Half-window (samples) of the registered method's peaks: ``peak_half_window_m``,
+    or ``reg_peak_frac`` of the plant spacing where wider (metric grid)."""
+    L = cfg.samples("peak")
+    if cfg.grid == "metric" and cfg.reg_peak_frac > 0:
+        L = max(L, int(round(cfg.reg_peak_frac * cfg.plant_spacing_m / cfg.grid_step_m)))
+    return L
+
+
+@functools.partial(jax.jit, static_argnames=("cfg", "G", "radius", "peak"))
 def _register(contour, start, contour_z=None, *, cfg: DepthConfig, G: int,
-              radius: int):
+              radius: int, peak: int):
     """Jitted core of :func:`register_plot` (frames padded to a bucket with NaN rows).
 
+    ``peak``: the per-frame peaks' half-window (samples, :func:`registered_peak_samples`).
     Returns ``(gmed, gpk, clusters, zc)``: the global median contour, the
     estimator's result only (``gpk`` for ``"global"``, ``clusters`` for
     ``"clusters"``, the other None), and with ``contour_z`` ((F, K) Z of the
@@ -137,7 +163,7 @@ def _register(contour, start, contour_z=None, *, cfg: DepthConfig, G: int,
     F, k = contour.shape
     med, sm = smooth_contours(contour, cfg=cfg)
     gmed, gcount = registration.stitch(med, start, length=G)
-    L = cfg.samples("peak")
+    L = peak
     if cfg.registered_estimator == "global":
         gsm, _ = registration.stitch(sm, start, length=G)
         gz = None
@@ -474,11 +500,19 @@ class RunOffsets(NamedTuple):
       travel_m: the run's median |consecutive shift| (m; 0 when none is known).
       baseline_lag: frames between the long-baseline pairs (0: none used).
       baseline_pairs: long-baseline pairs that entered the fit.
+      check_lag: frames between the pairs that check the offsets (0: not checked; the
+        fit's lag, else about :data:`DRIFT_CHECK_BASELINE_M`).
+      check_residual: (C,) each checking pair's long-baseline shift minus the offsets'
+        difference over the same frames, over the run's travel over them (``check_lag *
+        travel_m``): the offsets' relative error there (finite shifts only; None: not
+        checked).
     """
     offset_m: np.ndarray
     travel_m: float
     baseline_lag: int = 0
     baseline_pairs: int = 0
+    check_lag: int = 0
+    check_residual: np.ndarray | None = None
 
 
 @functools.partial(jax.jit, static_argnames=("cfg",))
@@ -496,6 +530,17 @@ def _lag_shifts(contour, lag, *, cfg: DepthConfig):
 
 #: Longest run (frames) the long-baseline fit solves; a longer one keeps the chain.
 REG_BASELINE_MAX_FRAMES = 2048
+#: Without the long-baseline fit (``reg_baseline_m`` = 0), the chained offsets are checked
+#: against shifts over about this baseline (m; the fit's 0.15 m of the slow-pass probe):
+#: the ``registration_drift`` QA flag (``QAConfig.depth_drift_frac``).
+DRIFT_CHECK_BASELINE_M = 0.15
+#: Fewest long-baseline pairs of a plot whose median residual the flag trusts.
+DRIFT_MIN_PAIRS = 10
+
+
+def _baseline_lag(baseline_m: float, travel: float, F: int) -> int:
+    """Frames between pairs about ``baseline_m`` apart at ``travel`` m per frame (< F)."""
+    return int(min(F - 1, math.floor(baseline_m / travel + 1e-9))) if travel > 0 else 0
 
 
 def _fit_offsets(F: int, i: np.ndarray, j: np.ndarray, d: np.ndarray,
@@ -525,6 +570,9 @@ def run_offsets(contour_m, shift_m, *, cfg: DepthConfig) -> RunOffsets:
     contours); pairs more than :data:`REG_BASELINE_GATE_M` off the chain are left out,
     and the offsets are the least-squares fit of both sets of shifts (the metric grid
     only, runs of up to :data:`REG_BASELINE_MAX_FRAMES` frames; else the chain).
+    Either way the offsets are checked against the long-baseline shifts (about
+    :data:`DRIFT_CHECK_BASELINE_M` without the fit, at least two frames apart):
+    ``check_residual``, for the ``registration_drift`` QA flag.
 
     Args:
       contour_m: (F, K) float32 the run's contours (:func:`process_batch`).
@@ -539,28 +587,37 @@ def run_offsets(contour_m, shift_m, *, cfg: DepthConfig) -> RunOffsets:
         raise ValueError(f"contour_m must be (F, K), got {contour.shape}")
     F = contour.shape[0]
     offset, travel = _run_offsets(shift_m, F)
-    steps = np.diff(offset)
-    fin = np.isfinite(np.asarray(shift_m, np.float64).reshape(-1)[1:])
-    if (cfg.reg_baseline_m <= 0 or cfg.grid != "metric" or travel <= 0 or F < 3
-            or F > REG_BASELINE_MAX_FRAMES):
-        return RunOffsets(offset, travel)
-    lag = int(min(F - 1, math.floor(cfg.reg_baseline_m / travel + 1e-9)))
-    if lag < 2:
+    fit = cfg.reg_baseline_m > 0
+    lag = _baseline_lag(cfg.reg_baseline_m if fit else DRIFT_CHECK_BASELINE_M, travel, F)
+    if cfg.grid != "metric" or lag < 2:
         return RunOffsets(offset, travel)
     Fb = _bucket(F)
     cpad = np.full((Fb, contour.shape[1]), np.nan, np.float32)
     cpad[:F] = contour
     sl = np.asarray(_lag_shifts(cpad, jnp.int32(lag), cfg=_jit_cfg(cfg)), np.float64)[:F - lag]
-    ok = np.isfinite(sl) & (np.abs(sl - (offset[lag:] - offset[:-lag])) <= REG_BASELINE_GATE_M)
-    if not ok.any():
-        return RunOffsets(offset, travel, lag, 0)
+    b = 0
+    if fit and F <= REG_BASELINE_MAX_FRAMES:
+        ok = np.isfinite(sl) & (np.abs(sl - (offset[lag:] - offset[:-lag]))
+                                <= REG_BASELINE_GATE_M)
+        if ok.any():
+            offset, b = _fit_with_pairs(offset, shift_m, np.flatnonzero(ok), sl, lag), int(ok.sum())
+    res = (sl - (offset[lag:] - offset[:-lag])) / (lag * travel)
+    return RunOffsets(offset, travel, lag if fit and F <= REG_BASELINE_MAX_FRAMES else 0, b,
+                      lag, res[np.isfinite(res)])
+
+
+def _fit_with_pairs(chain: np.ndarray, shift_m, b: np.ndarray, sl: np.ndarray,
+                    lag: int) -> np.ndarray:
+    """The least-squares offsets of the chain's steps and the long pairs ``b`` (their
+    shifts ``sl[b]`` over ``lag`` frames); missing shifts weigh :data:`REG_MISSING_WEIGHT`."""
+    F = chain.size
+    fin = np.isfinite(np.asarray(shift_m, np.float64).reshape(-1)[1:])
     a = np.arange(F - 1)
-    b = np.flatnonzero(ok)
     i = np.concatenate([a, b])
     j = np.concatenate([a + 1, b + lag])
-    d = np.concatenate([steps, sl[b]])
+    d = np.concatenate([np.diff(chain), sl[b]])
     w = np.concatenate([np.where(fin, 1.0, REG_MISSING_WEIGHT), np.ones(b.size)])
-    return RunOffsets(_fit_offsets(F, i, j, d, w), travel, lag, int(b.size))
+    return _fit_offsets(F, i, j, d, w)
 
 
 def _given_offsets(offsets, contour, shift_m, F: int, cfg: DepthConfig):
@@ -656,7 +713,8 @@ def register_plot(contour_m, contour_x_m, shift_m, *, cfg: DepthConfig,
         zpad = np.full((Fb, k), np.nan, np.float32)
         zpad[:F] = np.where(np.isnan(contour), np.nan, cz)
     radius = max(int(round(cfg.cluster_radius_frac * cfg.plant_spacing_m / step)), 1)
-    gmed, gpk, cl, zc = _register(cpad, spad, zpad, cfg=_jit_cfg(cfg), G=G, radius=radius)
+    gmed, gpk, cl, zc = _register(cpad, spad, zpad, cfg=_jit_cfg(cfg), G=G, radius=radius,
+                                  peak=registered_peak_samples(cfg))
     origin = x_first + g_lo * step          # position of global sample 0
     gpos = (origin + np.arange(G) * step).astype(np.float32)
     gmed = np.asarray(gmed)
@@ -726,7 +784,11 @@ def register_plot(contour_m, contour_x_m, shift_m, *, cfg: DepthConfig,
                           hidden_x_m=hx.astype(np.float32),
                           hidden_bound_m=bound.astype(np.float32), mean_height_m=mean,
                           gap_samples=n_gap, low_samples=n_low, gaps_m=gaps,
-                          leaf_x_m=leaf_x)
+                          leaf_x_m=leaf_x,
+                          gap_length_m=covered_length(gaps, lo_m, hi_m)
+                          if np.isfinite(hi_m - lo_m) else 0.0,
+                          stretch_m=float(hi_m - lo_m) if np.isfinite(hi_m - lo_m)
+                          else math.nan)
 
 
 # ---------------------------------------------------------------------------------------
@@ -760,10 +822,44 @@ class FramesPlot(NamedTuple):
     plant_height_m: np.ndarray = np.zeros(0, np.float32)
 
 
+@functools.partial(jax.jit, static_argnames=("cfg", "peak"))
+def _wide_peaks(contour, *, cfg: DepthConfig, peak: int):
+    """The registered method's per-frame peaks (half-window ``peak``) of (F, K) contours."""
+    _, sm = smooth_contours(contour, cfg=cfg)
+    return peaks.local_peaks(sm, half_window=peak, plateaus=cfg.peak_plateaus)
+
+
+def _dominant_peaks(contour: np.ndarray, peak_x_m: np.ndarray, *,
+                    cfg: DepthConfig) -> np.ndarray:
+    """(F, P) whether each of a run's frame peaks is also a peak of the registered method's
+    wider window (:func:`registered_peak_samples`) on the same frame: True everywhere when
+    that window is the step's own (``reg_peak_frac`` = 0, columns grid)."""
+    px = np.asarray(peak_x_m, np.float64)
+    L = registered_peak_samples(cfg)
+    if cfg.grid != "metric" or L <= cfg.samples("peak"):
+        return np.ones(px.shape, bool)
+    F, k = contour.shape
+    cpad = np.full((_bucket(F), k), np.nan, np.float32)
+    cpad[:F] = contour
+    wide = np.asarray(_wide_peaks(cpad, cfg=_jit_cfg(cfg), peak=L))[:F]
+    # a wide peak within the step's own half-window of the peak is that peak (the step's
+    # peaks stand more than it apart); the tolerance absorbs a sample of rounding
+    L0 = cfg.samples("peak")
+    near = np.zeros((F, k + 2 * L0), bool)
+    for d in range(2 * L0 + 1):
+        near[:, d:d + k] |= wide
+    i = np.rint((px - float(metric_grid(cfg)[0])) / cfg.grid_step_m)
+    i = np.clip(np.where(np.isfinite(i), i, 0), 0, k - 1).astype(np.int64)
+    return np.take_along_axis(near[:, L0:L0 + k], i, axis=1) & np.isfinite(px)
+
+
 def frames_estimator(cfg: DepthConfig) -> str:
     """How the method-1 (``frames``) plot mean is computed under ``cfg`` (for run.json)."""
     out = ("; the plot's outlier peaks left out (outlier_z)"
            if cfg.frames_plot_outliers and cfg.outlier_z > 0 else "")
+    if cfg.grid == "metric" and cfg.reg_peak_frac > 0:
+        out += (f"; peaks not dominating {cfg.reg_peak_frac:g} plant spacings each side "
+                "left out (reg_peak_frac)")
     if cfg.frames_mean == "samples":
         return ("samples (mean of the frames' peak heights, those in the registered "
                 f"method's gaps left out{out})")
@@ -813,7 +909,9 @@ def frames_plot(peak_height_m, peak_x_m, contour_m, contour_x_m, shift_m, *,
     the ends of the run's stretch of row); each is bounded above by the
     median-filtered contour over it in the frame whose camera is nearest. The
     peak heights stay the method's samples; only the plot mean uses the
-    hidden plants (:func:`frames_plot_mean`, ``cfg.frames_mean``).
+    hidden plants (:func:`frames_plot_mean`, ``cfg.frames_mean``), and of the peaks only
+    those that the registered method's wider window (``cfg.reg_peak_frac``) also finds on
+    their frame (a noise bump on a flat layer of leaves is no plant).
 
     Args:
       peak_height_m: (F, P) the run's peak heights (NaN-padded, from :func:`process_batch`).
@@ -862,6 +960,7 @@ def frames_plot(peak_height_m, peak_x_m, contour_m, contour_x_m, shift_m, *,
         lv = np.asarray(leaves_m, np.float64).reshape(-1)
         at_leaf = (np.abs(x[:, None] - lv[None, :]) <= r).any(axis=1)
     keep, gaps = leaf_gaps(h, x, cfg=cfg, empty=at_leaf)
+    keep &= _dominant_peaks(contour, px, cfg=cfg)[fin]
     if gaps_m is not None and np.size(gaps_m):
         known = np.asarray(gaps_m, np.float64).reshape(-1, 2)
         keep &= ~_in_gaps(x, known)
@@ -916,6 +1015,11 @@ class PlotEvidence(NamedTuple):
         (:func:`view_top_height`; inf when the frame's top edge looks upwards).
       view_bottom_m: the lowest point it sees there (:func:`view_bottom_height`; -inf:
         unknown).
+      drift_residual: (C,) the long-baseline pairs' relative residuals against the
+        offsets of the plot's runs (:attr:`RunOffsets.check_residual`, pooled).
+      gap_cover: the fraction of the plot's runs' stretches of row the registered
+        method took for gaps (:attr:`RegisteredPlot.gap_length_m` over ``stretch_m``,
+        summed over the runs).
     """
     frames: int
     frames_with_contour: int
@@ -931,6 +1035,8 @@ class PlotEvidence(NamedTuple):
     ground_offset_m: float = math.nan
     view_bottom_m: float = -math.inf
     roll_error_deg: float = math.nan
+    drift_residual: np.ndarray | None = None
+    gap_cover: float = 0.0
 
 
 def view_bottom_height(calibration, z_row_m: float, *, rows: int) -> float:
@@ -1030,8 +1136,17 @@ def plot_qa(ev: PlotEvidence, *, qa) -> tuple[str, ...]:
         flags.append("ground_offset")       # NaN (not checked) compares False
     if qa.depth_roll_deg > 0 and abs(ev.roll_error_deg) > qa.depth_roll_deg:
         flags.append("camera_roll")
+    r = np.asarray(ev.drift_residual if ev.drift_residual is not None else (), np.float64)
+    if (qa.depth_drift_frac > 0 and r.size >= DRIFT_MIN_PAIRS
+            and abs(np.median(r)) > qa.depth_drift_frac):
+        flags.append("registration_drift")
+    if (qa.depth_low_plant_frac > 0 and h.size >= 3
+            and h.min() < qa.depth_low_plant_frac * np.median(h)):
+        flags.append("low_plants")
     if h.size < qa.depth_min_plants:
         flags.append("few_plants")
     if ev.gap_samples and ev.low_samples > qa.depth_max_gap_frac * ev.gap_samples:
         flags.append("row_gaps")
+    if qa.depth_max_gap_cover < 1 and ev.gap_cover > qa.depth_max_gap_cover:
+        flags.append("large_gaps")
     return tuple(flags)

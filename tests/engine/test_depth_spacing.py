@@ -45,9 +45,10 @@ def test_session_spacing_reaches_the_plot_estimators_and_run_json(tmp_path):
         n_with, n_without = count[("with", plot_id)], count[("without", plot_id)]
         # the session's spacing gives the count within 25 % (10-12 plants a plot; leaves
         # arching between plants 12 cm apart pass for a plant now and then); the 6 cm
-        # default infers a hidden plant in most 12 cm gaps: 40 % or more too many
+        # default infers a hidden plant in many 12 cm gaps: 15 % or more too many (40 % before
+        # the registered peak window, whose leaf bumps the 6 cm clusters also counted)
         assert abs(n_with / truth[p] - 1) <= 0.25, (plot_id, n_with, truth[p])
-        assert n_without >= 1.4 * truth[p] and n_without > n_with, (plot_id, n_without, n_with)
+        assert n_without >= 1.15 * truth[p] and n_without > n_with, (plot_id, n_without, n_with)
     # the run's summary says which session assumed the configured spacing, and only that one
     from cropheight_jax.engine.summary import format_summary
     notes = [ln for ln in format_summary(res).splitlines() if ln.startswith("note:")]

@@ -159,3 +159,57 @@ def test_a_stop_is_not_the_runs_travel():
     still = np.concatenate([[np.nan], np.full(5, 0.001)])
     assert depth_plots._run_offsets(still, 6)[1] == pytest.approx(0.001)   # never moving
     assert depth_plots._run_offsets(np.full(4, np.nan), 4)[1] == 0.0
+
+
+def test_the_chain_is_checked_over_a_long_baseline():
+    """Without the fit the chained offsets are checked against direct shifts over about
+    DRIFT_CHECK_BASELINE_M: a chain 4 % too long shows as residuals of -4 % of the distance
+    travelled; an exact chain, or the fit's offsets, as under 0.5 %; a pass too fast for
+    two links per baseline is not checked."""
+    cfg = DepthConfig()
+    frames, truth = _slow_pass(cfg)
+    rng = np.random.default_rng(4)
+    noise = 3e-4 * rng.standard_normal(truth.size - 1)
+    biased = np.concatenate([[np.nan], np.diff(truth) * 1.04 + noise])
+    ro = P.run_offsets(frames, biased, cfg=cfg)
+    assert ro.baseline_lag == 0 and ro.baseline_pairs == 0      # the chain is kept...
+    np.testing.assert_array_equal(ro.offset_m, np.concatenate([[0.0], np.cumsum(biased[1:])]))
+    lag = int(depth_plots.DRIFT_CHECK_BASELINE_M // ro.travel_m)
+    assert ro.check_lag == lag >= 2                              # ...and checked
+    assert ro.check_residual.size >= 0.9 * (truth.size - lag)
+    assert np.median(ro.check_residual) == pytest.approx(-0.04 / 1.04, abs=0.005)
+    exact = P.run_offsets(frames, np.concatenate([[np.nan], np.diff(truth) + noise]), cfg=cfg)
+    assert abs(np.median(exact.check_residual)) < 0.005
+    fit = P.run_offsets(frames, biased, cfg=dataclasses.replace(cfg, reg_baseline_m=0.15))
+    assert fit.check_lag == fit.baseline_lag and abs(np.median(fit.check_residual)) < 0.005
+    fast = P.run_offsets(frames[::6], np.concatenate([[np.nan], np.diff(truth[::6])]), cfg=cfg)
+    assert fast.check_lag == 0 and fast.check_residual is None
+    cols = P.run_offsets(frames, biased, cfg=dataclasses.replace(cfg, grid="columns"))
+    assert cols.check_residual is None
+
+
+def test_registration_drift_flag():
+    """The flag's rule: |median residual| over qa.depth_drift_frac, at least
+    DRIFT_MIN_PAIRS pairs, 0 turns it off."""
+    from cropheight_jax.config import QAConfig
+    qa = QAConfig()
+    base = dict(frames=30, frames_with_contour=30, row_offset_m=np.zeros(30),
+                band_coverage=np.ones(30), heights_m=np.full(20, 1.0), mean_frames_m=1.0,
+                mean_registered_m=1.0, gap_samples=100, low_samples=0, mast_height_m=3.0)
+    n = depth_plots.DRIFT_MIN_PAIRS
+    rng = np.random.default_rng(0)
+
+    def flags(r, q=qa):
+        return depth_plots.plot_qa(depth_plots.PlotEvidence(**base, drift_residual=r), qa=q)
+
+    wide = rng.normal(0, 0.05, 4 * n)            # noisy pairs, no bias: median near 0
+    wide -= np.median(wide)
+    assert "registration_drift" not in flags(wide)
+    assert "registration_drift" in flags(wide - 1.2 * qa.depth_drift_frac)
+    assert "registration_drift" in flags(wide + 1.2 * qa.depth_drift_frac)
+    assert "registration_drift" not in flags(wide + 0.8 * qa.depth_drift_frac)
+    assert "registration_drift" not in flags(np.full(n - 1, 0.1))      # too few pairs
+    assert "registration_drift" in flags(np.full(n, 0.1))
+    assert "registration_drift" not in flags(None)                     # not checked
+    assert "registration_drift" not in flags(np.full(n, 0.1),
+                                             dataclasses.replace(qa, depth_drift_frac=0.0))

@@ -116,6 +116,12 @@ QA = QAConfig()
      dict(view_bottom_m=QA.depth_view_bottom_m - 0.01)),
     ("few_plants", dict(heights_m=np.ones(QA.depth_min_plants - 1)),
      dict(heights_m=np.ones(QA.depth_min_plants))),
+    ("large_gaps", dict(gap_cover=QA.depth_max_gap_cover + 0.01),
+     dict(gap_cover=QA.depth_max_gap_cover - 0.01)),
+    ("low_plants", dict(heights_m=np.r_[np.ones(19), QA.depth_low_plant_frac - 0.01]),
+     dict(heights_m=np.r_[np.ones(19), QA.depth_low_plant_frac + 0.01])),
+    ("low_plants", dict(heights_m=np.array([1.0, 1.0, 0.3])),
+     dict(heights_m=np.array([1.0, 0.3]))),                   # too few plants to judge
     ("row_gaps", dict(low_samples=int(100 * QA.depth_max_gap_frac) + 1),
      dict(low_samples=int(100 * QA.depth_max_gap_frac))),
 ])
