@@ -10,17 +10,30 @@ import tempfile
 import pytest
 
 # The command-line runs that the tests start (scripts/*.py as subprocesses) share one
-# persistent XLA compile cache: a fresh directory made here for this test process and
-# removed when it ends (never the user's ~/.cache), so no run depends on what an earlier
-# session left; a run of a field and configuration that an earlier run of this session
-# compiled skips the compile (~20 s for the tiny field's kill-and-resume runs). Only the
-# CLI reads CROPHEIGHT_COMPILE_CACHE: this process, its library children (``python -c``,
-# Dask workers, notebook kernels) and the CLI runs that ask for no cache
-# (tests/reliability/catalogue.py::subprocess_env) or bring their own
-# (tests/reliability/faults.py::cache_env) compile as before.
-CLI_COMPILE_CACHE = tempfile.mkdtemp(prefix="cropheight-test-xla-")
-atexit.register(shutil.rmtree, CLI_COMPILE_CACHE, ignore_errors=True)
+# persistent XLA compile cache: a fresh directory made here by the test session's first
+# process (under pytest-xdist the controller; its workers inherit it through
+# CROPHEIGHT_TEST_COMPILE_CACHE) and removed when that process ends (never the user's
+# ~/.cache), so no run depends on what an earlier session left; a run of a field and
+# configuration that an earlier run of this session compiled, on any worker, skips the
+# compile (~20 s for the tiny field's runs). Runs of two workers read and write it at the
+# same time: JAX_COMPILATION_CACHE_MAX_SIZE turns on JAX's file lock around each entry,
+# so none reads an entry another is still writing. Only the CLI reads
+# CROPHEIGHT_COMPILE_CACHE: this process and its library children (``python -c``, Dask
+# workers, notebook kernels) compile as before; the catalogue's runs take this cache
+# (tests/reliability/catalogue.py::subprocess_env), the kill tests bring their own
+# (tests/reliability/faults.py::cache_env).
+_INHERITED = os.environ.get("CROPHEIGHT_TEST_COMPILE_CACHE")
+OWNS_COMPILE_CACHE = not (os.environ.get("PYTEST_XDIST_WORKER") and _INHERITED
+                          and os.path.isdir(_INHERITED))
+if OWNS_COMPILE_CACHE:
+    CLI_COMPILE_CACHE = tempfile.mkdtemp(prefix="cropheight-test-xla-")
+    atexit.register(shutil.rmtree, CLI_COMPILE_CACHE, ignore_errors=True)
+else:
+    CLI_COMPILE_CACHE = _INHERITED
+os.environ["CROPHEIGHT_TEST_COMPILE_CACHE"] = CLI_COMPILE_CACHE
 os.environ["CROPHEIGHT_COMPILE_CACHE"] = CLI_COMPILE_CACHE
+#: the cache's size limit (bytes): with a limit JAX locks the directory per entry
+os.environ["JAX_COMPILATION_CACHE_MAX_SIZE"] = str(8 << 30)
 #: what cropheight_jax.cli.enable_compile_cache sets for JAX (which reads them when it is
 #: imported): none here, and dropped again after each test that ran cli.main in this
 #: process (_no_jax_cache_for_library_children)
@@ -30,7 +43,8 @@ for _k in JAX_CACHE_VARS:
 
 # JAX starts here, before any test: a CLI entry point called in this process (which
 # sizes XLA's CPU pool when it starts JAX itself) then leaves the pool as it is. JAX
-# reads its compile-cache settings now: this process never has a persistent cache.
+# reads its compile-cache settings now: this process never has a persistent cache (the
+# workers sharing the session's cache saved no compile time: docs/measurements.md).
 import jax  # noqa: E402
 
 jax.devices()
@@ -40,7 +54,8 @@ SCRIPTS = os.path.join(REPO, "scripts")
 
 
 def pytest_unconfigure(config):
-    shutil.rmtree(CLI_COMPILE_CACHE, ignore_errors=True)
+    if OWNS_COMPILE_CACHE:      # a worker leaves the session's cache to the controller
+        shutil.rmtree(CLI_COMPILE_CACHE, ignore_errors=True)
 
 
 @pytest.fixture(autouse=True)

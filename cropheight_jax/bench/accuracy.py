@@ -119,7 +119,8 @@ def plot_errors(res: dict, plot_index, truth: dict, cfg: DepthConfig, *,
                              contour_z_m=cz)
         fp = P.frames_plot(res["peak_height_m"][fr], res["peak_x_m"][fr], res["contour_m"][fr],
                            cx, res["shift_m"][fr], cfg=cfg, gaps_m=rp.gaps_m,
-                           reference_m=rp.plant_height_m, leaves_m=rp.leaf_x_m)
+                           reference_m=rp.plant_height_m, leaves_m=rp.leaf_x_m,
+                           frame_peaks=rp.frame_peaks)
         e1.append(f(fp.mean_height_m / th.mean() - 1) if fp.peak_height_m.size else np.inf)
         e2.append(f(rp.mean_height_m / th.mean() - 1) if rp.plant_height_m.size else np.inf)
         ec.append(f(rp.plant_count / th.size - 1))

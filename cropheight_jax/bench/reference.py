@@ -74,6 +74,15 @@ MIN_GRAY = 1
 MIN_FRAME_OCCUPANCY = 0.01
 #: Lowest value bound of a band (as the pipeline's HueBand.make).
 MIN_V_LO = 8
+#: The depth method's registration constants, stated again here (not imported, so that
+#: the reference stays its own statement of the method; tests/bench/test_reference.py
+#: holds them equal to depth_plots'): a step under STANDING_STEP_M is the rig standing;
+#: a long-baseline pair more than BASELINE_GATE_M off the chain is left out; a missing
+#: shift weighs MISSING_WEIGHT in the fit; runs over BASELINE_MAX_FRAMES keep the chain.
+STANDING_STEP_M = 0.002
+BASELINE_GATE_M = 0.01
+MISSING_WEIGHT = 1e-3
+BASELINE_MAX_FRAMES = 2048
 
 
 def _cv2():
@@ -676,13 +685,13 @@ def _run_offsets(frames: list[DepthFrame], *, cfg: DepthConfig) -> tuple[np.ndar
     sh = np.array([f.shift_m for f in frames], np.float64)
     steps = sh[1:].copy()
     fin = np.isfinite(steps)
-    moving = steps[fin & (np.abs(np.nan_to_num(steps)) >= 0.002)]    # a stop left out
+    moving = steps[fin & (np.abs(np.nan_to_num(steps)) >= STANDING_STEP_M)]   # stops out
     med = float(np.median(moving if moving.size else steps[fin])) if fin.any() else 0.0
     steps[~fin] = med
     offset = np.concatenate([[0.0], np.cumsum(steps)])
     travel = abs(med)
     n = len(frames)
-    if cfg.reg_baseline_m <= 0 or travel <= 0 or n < 3 or n > 2048:
+    if cfg.reg_baseline_m <= 0 or travel <= 0 or n < 3 or n > BASELINE_MAX_FRAMES:
         return offset, travel
     lag = int(min(n - 1, math.floor(cfg.reg_baseline_m / travel + 1e-9)))
     if lag < 2:
@@ -692,11 +701,11 @@ def _run_offsets(frames: list[DepthFrame], *, cfg: DepthConfig) -> tuple[np.ndar
     for a in range(n - 1):                                  # a Python loop over pairs
         rows.append((a, a + 1))
         rhs.append(steps[a])
-        wts.append(1.0 if fin[a] else 1e-3)
+        wts.append(1.0 if fin[a] else MISSING_WEIGHT)
     for a in range(n - lag):
         d = _shift_samples(frames[a].smooth, frames[a + lag].smooth, S, m0, M,
                            mo) * cfg.grid_step_m
-        if np.isfinite(d) and abs(d - (offset[a + lag] - offset[a])) <= 0.01:   # 1 cm gate
+        if np.isfinite(d) and abs(d - (offset[a + lag] - offset[a])) <= BASELINE_GATE_M:
             rows.append((a, a + lag))
             rhs.append(d)
             wts.append(1.0)

@@ -75,7 +75,8 @@ FLAGS: dict[str, QAFlag] = {f.name: f for f in (
            "split, and the registered count and means may be far off",
            "|median over the plot's frame pairs about 0.15 m apart of (direct shift - "
            "chained offsets) / distance travelled| > qa.depth_drift_frac (at least 10 "
-           "pairs; passes faster than 7.5 cm per frame are not checked)"),
+           "pairs; passes faster than half the baseline per frame, 7.5 cm without the "
+           "reg_baseline_m fit, are not checked)"),
     QAFlag("large_gaps", "depth",
            "the registered method took a large part of the plot's row for empty row under "
            "arching leaves: its plants there are not counted and the means stand on the "

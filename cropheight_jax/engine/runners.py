@@ -455,7 +455,8 @@ class DepthRunner:
                                        np.concatenate(run["peak_x_m"]), contour, contour_x,
                                        shift, cfg=self.plot_cfg, fit_mean=False,
                                        gaps_m=res.gaps_m, reference_m=res.plant_height_m,
-                                       leaves_m=res.leaf_x_m, offsets=offsets)
+                                       leaves_m=res.leaf_x_m, offsets=offsets,
+                                       frame_peaks=res.frame_peaks)
             frame_plants.setdefault(run_plot, []).append(
                 np.asarray(fp.plant_height_m, np.float64))
             bounds["frames"].setdefault(run_plot, []).append(fp.hidden_bound_m)

@@ -71,6 +71,9 @@ class RegisteredPlot(NamedTuple):
       gap_length_m, stretch_m: the length of row (m) the gaps cover within the run's
         stretch (overlaps counted once), and the stretch's length (NaN: unbounded);
         the ``large_gaps`` QA flag.
+      frame_peaks: (F, K) bool the per-frame peaks the registration took (half-window
+        :func:`registered_peak_samples`), for method 1's mean (:func:`frames_plot`'s
+        ``frame_peaks``); None where not computed.
     """
     plant_height_m: np.ndarray
     plant_x_m: np.ndarray
@@ -87,6 +90,7 @@ class RegisteredPlot(NamedTuple):
     leaf_x_m: np.ndarray = np.zeros(0)
     gap_length_m: float = 0.0
     stretch_m: float = math.nan
+    frame_peaks: np.ndarray | None = None
 
 
 def covered_length(spans, lo_m: float, hi_m: float) -> float:
@@ -154,25 +158,27 @@ def _register(contour, start, contour_z=None, *, cfg: DepthConfig, G: int,
     """Jitted core of :func:`register_plot` (frames padded to a bucket with NaN rows).
 
     ``peak``: the per-frame peaks' half-window (samples, :func:`registered_peak_samples`).
-    Returns ``(gmed, gpk, clusters, zc)``: the global median contour, the
+    Returns ``(gmed, gpk, clusters, zc, fpk)``: the global median contour, the
     estimator's result only (``gpk`` for ``"global"``, ``clusters`` for
-    ``"clusters"``, the other None), and with ``contour_z`` ((F, K) Z of the
+    ``"clusters"``, the other None), with ``contour_z`` ((F, K) Z of the
     samples' tops) the median Z of each cluster's peaks, read on the same
-    median filter as the heights (so the same peaks count; None otherwise).
+    median filter as the heights (so the same peaks count; None otherwise), and the
+    (F, K) per-frame peaks of half-window ``peak``.
     """
     F, k = contour.shape
     med, sm = smooth_contours(contour, cfg=cfg)
     gmed, gcount = registration.stitch(med, start, length=G)
     L = peak
+    fpk = peaks.local_peaks(sm, half_window=L, plateaus=cfg.peak_plateaus)
     if cfg.registered_estimator == "global":
         gsm, _ = registration.stitch(sm, start, length=G)
         gz = None
         if contour_z is not None:
             zmed = signal1d.median_filter(contour_z, size=cfg.samples("median"))
             gz = registration.stitch(zmed, start, length=G)[0]
-        return gmed, peaks.local_peaks(gsm, half_window=L, plateaus=cfg.peak_plateaus), None, gz
+        return (gmed, peaks.local_peaks(gsm, half_window=L, plateaus=cfg.peak_plateaus),
+                None, gz, fpk)
     # per-frame peaks at their registered positions, in global samples
-    fpk = peaks.local_peaks(sm, half_window=L, plateaus=cfg.peak_plateaus)
     fpos = jnp.arange(k, dtype=jnp.float32)[None, :] + start[:, None].astype(jnp.float32)
     kw = dict(radius=radius, min_support=cfg.cluster_min_support, length=G)
     cl = registration.cluster_peaks(fpos.reshape(-1), med.reshape(-1), fpk.reshape(-1),
@@ -183,7 +189,7 @@ def _register(contour, start, contour_z=None, *, cfg: DepthConfig, G: int,
         zmed = signal1d.median_filter(contour_z, size=cfg.samples("median"))
         zc = registration.cluster_peaks(fpos.reshape(-1), zmed.reshape(-1), fpk.reshape(-1),
                                         gcount, **kw)[1]
-    return gmed, None, cl, zc
+    return gmed, None, cl, zc, fpk
 
 
 def _drop_outliers(h: np.ndarray, x: np.ndarray, *, cfg: DepthConfig, reference=None):
@@ -596,14 +602,14 @@ def run_offsets(contour_m, shift_m, *, cfg: DepthConfig) -> RunOffsets:
     cpad[:F] = contour
     sl = np.asarray(_lag_shifts(cpad, jnp.int32(lag), cfg=_jit_cfg(cfg)), np.float64)[:F - lag]
     b = 0
-    if fit and F <= REG_BASELINE_MAX_FRAMES:
+    fit = fit and F <= REG_BASELINE_MAX_FRAMES
+    if fit:
         ok = np.isfinite(sl) & (np.abs(sl - (offset[lag:] - offset[:-lag]))
                                 <= REG_BASELINE_GATE_M)
         if ok.any():
             offset, b = _fit_with_pairs(offset, shift_m, np.flatnonzero(ok), sl, lag), int(ok.sum())
     res = (sl - (offset[lag:] - offset[:-lag])) / (lag * travel)
-    return RunOffsets(offset, travel, lag if fit and F <= REG_BASELINE_MAX_FRAMES else 0, b,
-                      lag, res[np.isfinite(res)])
+    return RunOffsets(offset, travel, lag if fit else 0, b, lag, res[np.isfinite(res)])
 
 
 def _fit_with_pairs(chain: np.ndarray, shift_m, b: np.ndarray, sl: np.ndarray,
@@ -713,7 +719,7 @@ def register_plot(contour_m, contour_x_m, shift_m, *, cfg: DepthConfig,
         zpad = np.full((Fb, k), np.nan, np.float32)
         zpad[:F] = np.where(np.isnan(contour), np.nan, cz)
     radius = max(int(round(cfg.cluster_radius_frac * cfg.plant_spacing_m / step)), 1)
-    gmed, gpk, cl, zc = _register(cpad, spad, zpad, cfg=_jit_cfg(cfg), G=G, radius=radius,
+    gmed, gpk, cl, zc, fpk = _register(cpad, spad, zpad, cfg=_jit_cfg(cfg), G=G, radius=radius,
                                   peak=registered_peak_samples(cfg))
     origin = x_first + g_lo * step          # position of global sample 0
     gpos = (origin + np.arange(G) * step).astype(np.float32)
@@ -788,7 +794,7 @@ def register_plot(contour_m, contour_x_m, shift_m, *, cfg: DepthConfig,
                           gap_length_m=covered_length(gaps, lo_m, hi_m)
                           if np.isfinite(hi_m - lo_m) else 0.0,
                           stretch_m=float(hi_m - lo_m) if np.isfinite(hi_m - lo_m)
-                          else math.nan)
+                          else math.nan, frame_peaks=np.asarray(fpk)[:F])
 
 
 # ---------------------------------------------------------------------------------------
@@ -830,18 +836,25 @@ def _wide_peaks(contour, *, cfg: DepthConfig, peak: int):
 
 
 def _dominant_peaks(contour: np.ndarray, peak_x_m: np.ndarray, *,
-                    cfg: DepthConfig) -> np.ndarray:
+                    cfg: DepthConfig, wide=None) -> np.ndarray:
     """(F, P) whether each of a run's frame peaks is also a peak of the registered method's
     wider window (:func:`registered_peak_samples`) on the same frame: True everywhere when
-    that window is the step's own (``reg_peak_frac`` = 0, columns grid)."""
+    that window is the step's own (``reg_peak_frac`` = 0, columns grid). ``wide``: the
+    (F, K) wide-window peaks when known (:attr:`RegisteredPlot.frame_peaks`), else
+    found here."""
     px = np.asarray(peak_x_m, np.float64)
     L = registered_peak_samples(cfg)
     if cfg.grid != "metric" or L <= cfg.samples("peak"):
         return np.ones(px.shape, bool)
     F, k = contour.shape
-    cpad = np.full((_bucket(F), k), np.nan, np.float32)
-    cpad[:F] = contour
-    wide = np.asarray(_wide_peaks(cpad, cfg=_jit_cfg(cfg), peak=L))[:F]
+    if wide is None:
+        cpad = np.full((_bucket(F), k), np.nan, np.float32)
+        cpad[:F] = contour
+        wide = np.asarray(_wide_peaks(cpad, cfg=_jit_cfg(cfg), peak=L))[:F]
+    else:
+        wide = np.asarray(wide, bool)
+        if wide.shape != (F, k):
+            raise ValueError(f"frame_peaks must be ({F}, {k}), got {wide.shape}")
     # a wide peak within the step's own half-window of the peak is that peak (the step's
     # peaks stand more than it apart); the tolerance absorbs a sample of rounding
     L0 = cfg.samples("peak")
@@ -857,7 +870,7 @@ def frames_estimator(cfg: DepthConfig) -> str:
     """How the method-1 (``frames``) plot mean is computed under ``cfg`` (for run.json)."""
     out = ("; the plot's outlier peaks left out (outlier_z)"
            if cfg.frames_plot_outliers and cfg.outlier_z > 0 else "")
-    if cfg.grid == "metric" and cfg.reg_peak_frac > 0:
+    if cfg.grid == "metric" and registered_peak_samples(cfg) > cfg.samples("peak"):
         out += (f"; peaks not dominating {cfg.reg_peak_frac:g} plant spacings each side "
                 "left out (reg_peak_frac)")
     if cfg.frames_mean == "samples":
@@ -894,7 +907,7 @@ def _median_contours(contour, *, cfg: DepthConfig):
 def frames_plot(peak_height_m, peak_x_m, contour_m, contour_x_m, shift_m, *,
                 cfg: DepthConfig, fit_mean: bool = True, gaps_m=None,
                 reference_m=None, leaves_m=None,
-                offsets: RunOffsets | None = None) -> FramesPlot:
+                offsets: RunOffsets | None = None, frame_peaks=None) -> FramesPlot:
     """Method 1's plot mean for one contiguous run of frames of one plot.
 
     A frame's peaks are the plants that stand out of its height profile, the
@@ -938,6 +951,8 @@ def frames_plot(peak_height_m, peak_x_m, contour_m, contour_x_m, shift_m, *,
         plants, they may stand over a hidden plant); default none.
       offsets: the run's :func:`run_offsets`, as :func:`register_plot`'s; default None:
         computed here.
+      frame_peaks: (F, K) bool the same run's :attr:`RegisteredPlot.frame_peaks` (the
+        wider window's peaks, found once); default None: found here.
 
     Returns:
       :class:`FramesPlot`.
@@ -960,7 +975,7 @@ def frames_plot(peak_height_m, peak_x_m, contour_m, contour_x_m, shift_m, *,
         lv = np.asarray(leaves_m, np.float64).reshape(-1)
         at_leaf = (np.abs(x[:, None] - lv[None, :]) <= r).any(axis=1)
     keep, gaps = leaf_gaps(h, x, cfg=cfg, empty=at_leaf)
-    keep &= _dominant_peaks(contour, px, cfg=cfg)[fin]
+    keep &= _dominant_peaks(contour, px, cfg=cfg, wide=frame_peaks)[fin]
     if gaps_m is not None and np.size(gaps_m):
         known = np.asarray(gaps_m, np.float64).reshape(-1, 2)
         keep &= ~_in_gaps(x, known)

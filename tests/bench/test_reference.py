@@ -77,6 +77,16 @@ def test_depth_reference_matches_engine(bench_field, bench_engine):
         np.testing.assert_allclose(r["shift_m"], e, atol=1e-4)
 
 
+def test_reference_states_the_registration_constants_as_the_engine():
+    """The reference restates depth_plots' registration constants (its own statement of
+    the method): a change to one must be made to both."""
+    from cropheight_jax.pipelines import depth_plots as DP
+    assert ref.STANDING_STEP_M == DP.STANDING_STEP_M
+    assert ref.BASELINE_GATE_M == DP.REG_BASELINE_GATE_M
+    assert ref.MISSING_WEIGHT == DP.REG_MISSING_WEIGHT
+    assert ref.BASELINE_MAX_FRAMES == DP.REG_BASELINE_MAX_FRAMES
+
+
 def test_reference_helpers_against_numpy(rng):
     """The reference's own 1-D building blocks against plain NumPy definitions."""
     x = rng.normal(size=200).astype(np.float32)

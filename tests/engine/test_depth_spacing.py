@@ -44,9 +44,11 @@ def test_session_spacing_reaches_the_plot_estimators_and_run_json(tmp_path):
     for p, plot_id in enumerate(["P1", "P2"]):
         n_with, n_without = count[("with", plot_id)], count[("without", plot_id)]
         # the session's spacing gives the count within 25 % (10-12 plants a plot; leaves
-        # arching between plants 12 cm apart pass for a plant now and then); the 6 cm
-        # default infers a hidden plant in many 12 cm gaps: 15 % or more too many (40 % before
-        # the registered peak window, whose leaf bumps the 6 cm clusters also counted)
+        # arching between plants 12 cm apart pass for a plant now and then): the 95th
+        # percentile of the count's per-plot error over the 256 tuning plots (rigs 900-963);
+        # the 6 cm default infers a hidden plant in many 12 cm gaps: 15 % or more too many on
+        # both plots, above that error's 75th percentile there (14 %) (40 % before the
+        # registered peak window, whose leaf bumps the 6 cm clusters also counted)
         assert abs(n_with / truth[p] - 1) <= 0.25, (plot_id, n_with, truth[p])
         assert n_without >= 1.15 * truth[p] and n_without > n_with, (plot_id, n_without, n_with)
     # the run's summary says which session assumed the configured spacing, and only that one

@@ -212,8 +212,10 @@ def test_front_row_default_survives_short_plot_before_tall_rows(short_in_front):
     zf = res["front_row_z_m"]
     assert np.all(np.abs(zf - row_z[0]) < 0.1)                      # the front row, every frame
     e1, e2, _ = plot_errors(res, pidx, truth, cfg)
-    # one plot of ~20 plants (the back row would read +300 %); method 2 1.6 % before the
-    # registered peak window, 3.1 % with it
+    # one plot of ~20 plants; the back row would read +300 %. The bound, 4 %, is between the
+    # 90th and 95th percentiles of the methods' per-plot errors over the 256 plots of the
+    # tuning rigs (900-963, eleventh round: method 2 3.6 / 4.3 %, method 1 4.3 / 5.6 %), not
+    # this plot's reading (method 2 1.6 % before the registered peak window, 3.1 % with it)
     assert e1[0] < 0.04 and e2[0] < 0.04
 
 
@@ -990,6 +992,13 @@ def test_frames_method_keeps_the_peaks_the_registered_window_keeps():
     assert kept[d < 0.01].mean() > 0.9                  # the apexes stay
     off = DP._dominant_peaks(frames, px, cfg=dataclasses.replace(cfg, reg_peak_frac=0.0))
     assert off.all()
+    # the registration's own per-frame peaks (found once, passed on) are the same peaks
+    rf = P.register_plot(frames, grid, np.full(cams.size, 0.03), cfg=cfg)
+    assert rf.frame_peaks.shape == frames.shape and rf.frame_peaks.dtype == bool
+    np.testing.assert_array_equal(DP._dominant_peaks(frames, px, cfg=cfg,
+                                                     wide=rf.frame_peaks), keep)
+    with pytest.raises(ValueError, match="frame_peaks"):
+        DP._dominant_peaks(frames, px, cfg=cfg, wide=rf.frame_peaks[1:])
 
 
 def test_covered_length_is_the_union_within_the_stretch(rng):

@@ -778,12 +778,12 @@ def missing_pipelines(needs: Sequence[str]) -> list[str]:
 
 
 def subprocess_env(extra: dict | None = None) -> dict:
-    """The environment of a CLI subprocess: this checkout first on the path, and
-    no persistent compile cache unless asked for (``CROPHEIGHT_COMPILE_CACHE``:
-    the CLI would otherwise import JAX for every run, even one that fails at
-    validation, and write into the user's ~/.cache)."""
+    """The environment of a CLI subprocess: this checkout first on the path, and the
+    test session's persistent compile cache (``CROPHEIGHT_TEST_COMPILE_CACHE``, made by
+    tests/conftest.py: the cases that run their pipelines compile each shape once) or,
+    outside the tests (scripts/stress.py), none: never the user's ~/.cache."""
     env = dict(os.environ)
-    env["CROPHEIGHT_COMPILE_CACHE"] = "off"
+    env["CROPHEIGHT_COMPILE_CACHE"] = os.environ.get("CROPHEIGHT_TEST_COMPILE_CACHE") or "off"
     env["PYTHONPATH"] = os.pathsep.join([str(REPO)] + ([env["PYTHONPATH"]]
                                                        if env.get("PYTHONPATH") else []))
     env.setdefault("JAX_PLATFORMS", "cpu")
