@@ -31,8 +31,11 @@ class QAConfig:
     """row_base_hidden: the frame's bottom edge looks at the measured row higher than this
     (m) above the ground (plants shorter than that are out of view there); inf: no check.
     The random rigs see their row from 0.15 m up by construction."""
-    depth_disagree_frac: float = 0.06
-    """methods_disagree: |frames - registered| over their mean above this."""
+    depth_disagree_frac: float = 0.07
+    """methods_disagree: |frames - registered| over their mean above this. Chosen on the
+    384 plots of tuning seeds 900-995 (twelfth round): at most 2 of their good plots (0.5 %)
+    above it (their third-largest 0.068); their plots more than 10 % off flagged by it
+    stand at 0.075 and 0.106."""
     depth_min_plants: int = 5
     """few_plants: fewer plants seen on a plot by the registered method than this."""
     depth_ground_offset_m: float = 0.02
@@ -50,18 +53,21 @@ class QAConfig:
     shifts over about 0.15 m by more than this fraction of the distance travelled (median
     over the plot's pairs; 0: no check). Chosen on tuning seeds 900-963 (largest good
     plot 1.0 %) and the slow-pass probe (its 52 % plot 2.1 %, the next 0.8 %)."""
-    depth_max_gap_cover: float = 0.4
+    depth_max_gap_cover: float = 0.45
     """large_gaps: the registered method took more than this fraction of the plot's
-    stretch of row for gaps (empty row under arching leaves; 1: no check). Chosen on tuning
-    seeds 900-963: the two plots above it (0.42, 0.50) are flagged otherwise, the next
-    covers 0.31; the generator's gaps cover at most a third of a plot."""
+    stretch of row for gaps (empty row under arching leaves; 1: no check). Chosen on the
+    384 plots of tuning seeds 900-995 (twelfth round; 0.4 on 900-963 before): at most 2 of
+    their good plots above it (their third-largest 0.44); the generator's gaps cover at
+    most a third of a plot."""
     depth_low_plant_frac: float = 0.5
     """low_plants: a registered plant lower than this fraction of the plot's median plant
     height (at least 3 plants; 0: no check). Chosen on tuning seeds 900-963, where no plot
     has one (dropping such plants changed no tuning plot, tenth round)."""
-    depth_max_gap_frac: float = 0.1
+    depth_max_gap_frac: float = 0.13
     """row_gaps: more than this fraction of a plot's registered contour, between its first
-    and last plant, lower than 0.3 of its median plant height (empty row)."""
+    and last plant, lower than 0.3 of its median plant height (empty row). Chosen on the
+    384 plots of tuning seeds 900-995 (twelfth round; 0.1 before): at most 2 of their good
+    plots above it (their third-largest 0.124)."""
     # ---- side_rgb ----
     side_max_background_in_band: float = 0.25
     """band_overlaps_background: fraction of the background pixels right above the line
