@@ -37,8 +37,9 @@ def cmd_accuracy(argv: Sequence[str], prog: str = "cropheight accuracy") -> int:
     p.add_argument("--config", help="TOML file overriding any config field")
     p.add_argument("--set", dest="settings", type=setting, action="append", default=[],
                    metavar="SECTION.KEY=VALUE", help="override one field, e.g. "
-                   "depth.row_line_half_m=0.05 (repeatable; applied after --config). Only "
-                   "the [depth] table and engine.xla_cpu_threads change what is measured")
+                   "depth.row_line_half_m=0.05 (repeatable; applied after --config). The "
+                   "[depth] table and engine.xla_cpu_threads change what is measured, and "
+                   "[qa] the random rigs' flags")
     p.add_argument("--seeds", type=int, nargs="+", metavar="SEED",
                    help="seeds of the session pairs (default 1 1000 2000 3000)")
     p.add_argument("--setups", nargs="*", choices=("A", "B"), default=["A", "B"],
@@ -49,7 +50,7 @@ def cmd_accuracy(argv: Sequence[str], prog: str = "cropheight accuracy") -> int:
                    "report seeds 1..16; 0 = none)")
     p.add_argument("--rig-seeds", type=int, nargs="+", metavar="SEED",
                    help="seeds of the random rigs (default 1..N; the parameters were chosen "
-                   "on seeds 900-931, so report others, e.g. the README's 101-116)")
+                   "on seeds 900-995, so report others, e.g. the README's 1-16)")
     p.add_argument("--rig-tops", choices=("in_view", "any"), default="in_view",
                    help="the random rigs' measured plots: in_view (default: each rig sees "
                    "the tops of the plants it measures) or any (tall plots may reach out of "
