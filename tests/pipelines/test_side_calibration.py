@@ -30,12 +30,18 @@ def test_from_heights_noisy_and_nan_ignored(rng):
     heights_nan = np.concatenate([heights, [0.8, np.nan]])
     res = cal.calibrate_from_heights(rows_nan, heights_nan)
     # standard error of the slope (m/px) -> mm/px
+    # (5 standard errors: a false failure about once in 10^6 seeds)
     se_b = noise / np.sqrt(np.sum((rows - rows.mean()) ** 2)) * 1000.0
-    assert abs(res.mm_per_px - s) < 3 * se_b
+    assert abs(res.mm_per_px - s) < 5 * se_b
+    # the sample RMS of 40 draws is within 0.5 sigma of sigma (4.5 of its ~0.11 sigma sd)
     assert abs(res.residual_rmse_m - noise) < 0.5 * noise
-    # the fitted model predicts the heights as well as the truth does
+    # least squares: the fitted line predicts the given heights at least as
+    # well as the true line does (float32 output: 1e-6 m)
     pred = height_m_from_top_row(rows, mm_per_px=res.mm_per_px, ground_row_px=res.ground_row_px)
-    assert np.sqrt(np.mean((pred - heights) ** 2)) < 1.2 * noise
+    fit_rmse = np.sqrt(np.mean((pred - heights) ** 2))
+    true_rmse = np.sqrt(np.mean(((g - rows) * s / 1000.0 - heights) ** 2))
+    assert fit_rmse <= true_rmse + 1e-6
+    np.testing.assert_allclose(res.residual_rmse_m, fit_rmse, atol=1e-6)
 
 
 @pytest.mark.parametrize("rows,heights", [([200.0, 200.0], [0.5, 0.6]),   # one row
