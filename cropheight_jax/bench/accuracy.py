@@ -195,8 +195,9 @@ def depth_accuracy(cfg: DepthConfig, *, seeds: Sequence[int] = SEEDS,
 
 
 # ----------------------------------------------------------------------------- random rigs
-#: Seeds of the random rigs that parameters and QA thresholds were chosen on (the second
-#: round of choices also used 916-931; docs/measurements.md). Never reported as held out.
+#: Seeds of the random rigs that parameters and QA thresholds were chosen on (later rounds
+#: also used 916-995, the thirteenth 1201-1232 and 1301-1332; docs/measurements.md). Never
+#: reported as held out.
 TUNE_SEEDS = tuple(range(900, 916))
 #: Seeds of the random rigs the README reports (no parameter was chosen on them; their
 #: summaries were seen in the second round, docs/measurements.md).

@@ -50,7 +50,8 @@ def cmd_accuracy(argv: Sequence[str], prog: str = "cropheight accuracy") -> int:
                    "report seeds 1..16; 0 = none)")
     p.add_argument("--rig-seeds", type=int, nargs="+", metavar="SEED",
                    help="seeds of the random rigs (default 1..N; the parameters were chosen "
-                   "on seeds 900-995, so report others, e.g. the README's 1-16)")
+                   "on seeds 900-995, 1201-1232 and 1301-1332, so report others, e.g. the "
+                   "README's 1-16)")
     p.add_argument("--rig-tops", choices=("in_view", "any"), default="in_view",
                    help="the random rigs' measured plots: in_view (default: each rig sees "
                    "the tops of the plants it measures) or any (tall plots may reach out of "

@@ -110,8 +110,9 @@ class DepthConfig:
     ``mast_height_m`` and ``camera_pitch_deg`` give, as the paper; the engine checks it
     against the ground fitted to the session's frames, the ``ground_offset`` flag),
     "fitted" (the fitted plane's pitch and mast height replace the attributes wherever a
-    plane is found) or "auto" (the fitted plane where the calibration's ground lies more
-    than ``qa.depth_ground_offset_m`` off it at the measured row). The plots of a session
+    plane is found) or "auto" (the fitted plane where the calibration's ground lies
+    farther than the ``ground_offset`` limit off it at the measured row,
+    ``qa.depth_ground_offset_limit_m``). The plots of a session
     measured on the fitted plane keep the ``ground_offset`` flag (the file and the frames
     disagree: check both); run.json's ``ground_check.ground_plane`` says which was used.
     Default: the calibration (where the ground is covered, a fit may find another plane)."""

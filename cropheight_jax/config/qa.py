@@ -40,19 +40,38 @@ class QAConfig:
     """few_plants: fewer plants seen on a plot by the registered method than this."""
     depth_ground_offset_m: float = 0.02
     """ground_offset: the ground plane fitted to the session's frames lies farther than
-    this (m) above or below the calibration's ground at the measured row (0: no check;
-    with exact calibrations the fit was within 4.7 mm on all 96 random rigs looked at)."""
+    this (m), or than ``depth_ground_offset_noise`` times the session's depth noise at
+    1 m if that is more, above or below the calibration's ground at the measured row (0:
+    no check; with exact calibrations the fit was within 4.7 mm on the 96 random rigs of
+    the fourth round, within 2.5 cm on the noisiest rigs since)."""
+    depth_ground_offset_noise: float = 3.0
+    """ground_offset: the limit grows with the sensor's noise: at least this many times the
+    session's depth noise at 1 m (m; the noise the engine used, ``depth_noise_1m_m`` in
+    run.json), since the fit's own error does (0: the fixed ``depth_ground_offset_m``).
+    Chosen on the 160 tuning sessions (seeds 900-995, 1201-1232, 1301-1332, exact
+    calibrations; thirteenth round) by the flags' rule (at most 0.5 % of the plots falsely
+    flagged, raised only): the fit's offset reached 2.7 times the noise (the largest,
+    0.0246 m, at 0.0095 m: 2.6), and at 3 the calibration-error probe's flagged sessions
+    are those of the fixed 2 cm (their offsets 2.6-7.8 cm); docs/measurements.md."""
+
+    def depth_ground_offset_limit_m(self, noise_1m_m: float) -> float:
+        """The ``ground_offset`` limit (m) of a session whose depth noise at 1 m is
+        ``noise_1m_m`` (m; NaN: the fixed ``depth_ground_offset_m``)."""
+        k = self.depth_ground_offset_noise * float(noise_1m_m)
+        return max(self.depth_ground_offset_m, k) if k == k else self.depth_ground_offset_m
     depth_roll_deg: float = 2.0
     """camera_roll: the ground fitted to the session's frames gives the camera a roll about
     its optical axis farther than this (degrees) from the calibration's (its
     ``camera_roll_deg``, absent = 0) (0: no check). Chosen on set-up A, not on the reported
     rigs: an unknown roll of 2 deg moved a short plot's mean <= 2.7 %, 4 deg <= 5.1 %; the
     fit finds the roll within 0.25 deg."""
-    depth_drift_frac: float = 0.015
+    depth_drift_frac: float = 0.025
     """registration_drift: the chained offsets of the plot's frames disagree with direct
     shifts over about 0.15 m by more than this fraction of the distance travelled (median
-    over the plot's pairs; 0: no check). Chosen on tuning seeds 900-963 (largest good
-    plot 1.0 %) and the slow-pass probe (its 52 % plot 2.1 %, the next 0.8 %)."""
+    over the plot's pairs; 0: no check). Chosen on the 640 plots of tuning seeds 900-995,
+    1201-1232 and 1301-1332 (thirteenth round; 0.015 on 900-963 before): at most 3 of
+    their good plots (0.5 %) above it (their fourth-largest 0.0245); none of their plots
+    more than 10 % off needs it (the largest such 0.016, flagged otherwise)."""
     depth_max_gap_cover: float = 0.45
     """large_gaps: the registered method took more than this fraction of the plot's
     stretch of row for gaps (empty row under arching leaves; 1: no check). Chosen on the
@@ -99,7 +118,8 @@ class QAConfig:
             if not 0.0 <= getattr(self, k) <= 1.0:
                 raise ValueError(f"{k} must be in [0, 1]")
         for k in ("depth_row_moved_m", "depth_camera_margin_m", "depth_disagree_frac",
-                  "depth_ground_offset_m", "depth_roll_deg", "depth_drift_frac"):
+                  "depth_ground_offset_m", "depth_ground_offset_noise", "depth_roll_deg",
+                  "depth_drift_frac"):
             if not getattr(self, k) >= 0:
                 raise ValueError(f"{k} must be >= 0")
         # ---- side_rgb ----

@@ -60,8 +60,9 @@ FLAGS: dict[str, QAFlag] = {f.name: f for f in (
            "the ground the camera sees lies above or below where the session's calibration "
            "(mast height, pitch) puts it: every height of the session is off by about that",
            "the height the calibration gives the ground plane fitted to the session's "
-           "sampled frames, at the measured row, above qa.depth_ground_offset_m or below "
-           "its negative"),
+           "sampled frames, at the measured row, above max(qa.depth_ground_offset_m, "
+           "qa.depth_ground_offset_noise x the session's depth noise at 1 m) or below its "
+           "negative"),
     QAFlag("camera_roll", "depth",
            "the camera is turned about its optical axis by more than the calibration says "
            "(a leaning mast; the file has no or a wrong camera_roll_deg): the ground tilts "

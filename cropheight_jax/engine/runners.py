@@ -260,9 +260,9 @@ class DepthRunner:
     def uses_fitted_ground(self) -> bool:
         """Whether heights are measured above the fitted ground (``ground_plane``
         "fitted", or "auto" with the calibration's ground off it by more than
-        ``qa.depth_ground_offset_m`` or its roll by more than ``qa.depth_roll_deg``: the
-        session's plots flagged ``ground_offset`` or ``camera_roll``), not the
-        calibration's: never without a fit."""
+        the ``ground_offset`` limit (``qa.depth_ground_offset_limit_m`` of the session's
+        noise) or its roll by more than ``qa.depth_roll_deg``: the session's plots flagged
+        ``ground_offset`` or ``camera_roll``), not the calibration's: never without a fit."""
         g = self.ground
         if not (np.isfinite(g[0]) and np.isfinite(g[1])):
             return False
@@ -271,7 +271,8 @@ class DepthRunner:
         if self.cfg.ground_plane != "auto":
             return False
         q = self.qa
-        return ((q.depth_ground_offset_m > 0 and abs(float(g[2])) > q.depth_ground_offset_m)
+        return ((q.depth_ground_offset_m > 0
+                 and abs(float(g[2])) > q.depth_ground_offset_limit_m(self.noise_used_1m))
                 or (q.depth_roll_deg > 0 and abs(self.roll_error_deg) > q.depth_roll_deg))
 
     #: the ground check of prepare(): (pitch, mast height, offset at the row, inlier
@@ -285,6 +286,12 @@ class DepthRunner:
         degrees; NaN unchecked (or a checkpoint from before the roll was kept)."""
         return float(self.ground[5]) - float(self.session.calibration.get("camera_roll_deg",
                                                                           0.0))
+
+    @property
+    def noise_used_1m(self) -> float:
+        """The depth noise at 1 m (m) the step uses (``noise_at_1m``: the session's estimate
+        or the config's stereo model), which also widens the ``ground_offset`` limit."""
+        return float(self.pipe.noise_at_1m(self.calib, cfg=self.cfg, noise_1m=self.noise_1m))
 
     def _ground_check(self) -> np.ndarray:
         """The ground plane fitted to frames sampled over the session
@@ -350,7 +357,7 @@ class DepthRunner:
         d = {"calibration": dict(self.session.calibration)}
         if self.row is not None:
             d["measured_row"] = self.row.describe()
-        used = float(self.pipe.noise_at_1m(self.calib, cfg=self.cfg, noise_1m=self.noise_1m))
+        used = self.noise_used_1m
         d["depth_noise_1m_m"] = {
             "used": round(used, 6), "mode": self.cfg.depth_noise,
             "estimated": round(self.noise_1m, 6) if math.isfinite(self.noise_1m) else None}
@@ -508,6 +515,7 @@ class DepthRunner:
         zf_all = [np.concatenate([q[1] for q in v]) for v in frame_qa.values()]
         z_ref = float(np.nanmedian(np.concatenate(zf_all))) \
             if zf_all and np.isfinite(np.concatenate(zf_all)).any() else np.nan
+        noise_used = self.noise_used_1m         # widens the ground_offset limit
         # each method's plot mean accounts for the plants hidden in the profile
         # (DepthConfig.frames_mean / registered_mean; run.json's estimators say how)
         out = []
@@ -538,7 +546,7 @@ class DepthRunner:
                     self.calibration, z_med, rows=int(self.session.frame_shape[0])),
                 ground_offset_m=float(self.ground[2]), roll_error_deg=self.roll_error_deg,
                 drift_residual=np.concatenate(drift.get(p, [np.zeros(0)])),
-                gap_cover=g[2] / g[3] if g[3] > 0 else 0.0)
+                gap_cover=g[2] / g[3] if g[3] > 0 else 0.0, noise_1m_m=noise_used)
             flags = self.pipe.plot_qa(ev, qa=self.qa)
             out.append(PlotSamples(p, "frames", pk, None, m1, qa_flags=flags))
             out.append(PlotSamples(p, "registered", pl, counts.get(p, 0), m2, qa_flags=flags))

@@ -1035,6 +1035,8 @@ class PlotEvidence(NamedTuple):
       gap_cover: the fraction of the plot's runs' stretches of row the registered
         method took for gaps (:attr:`RegisteredPlot.gap_length_m` over ``stretch_m``,
         summed over the runs).
+      noise_1m_m: the session's depth noise at 1 m (m; NaN: unknown), which widens the
+        ``ground_offset`` limit (:meth:`~cropheight_jax.config.QAConfig.depth_ground_offset_limit_m`).
     """
     frames: int
     frames_with_contour: int
@@ -1052,6 +1054,7 @@ class PlotEvidence(NamedTuple):
     roll_error_deg: float = math.nan
     drift_residual: np.ndarray | None = None
     gap_cover: float = 0.0
+    noise_1m_m: float = math.nan
 
 
 def view_bottom_height(calibration, z_row_m: float, *, rows: int) -> float:
@@ -1147,7 +1150,8 @@ def plot_qa(ev: PlotEvidence, *, qa) -> tuple[str, ...]:
     if math.isfinite(a) != math.isfinite(b) or (
             math.isfinite(a) and abs(a - b) > qa.depth_disagree_frac * 0.5 * (a + b)):
         flags.append("methods_disagree")     # one method found plants, the other none
-    if qa.depth_ground_offset_m > 0 and abs(ev.ground_offset_m) > qa.depth_ground_offset_m:
+    if (qa.depth_ground_offset_m > 0
+            and abs(ev.ground_offset_m) > qa.depth_ground_offset_limit_m(ev.noise_1m_m)):
         flags.append("ground_offset")       # NaN (not checked) compares False
     if qa.depth_roll_deg > 0 and abs(ev.roll_error_deg) > qa.depth_roll_deg:
         flags.append("camera_roll")

@@ -765,9 +765,10 @@ def test_engine_pools_a_plots_runs_into_one_plot_mean():
     runner.pipe, runner.cfg, runner.plot_cfg = P, cfg, cfg
     runner.qa = QAConfig()
     runner.session = types.SimpleNamespace(calibration={       # QA reads the view geometry
-        "mast_height_m": 3.2, "fy": 384.6, "cy": 237.7, "camera_pitch_deg": 45.0},
-        frame_shape=(480, 640))
+        "mast_height_m": 3.2, "fx": 384.6, "fy": 384.6, "cx": 319.5, "cy": 237.7,
+        "camera_pitch_deg": 45.0, "depth_scale_m": 0.001}, frame_shape=(480, 640))
     runner.calibration = runner.session.calibration      # what prepare() measures with
+    runner.calib = P.DepthCalib.from_attrs(runner.calibration)   # and its noise model
     reg = [s for s in runner.plot_results(iter([part]), plot_index).samples
            if s.method == "registered"]
     runs = [P.register_plot(frames[a:b], grid, part["shift_m"][a:b], cfg=cfg)

@@ -124,10 +124,33 @@ QA = QAConfig()
      dict(heights_m=np.array([1.0, 0.3]))),                   # too few plants to judge
     ("row_gaps", dict(low_samples=int(100 * QA.depth_max_gap_frac) + 1),
      dict(low_samples=int(100 * QA.depth_max_gap_frac))),
+    # ground_offset: the fixed limit on a quiet sensor, k x the noise at 1 m on a noisy one
+    ("ground_offset", dict(ground_offset_m=QA.depth_ground_offset_m + 0.002, noise_1m_m=0.002),
+     dict(ground_offset_m=QA.depth_ground_offset_m - 0.002, noise_1m_m=0.002)),
+    ("ground_offset", dict(ground_offset_m=-(QA.depth_ground_offset_m + 0.002)),   # noise NaN
+     dict(ground_offset_m=-(QA.depth_ground_offset_m - 0.002))),
+    ("ground_offset", dict(ground_offset_m=QA.depth_ground_offset_noise * 0.01 + 0.002,
+                           noise_1m_m=0.01),
+     dict(ground_offset_m=QA.depth_ground_offset_noise * 0.01 - 0.002, noise_1m_m=0.01)),
 ])
 def test_plot_qa_thresholds(flag, bad, good):
     assert flag in D.plot_qa(_ev(**bad), qa=QA)
     assert flag not in D.plot_qa(_ev(**good), qa=QA)
+
+
+def test_ground_offset_limit():
+    """max(depth_ground_offset_m, depth_ground_offset_noise x noise at 1 m); NaN noise or
+    a zero factor: the fixed limit; a negative factor is refused."""
+    qa = QAConfig(depth_ground_offset_m=0.02, depth_ground_offset_noise=3.0)
+    assert qa.depth_ground_offset_limit_m(0.002) == 0.02
+    assert qa.depth_ground_offset_limit_m(0.01) == pytest.approx(0.03)
+    assert qa.depth_ground_offset_limit_m(math.nan) == 0.02
+    assert QAConfig(depth_ground_offset_noise=0.0).depth_ground_offset_limit_m(0.01) == 0.02
+    with pytest.raises(ValueError, match="depth_ground_offset_noise"):
+        QAConfig(depth_ground_offset_noise=-1.0)
+    # off (0): no flag however far the ground, whatever the noise
+    off = QAConfig(depth_ground_offset_m=0.0)
+    assert "ground_offset" not in D.plot_qa(_ev(ground_offset_m=0.5, noise_1m_m=0.01), qa=off)
 
 
 def test_plot_qa_clean_plot_and_registry():
