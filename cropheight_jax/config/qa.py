@@ -52,7 +52,7 @@ class QAConfig:
     calibrations; thirteenth round) by the flags' rule (at most 0.5 % of the plots falsely
     flagged, raised only): the fit's offset reached 2.7 times the noise (the largest,
     0.0246 m, at 0.0095 m: 2.6), and at 3 the calibration-error probe's flagged sessions
-    are those of the fixed 2 cm (their offsets 2.6-7.8 cm); docs/measurements.md."""
+    are those of the fixed 2 cm (their offsets 2.5-7.8 cm); docs/measurements.md."""
 
     def depth_ground_offset_limit_m(self, noise_1m_m: float) -> float:
         """The ``ground_offset`` limit (m) of a session whose depth noise at 1 m is

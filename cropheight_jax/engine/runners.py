@@ -370,6 +370,9 @@ class DepthRunner:
                              "offset_at_row_m": g[2], "inlier_fraction": g[3],
                              "row_distance_m": g[4], "fitted_roll_deg": g[5],
                              "offset_at_view_edge_m": g[6],
+                             # the ground_offset flag's limit for this session's noise
+                             "offset_limit_m": round(self.qa.depth_ground_offset_limit_m(used), 6)
+                             if self.qa.depth_ground_offset_m > 0 else None,
                              "ground_plane": "fitted" if self.uses_fitted_ground
                              else "calibration"}
         return d

@@ -455,10 +455,12 @@ def _ground_text(g: dict) -> str | None:
             else "heights measured above the calibration's ground")
     edge = g.get("offset_at_view_edge_m")
     edge = "" if edge is None else f", {100 * float(edge):+.1f} cm at the frame's edge"
+    lim = g.get("offset_limit_m")        # absent in runs before the noise-wide limit
+    lim = "" if lim is None else f" (flagged beyond {100 * float(lim):.1f} cm)"
     return (f"fitted pitch {float(g['fitted_camera_pitch_deg']):.2f} deg, mast "
             f"{float(g['fitted_mast_height_m']):.3f} m{roll_text(g)}; the calibration puts "
             f"that ground {100 * float(g['offset_at_row_m']):+.1f} cm off at the measured row "
-            f"({float(g['row_distance_m']):.2f} m){edge}; {used}")
+            f"({float(g['row_distance_m']):.2f} m){lim}{edge}; {used}")
 
 
 def _depth_qa(d: D.ReportData, s: D.SessionInfo, page: _Page) -> str:

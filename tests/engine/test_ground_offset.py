@@ -59,6 +59,10 @@ def test_a_wrong_calibration_flags_every_plot_and_the_true_one_none(run):
     assert abs(checks["true"]["offset_at_row_m"]) < 0.01
     assert checks["mast_high"]["offset_at_row_m"] == pytest.approx(0.05, abs=0.01)
     assert checks["pitch_steep"]["offset_at_row_m"] < -QAConfig().depth_ground_offset_m
+    # the flag's limit for each session's noise, as run.json states it
+    for n, s in run.run_json["sessions"].items():
+        assert checks[n]["offset_limit_m"] == pytest.approx(QAConfig().depth_ground_offset_limit_m(
+            s["depth_noise_1m_m"]["used"]), abs=2e-6)
     # the fit finds the true rig whatever the file says (no roll: these rigs have none)
     for n in WRONG:
         assert abs(checks[n]["fitted_roll_deg"]) < 0.5

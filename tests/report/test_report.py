@@ -555,10 +555,13 @@ def test_session_parameters_give_the_ground_check(results, report):
         assert text.endswith("heights measured above the calibration's ground")
         assert html.escape(text) in page
         assert f"roll {g['fitted_roll_deg']:+.1f} deg;" in text
+        assert f"(flagged beyond {100 * g['offset_limit_m']:.1f} cm)" in text
     fitted = dict(sessions[depth[0]]["ground_check"], ground_plane="fitted")
     assert build._ground_text(fitted).endswith("heights measured above the fitted ground")
     old = {k: v for k, v in fitted.items() if k != "fitted_roll_deg"}     # older run.json
     assert "roll" not in build._ground_text(old)
+    assert "flagged beyond" not in build._ground_text(
+        {k: v for k, v in old.items() if k != "offset_limit_m"})
     assert build._ground_text({"offset_at_row_m": None}) is None
     assert build._ground_text(None) is None
 
