@@ -1,6 +1,7 @@
 """Thresholds of the plot rows' quality flags (``qa_flags``, :mod:`cropheight_jax.engine.qa`)."""
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 
@@ -56,9 +57,11 @@ class QAConfig:
 
     def depth_ground_offset_limit_m(self, noise_1m_m: float) -> float:
         """The ``ground_offset`` limit (m) of a session whose depth noise at 1 m is
-        ``noise_1m_m`` (m; NaN: the fixed ``depth_ground_offset_m``)."""
+        ``noise_1m_m`` (m; not finite: the fixed ``depth_ground_offset_m``)."""
         k = self.depth_ground_offset_noise * float(noise_1m_m)
-        return max(self.depth_ground_offset_m, k) if k == k else self.depth_ground_offset_m
+        if not math.isfinite(k):
+            return self.depth_ground_offset_m
+        return max(self.depth_ground_offset_m, k)
     depth_roll_deg: float = 2.0
     """camera_roll: the ground fitted to the session's frames gives the camera a roll about
     its optical axis farther than this (degrees) from the calibration's (its

@@ -145,6 +145,7 @@ def test_ground_offset_limit():
     assert qa.depth_ground_offset_limit_m(0.002) == 0.02
     assert qa.depth_ground_offset_limit_m(0.01) == pytest.approx(0.03)
     assert qa.depth_ground_offset_limit_m(math.nan) == 0.02
+    assert qa.depth_ground_offset_limit_m(math.inf) == 0.02          # never an endless limit
     assert QAConfig(depth_ground_offset_noise=0.0).depth_ground_offset_limit_m(0.01) == 0.02
     with pytest.raises(ValueError, match="depth_ground_offset_noise"):
         QAConfig(depth_ground_offset_noise=-1.0)
