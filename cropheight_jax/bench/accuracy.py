@@ -344,12 +344,65 @@ def random_rig_floor(field: str, results_dir: str, config) -> dict[tuple[str, st
     return out
 
 
+def _rig_results(plot_rows, rigs: dict, floors: dict | None, *,
+                 progress: Callable[[dict], None] | None = None) -> dict:
+    """:func:`random_rig_accuracy`'s result from the engine's plot rows (``rigs``: each
+    session's ``synthetic_rig`` attribute; ``floors``: :func:`random_rig_floor`'s, or None)."""
+    by_plot: dict[tuple, dict] = {}
+    for r in plot_rows:
+        d = by_plot.setdefault((r["session"], r["plot_id"]), {
+            "session": r["session"], "plot_id": r["plot_id"], "truth_m": r["truth_mean_m"],
+            "qa_flags": r["qa_flags"]})
+        d[r["method"] + "_m"] = r["mean_m"]
+        if r["method"] == "registered":
+            d["count"], d["truth_count"] = r["plant_count"], r["truth_plant_count"]
+    plots = []
+    for d in by_plot.values():
+        t = d["truth_m"]
+        e1 = 100 * (d["frames_m"] / t - 1) if np.isfinite(d["frames_m"]) else np.inf
+        e2 = 100 * (d["registered_m"] / t - 1) if np.isfinite(d["registered_m"]) else np.inf
+        ec = 100 * (d["count"] / d["truth_count"] - 1) if d.get("truth_count") else np.inf
+        d.update(method1_pct=e1, method2_pct=e2, count_pct=ec,
+                 wrong=bool(max(abs(e1), abs(e2)) > 100 * WRONG_FRAC))
+        if floors is not None:
+            d["method2_floor_pct"] = floors.get((d["session"], d["plot_id"]), float("nan"))
+        plots.append(d)
+    rows = []
+    for name, rig in rigs.items():
+        ps = [p for p in plots if p["session"] == name]
+        row = {"session": name, **rig}
+        for k in ("method1_pct", "method2_pct", "count_pct"):
+            row[k] = float(np.mean([abs(p[k]) for p in ps]))
+        row["worst_plot_pct"] = float(max(max(abs(p["method1_pct"]), abs(p["method2_pct"]))
+                                          for p in ps))
+        row["flagged"] = sum(bool(p["qa_flags"]) for p in ps)
+        rows.append(row)
+        if progress is not None:
+            progress(row)
+    summary = {k + "_mean": float(np.mean([abs(p[k]) for p in plots]))
+               for k in ("method1_pct", "method2_pct", "count_pct")}
+    summary["worst_plot_pct"] = float(max(r["worst_plot_pct"] for r in rows))
+    wrong = [p for p in plots if p["wrong"]]
+    summary.update(plots=len(plots), wrong=len(wrong),
+                   wrong_flagged=sum(bool(p["qa_flags"]) for p in wrong),
+                   flagged=sum(bool(p["qa_flags"]) for p in plots),
+                   false_alarms=sum(bool(p["qa_flags"]) and not p["wrong"] for p in plots))
+    if floors is not None:
+        fl = [abs(p["method2_floor_pct"]) for p in plots if np.isfinite(p["method2_floor_pct"])]
+        summary["method2_floor_pct_mean"] = float(np.mean(fl)) if fl else float("nan")
+    good = [p for p in plots if not p["qa_flags"]]
+    summary["unflagged"] = {k + "_mean": float(np.mean([abs(p[k]) for p in good])) if good
+                            else float("nan") for k in ("method1_pct", "method2_pct",
+                                                         "count_pct")}
+    return {"rigs": rows, "plots": plots, "summary": summary}
+
+
 def random_rig_accuracy(config, *, seeds: Sequence[int] = REPORT_SEEDS,
                         frames_per_plot: int = FRAMES_PER_PLOT, n_plots: int = RIG_PLOTS,
                         workdir: str | None = None, tops: str = "in_view",
                         floor: bool = False, calibration_error: bool = False,
                         roll: bool = True, noise: bool = True, frame_shape=None,
-                        travel: float | None = None,
+                        travel: float | None = None, replot: bool = False,
                         progress: Callable[[dict], None] | None = None) -> dict:
     """The engine's accuracy and QA flags on random rigs (one session per seed).
 
@@ -388,6 +441,10 @@ def random_rig_accuracy(config, *, seeds: Sequence[int] = REPORT_SEEDS,
       travel: every pass's steady travel per frame (m); None (default): each rig's own
         speed (:func:`cropheight_jax.synth.depth.rig_speed`; before it every pass moved
         5 cm per frame), plots as long as ``frames_per_plot`` frames at 5 cm.
+      replot: run only the per-plot stage again, on the engine's finished run of the
+        same rigs in ``workdir`` (:func:`replot_random_rigs`: ``config`` may differ from
+        that run's in ``[qa]`` and the per-plot ``[depth]`` fields only); ValueError
+        when ``workdir`` holds no such run.
       progress: called with each rig's row.
 
     Returns:
@@ -434,6 +491,14 @@ def random_rig_accuracy(config, *, seeds: Sequence[int] = REPORT_SEEDS,
             tag = "rigs_" + hashlib.sha256(tag.encode()).hexdigest()[:16]
         field = os.path.join(wd, tag + ".h5")
         out = os.path.join(wd, tag + "_results")
+        if replot:
+            if tmp or not os.path.exists(os.path.join(out, "run.json")) or not _field_matches(
+                    field, seeds, n_plots=n_plots, tops=tops,
+                    calibration_error=calibration_error, roll=roll, noise=noise,
+                    frame_shape=frame_shape, travel=travel):
+                raise ValueError(f"{out}: no finished run of these rigs to run the per-plot "
+                                 "stage on again; run them once without replot")
+            return replot_random_rigs(config, field, out, floor=floor, progress=progress)
         if not _field_matches(field, seeds, n_plots=n_plots, tops=tops,
                               calibration_error=calibration_error, roll=roll, noise=noise,
                               frame_shape=frame_shape, travel=travel):
@@ -449,50 +514,73 @@ def random_rig_accuracy(config, *, seeds: Sequence[int] = REPORT_SEEDS,
     finally:
         if tmp:
             shutil.rmtree(wd, ignore_errors=True)
-    by_plot: dict[tuple, dict] = {}
-    for r in res.rows:
-        d = by_plot.setdefault((r["session"], r["plot_id"]), {
-            "session": r["session"], "plot_id": r["plot_id"], "truth_m": r["truth_mean_m"],
-            "qa_flags": r["qa_flags"]})
-        d[r["method"] + "_m"] = r["mean_m"]
-        if r["method"] == "registered":
-            d["count"], d["truth_count"] = r["plant_count"], r["truth_plant_count"]
-    plots = []
-    for d in by_plot.values():
-        t = d["truth_m"]
-        e1 = 100 * (d["frames_m"] / t - 1) if np.isfinite(d["frames_m"]) else np.inf
-        e2 = 100 * (d["registered_m"] / t - 1) if np.isfinite(d["registered_m"]) else np.inf
-        ec = 100 * (d["count"] / d["truth_count"] - 1) if d.get("truth_count") else np.inf
-        d.update(method1_pct=e1, method2_pct=e2, count_pct=ec,
-                 wrong=bool(max(abs(e1), abs(e2)) > 100 * WRONG_FRAC))
-        if floor:
-            d["method2_floor_pct"] = floors.get((d["session"], d["plot_id"]), float("nan"))
-        plots.append(d)
+    return _rig_results(res.rows, rigs, floors if floor else None, progress=progress)
+
+
+def replot_random_rigs(config, field: str, results_dir: str | None = None, *,
+                       floor: bool = False,
+                       progress: Callable[[dict], None] | None = None) -> dict:
+    """:func:`random_rig_accuracy` of a finished run with other per-plot parameters.
+
+    Runs each depth session's per-plot stage again (its row, noise and ground estimates,
+    then :meth:`~cropheight_jax.engine.runners.DepthRunner.plot_results` through
+    :func:`~cropheight_jax.engine.run.session_tables`, as the engine does) on the run's
+    ``frames.h5``, under ``config``; the per-frame step is not run. ``config`` may differ
+    from the run's (its ``run.json``) in
+    :data:`~cropheight_jax.config.depth.PLOT_STAGE_FIELDS` and ``[qa]`` only, which the
+    step does not read, so the result is what the engine would give: a parameter sweep
+    of those costs the per-plot stage only (about 3 minutes per 32 rigs here, 5 for the
+    engine).
+
+    Args:
+      config: the :class:`~cropheight_jax.config.RunConfig` to measure.
+      field: a random-rig field (:func:`random_rig_accuracy`'s ``workdir`` holds it).
+      results_dir: the engine's finished run of ``field``; default: the directory
+        :func:`random_rig_accuracy` gives it (the field's name + ``_results``).
+      floor: also give method 2's floor (:func:`random_rig_floor`).
+      progress: called with each rig's row.
+
+    Returns:
+      As :func:`random_rig_accuracy`.
+
+    Raises:
+      ValueError: ``config``'s ``[depth]`` differs from the run's outside
+        ``PLOT_STAGE_FIELDS`` (the fields are named: the frames must be run again).
+    """
+    import dataclasses
+    import json
+    import warnings
+
+    import h5py
+
+    from cropheight_jax.config.base import replace_from_mapping
+    from cropheight_jax.config.depth import PLOT_STAGE_FIELDS
+    from cropheight_jax.engine.run import session_tables
+    from cropheight_jax.engine.runners import make_method
+    from cropheight_jax.io.season import SeasonFile
+
+    out = results_dir if results_dir is not None else os.path.splitext(field)[0] + "_results"
+    with open(os.path.join(out, "run.json")) as f:
+        ran = replace_from_mapping(DepthConfig(), json.load(f)["config"]["depth"],
+                                   section="depth")
+    step = [f.name for f in dataclasses.fields(DepthConfig) if f.name not in PLOT_STAGE_FIELDS
+            and getattr(ran, f.name) != getattr(config.depth, f.name)]
+    if step:
+        raise ValueError(f"{out}: the run's per-frame step used other values of "
+                         f"depth.{', depth.'.join(step)}; run the engine again")
     rows = []
-    for name, rig in rigs.items():
-        ps = [p for p in plots if p["session"] == name]
-        row = {"session": name, **rig}
-        for k in ("method1_pct", "method2_pct", "count_pct"):
-            row[k] = float(np.mean([abs(p[k]) for p in ps]))
-        row["worst_plot_pct"] = float(max(max(abs(p["method1_pct"]), abs(p["method2_pct"]))
-                                          for p in ps))
-        row["flagged"] = sum(bool(p["qa_flags"]) for p in ps)
-        rows.append(row)
-        if progress is not None:
-            progress(row)
-    summary = {k + "_mean": float(np.mean([abs(p[k]) for p in plots]))
-               for k in ("method1_pct", "method2_pct", "count_pct")}
-    summary["worst_plot_pct"] = float(max(r["worst_plot_pct"] for r in rows))
-    wrong = [p for p in plots if p["wrong"]]
-    summary.update(plots=len(plots), wrong=len(wrong),
-                   wrong_flagged=sum(bool(p["qa_flags"]) for p in wrong),
-                   flagged=sum(bool(p["qa_flags"]) for p in plots),
-                   false_alarms=sum(bool(p["qa_flags"]) and not p["wrong"] for p in plots))
-    if floor:
-        fl = [abs(p["method2_floor_pct"]) for p in plots if np.isfinite(p["method2_floor_pct"])]
-        summary["method2_floor_pct_mean"] = float(np.mean(fl)) if fl else float("nan")
-    good = [p for p in plots if not p["qa_flags"]]
-    summary["unflagged"] = {k + "_mean": float(np.mean([abs(p[k]) for p in good])) if good
-                            else float("nan") for k in ("method1_pct", "method2_pct",
-                                                         "count_pct")}
-    return {"rigs": rows, "plots": plots, "summary": summary}
+    with SeasonFile(field) as sf, h5py.File(os.path.join(out, "frames.h5"), "r") as fr, \
+            warnings.catch_warnings():
+        warnings.simplefilter("ignore")     # the engine's missing-data warnings: seen there
+        rigs = {}
+        for name, s in sf.sessions.items():
+            if s.modality != "depth" or name not in fr["sessions"]:
+                continue
+            rigs[name] = json.loads(sf.h5["sessions"][name].attrs["synthetic_rig"])
+            method = make_method(s, config)
+            method.prepare(None)
+            g = fr["sessions"][name]
+            part = {k: g[k][()] for k in g}
+            rows += session_tables(sf, s, method, [part], bin_m=config.engine.hist_bin_m)[0]
+    floors = random_rig_floor(field, out, config) if floor else None
+    return _rig_results(rows, rigs, floors, progress=progress)

@@ -83,6 +83,12 @@ def cmd_accuracy(argv: Sequence[str], prog: str = "cropheight accuracy") -> int:
                    "plants alone leave")
     p.add_argument("--workdir", help="keep the random rigs' field and results here (reused "
                    "when the same rigs are asked again; default a temporary directory)")
+    p.add_argument("--replot", action="store_true",
+                   help="run only the per-plot stage again (registration, plot means, QA "
+                   "flags) on the finished run of the same random rigs in --workdir: "
+                   "[qa] and the per-plot [depth] fields "
+                   "(config.depth.PLOT_STAGE_FIELDS) may differ from that run's, any "
+                   "other [depth] field is an error; minutes instead of the whole engine")
     p.add_argument("--frames-per-plot", type=positive_int,
                    help="frames of each plot (default 30, as the documented figures)")
     p.add_argument("--plots", type=positive_int, help="plots per session (default 7)")
@@ -93,6 +99,8 @@ def cmd_accuracy(argv: Sequence[str], prog: str = "cropheight accuracy") -> int:
     if args.rig_travel is not None and not (math.isfinite(args.rig_travel)
                                             and 0 < args.rig_travel <= 1):
         p.error(f"--rig-travel needs 0 < M <= 1 (metres per frame), got {args.rig_travel}")
+    if args.replot and not args.workdir:
+        p.error("--replot needs --workdir (the finished run of the rigs)")
     if args.rig_frame_size and min(args.rig_frame_size) < 8:
         p.error(f"--rig-frame-size needs H, W >= 8, got {args.rig_frame_size[0]} "
                 f"{args.rig_frame_size[1]}")
@@ -148,15 +156,20 @@ def cmd_accuracy(argv: Sequence[str], prog: str = "cropheight accuracy") -> int:
                           f"{r['stage']:5s}: method 1 {r['method1_pct']:5.2f} %  method 2 "
                           f"{r['method2_pct']:5.2f} %  count {r['count_pct']:5.2f} %  worst plot "
                           f"{r['worst_plot_pct']:5.1f} %  flagged {r['flagged']}", flush=True)
-            rr = accuracy.random_rig_accuracy(
-                cfg, seeds=rig_seeds,
-                frames_per_plot=args.frames_per_plot or accuracy.FRAMES_PER_PLOT,
-                n_plots=args.plots or accuracy.RIG_PLOTS, workdir=args.workdir,
-                tops=args.rig_tops, floor=args.floor,
-                calibration_error=args.rig_calibration_error, roll=not args.rig_level,
-                noise=not args.rig_nominal_noise,
-                frame_shape=tuple(args.rig_frame_size) if args.rig_frame_size else None,
-                travel=args.rig_travel, progress=show_rig)
+            try:
+                rr = accuracy.random_rig_accuracy(
+                    cfg, seeds=rig_seeds,
+                    frames_per_plot=args.frames_per_plot or accuracy.FRAMES_PER_PLOT,
+                    n_plots=args.plots or accuracy.RIG_PLOTS, workdir=args.workdir,
+                    tops=args.rig_tops, floor=args.floor,
+                    calibration_error=args.rig_calibration_error, roll=not args.rig_level,
+                    noise=not args.rig_nominal_noise,
+                    frame_shape=tuple(args.rig_frame_size) if args.rig_frame_size else None,
+                    travel=args.rig_travel, replot=args.replot, progress=show_rig)
+            except ValueError as e:
+                if not args.replot:
+                    raise
+                raise CropHeightError(str(e), file=args.workdir) from None
             r = rr["summary"]
             u = r["unflagged"]
             print(f"RIGS {len(rr['rigs'])} random rigs, {r['plots']} plots, mean over plots: "

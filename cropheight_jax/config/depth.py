@@ -386,3 +386,16 @@ class DepthConfig:
     def band_far_m(self) -> float:
         """Front-row band away from the camera (m)."""
         return self.band_far_frac * self.row_spacing_m
+
+
+#: The :class:`DepthConfig` fields only the per-plot estimators read (registration,
+#: clusters, gaps, hidden plants, plot means: ``pipelines.depth_plots``); the jitted
+#: per-frame step and the session's row, noise and ground estimates do not. A finished
+#: run's ``frames.h5`` therefore serves any config that differs from the run's in these
+#: fields (and ``[qa]``) alone: :func:`cropheight_jax.bench.accuracy.replot_random_rigs`.
+#: ``tests/bench/test_replot.py`` changes them all and checks the step's outputs stay.
+PLOT_STAGE_FIELDS: tuple[str, ...] = (
+    "plant_spacing_m", "frames_mean", "frames_plot_outliers", "reg_baseline_m",
+    "registered_estimator", "registered_mean", "hidden_plants", "hidden_min_frac",
+    "reg_peak_frac", "cluster_radius_frac", "cluster_min_support", "gap_low_z",
+    "leaf_off_line_m", "leaf_off_line_frac", "leaf_off_line_sides", "leaf_as")
