@@ -545,7 +545,8 @@ def replot_random_rigs(config, field: str, results_dir: str | None = None, *,
 
     Raises:
       ValueError: ``config``'s ``[depth]`` differs from the run's outside
-        ``PLOT_STAGE_FIELDS`` (the fields are named: the frames must be run again).
+        ``PLOT_STAGE_FIELDS`` (the fields are named: the frames must be run again), or
+        ``field`` is not the file the run read (its size or modification time).
     """
     import dataclasses
     import json
@@ -555,14 +556,18 @@ def replot_random_rigs(config, field: str, results_dir: str | None = None, *,
 
     from cropheight_jax.config.base import replace_from_mapping
     from cropheight_jax.config.depth import PLOT_STAGE_FIELDS
-    from cropheight_jax.engine.run import session_tables
+    from cropheight_jax.engine.run import input_fingerprint, session_tables
     from cropheight_jax.engine.runners import make_method
     from cropheight_jax.io.season import SeasonFile
 
     out = results_dir if results_dir is not None else os.path.splitext(field)[0] + "_results"
     with open(os.path.join(out, "run.json")) as f:
-        ran = replace_from_mapping(DepthConfig(), json.load(f)["config"]["depth"],
-                                   section="depth")
+        run = json.load(f)
+    was, now = run.get("input", {}), input_fingerprint(field)
+    if (was.get("size_bytes"), was.get("mtime_ns")) != (now["size_bytes"], now["mtime_ns"]):
+        raise ValueError(f"{out}: the run read another input than {field} (its size or "
+                         "modification time differ); run the engine again")
+    ran = replace_from_mapping(DepthConfig(), run["config"]["depth"], section="depth")
     step = [f.name for f in dataclasses.fields(DepthConfig) if f.name not in PLOT_STAGE_FIELDS
             and getattr(ran, f.name) != getattr(config.depth, f.name)]
     if step:

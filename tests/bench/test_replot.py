@@ -4,10 +4,11 @@
 | --- | --- | --- |
 | per-frame step outputs (every array) and the session's row with every field of ``PLOT_STAGE_FIELDS`` changed | the same step under the defaults | exact |
 | replot of a run under its own config | the engine's plots and summary (random_rig_accuracy) | exact |
-| replot under a per-plot or [qa] change | runs; a [depth] field outside PLOT_STAGE_FIELDS | ValueError naming it |
+| replot under a per-plot or [qa] change | runs; a [depth] field outside PLOT_STAGE_FIELDS, or a field modified since the run | ValueError naming it |
 """
 import dataclasses
 import json
+import os
 from pathlib import Path
 
 import numpy as np
@@ -72,6 +73,13 @@ def test_replot_takes_per_plot_and_qa_changes_and_refuses_step_ones(rig_run):
     with pytest.raises(ValueError, match=r"depth\.outlier_z"):
         A.replot_random_rigs(dataclasses.replace(
             cfg, depth=dataclasses.replace(cfg.depth, outlier_z=2.0)), field)
+    st = os.stat(field)
+    try:    # a field written again since the run (its frames.h5 is of the old one)
+        os.utime(field, ns=(st.st_atime_ns, st.st_mtime_ns + 10**9))
+        with pytest.raises(ValueError, match="another input"):
+            A.replot_random_rigs(cfg, field)
+    finally:
+        os.utime(field, ns=(st.st_atime_ns, st.st_mtime_ns))
 
 
 def test_accuracy_command_replot(rig_run, tmp_path, capsys, monkeypatch):
