@@ -63,10 +63,14 @@ def test_replot_under_the_run_config_is_the_engine(rig_run):
 def test_replot_takes_per_plot_and_qa_changes_and_refuses_step_ones(rig_run):
     res, field = rig_run
     cfg = RunConfig()
-    seen = A.replot_random_rigs(dataclasses.replace(
-        cfg, depth=dataclasses.replace(cfg.depth, hidden_plants=False)), field)
-    # without hidden plants a plot counts only the plants it saw: never more
-    assert all(p["count"] <= q["count"] for p, q in zip(seen["plots"], res["plots"]))
+    glob_ = A.replot_random_rigs(dataclasses.replace(
+        cfg, depth=dataclasses.replace(cfg.depth, registered_estimator="global")), field)
+    # method 2 from the global contour's peaks instead of the clusters: other heights
+    # (these plots hold two plants each and no hidden one: the hidden-plant options do not
+    # show here)
+    assert [p["plot_id"] for p in glob_["plots"]] == [p["plot_id"] for p in res["plots"]]
+    assert any(p["registered_m"] != q["registered_m"]
+               for p, q in zip(glob_["plots"], res["plots"]))
     strict = A.replot_random_rigs(dataclasses.replace(
         cfg, qa=dataclasses.replace(cfg.qa, min_frames=10**6)), field)
     assert all("few_frames" in p["qa_flags"] for p in strict["plots"])
