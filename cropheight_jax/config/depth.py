@@ -14,6 +14,8 @@ below it; why each default is what it is: ``docs/depth_method.md``.
 """
 from __future__ import annotations
 
+import dataclasses
+import functools
 from dataclasses import dataclass
 from typing import Literal
 
@@ -399,3 +401,23 @@ PLOT_STAGE_FIELDS: tuple[str, ...] = (
     "registered_estimator", "registered_mean", "hidden_plants", "hidden_min_frac",
     "reg_peak_frac", "cluster_radius_frac", "cluster_min_support", "gap_low_z",
     "leaf_off_line_m", "leaf_off_line_frac", "leaf_off_line_sides", "leaf_as")
+
+
+@functools.lru_cache(maxsize=64)
+def step_config(cfg: DepthConfig) -> DepthConfig:
+    """The config the per-frame step is compiled for: ``cfg`` with every
+    :data:`PLOT_STAGE_FIELDS` field at its default.
+
+    Two configs that differ only in per-plot fields give the same step config, so the
+    jitted step (``pipelines.depth.process_batch``) and the session's row histograms are
+    traced and compiled once for both (a sweep of per-plot options, or a notebook that
+    changes ``registered_mean``, does not recompile them).
+
+    Args:
+      cfg: any valid :class:`DepthConfig`.
+
+    Returns:
+      A :class:`DepthConfig` equal to ``cfg`` outside :data:`PLOT_STAGE_FIELDS`.
+    """
+    base = DepthConfig()
+    return dataclasses.replace(cfg, **{f: getattr(base, f) for f in PLOT_STAGE_FIELDS})

@@ -39,7 +39,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from cropheight_jax.config.depth import DepthConfig
+from cropheight_jax.config.depth import DepthConfig, step_config
 from cropheight_jax.errors import CalibrationError
 from cropheight_jax.kernels import contours, geometry, peaks, registration, signal1d
 from cropheight_jax.pipelines.frame_map import FRAME_MAPS, check_frame_map  # noqa: F401
@@ -517,7 +517,6 @@ def _process(state: DepthState, depth, valid, plot_index, calib: DepthCalib, row
     return new_state, out
 
 
-@functools.partial(jax.jit, static_argnames=("cfg", "frame_map"))
 def process_batch(state: DepthState, depth, valid, plot_index, calib: DepthCalib,
                   row: RowPrior | None = None, *, cfg: DepthConfig,
                   frame_map: str = "map") -> tuple[DepthState, DepthFrames]:
@@ -543,9 +542,29 @@ def process_batch(state: DepthState, depth, valid, plot_index, calib: DepthCalib
       is split into batches.
 
     Jitted as a whole (NumPy batches go to the compiled call as they are: an
-    eager ``jnp.asarray`` outside it cost a dispatch, and on CPU a copy, per batch).
+    eager ``jnp.asarray`` outside it cost a dispatch, and on CPU a copy, per batch),
+    keyed on :func:`~cropheight_jax.config.depth.step_config` of ``cfg``: configs that
+    differ only in the per-plot fields share one compiled step.
     """
     check_frame_map(frame_map)
+    return _process_batch_jit(state, depth, valid, plot_index, calib, row,
+                              cfg=step_config(cfg), frame_map=frame_map)
+
+
+def _lower(state, depth, valid, plot_index, calib, row=None, *, cfg: DepthConfig,
+           frame_map: str = "map"):
+    """``process_batch.lower``: the compiled step's lowering (as ``jax.jit``'s), for the
+    step config of ``cfg``."""
+    check_frame_map(frame_map)
+    return _process_batch_jit.lower(state, depth, valid, plot_index, calib, row,
+                                    cfg=step_config(cfg), frame_map=frame_map)
+
+
+process_batch.lower = _lower
+
+
+@functools.partial(jax.jit, static_argnames=("cfg", "frame_map"))
+def _process_batch_jit(state, depth, valid, plot_index, calib, row, *, cfg, frame_map):
     depth = jnp.asarray(depth)
     if row is None:
         row = no_row_prior(depth.shape[0], cfg=cfg)

@@ -35,7 +35,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from cropheight_jax.config.depth import DepthConfig
+from cropheight_jax.config.depth import DepthConfig, step_config
 from cropheight_jax.kernels import geometry, signal1d
 from cropheight_jax.pipelines import depth as P
 
@@ -102,11 +102,16 @@ def _r(v) -> float | None:
     return round(v, 4) if math.isfinite(v) else None
 
 
-@functools.partial(jax.jit, static_argnames=("cfg",))
 def frame_histograms(depth, calib: P.DepthCalib, noise_1m=jnp.nan, *,
                      cfg: DepthConfig) -> jnp.ndarray:
     """(S, nb) float32 row histograms of S depth frames (uint16 (S, H, W)), with the
-    session's depth noise at 1 m ``noise_1m`` (m; NaN: the config's)."""
+    session's depth noise at 1 m ``noise_1m`` (m; NaN: the config's); jitted, keyed on
+    :func:`~cropheight_jax.config.depth.step_config` of ``cfg``."""
+    return _frame_histograms(depth, calib, noise_1m, cfg=step_config(cfg))
+
+
+@functools.partial(jax.jit, static_argnames=("cfg",))
+def _frame_histograms(depth, calib, noise_1m, *, cfg):
     def one(d):
         _, Y, Z, _, valid = P.robot_planes(d, calib, cfg=cfg, noise_1m=noise_1m)
         return P.row_histogram(Y, Z, valid, cfg=cfg)

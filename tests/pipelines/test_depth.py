@@ -312,10 +312,43 @@ def test_no_recompile_across_sessions(small_session):
     depth, pidx, calib = small_session
     cfg = DepthConfig(max_peaks=32)
     run_session(depth[:4], pidx[:4], calib, cfg, batch=4)
-    n = P.process_batch._cache_size()
+    n = P._process_batch_jit._cache_size()
     other = dict(calib, fx=calib["fx"] * 1.1, camera_pitch_deg=40.0, mast_height_m=2.0)
     run_session(depth[4:8], pidx[4:8], other, cfg, batch=4)
-    assert P.process_batch._cache_size() == n                           # calibration is traced
+    assert P._process_batch_jit._cache_size() == n                      # calibration is traced
+
+
+def test_per_plot_fields_do_not_recompile_the_step(small_session):
+    """Configs that differ only in config.depth.PLOT_STAGE_FIELDS share one compiled step
+    (and one compiled row histogram); a step field compiles a new one."""
+    import dataclasses
+    from cropheight_jax.config.depth import PLOT_STAGE_FIELDS, step_config
+    from cropheight_jax.pipelines import depth_row
+    depth, pidx, calib = small_session
+    cfg = DepthConfig(max_peaks=24)
+    cal = P.DepthCalib.from_attrs(calib)
+    _, ref = run_session(depth[:4], pidx[:4], calib, cfg, batch=4)
+    depth_row.frame_histograms(depth[:2], cal, cfg=cfg)
+    n, nh = P._process_batch_jit._cache_size(), depth_row._frame_histograms._cache_size()
+    plot = dataclasses.replace(cfg, plant_spacing_m=0.11, registered_mean="seen",
+                               hidden_plants=False, frames_mean="samples", gap_low_z=1.5)
+    assert plot != cfg and step_config(plot) == step_config(cfg)
+    _, got = run_session(depth[:4], pidx[:4], calib, plot, batch=4)
+    depth_row.frame_histograms(depth[:2], cal, cfg=plot)
+    assert P._process_batch_jit._cache_size() == n
+    assert depth_row._frame_histograms._cache_size() == nh
+    for k in ref:
+        np.testing.assert_array_equal(np.asarray(got[k]), np.asarray(ref[k]), err_msg=k)
+    step = dataclasses.replace(cfg, peak_half_window_m=0.02)
+    assert step_config(step) != step_config(cfg)
+    run_session(depth[:4], pidx[:4], calib, step, batch=4)
+    assert P._process_batch_jit._cache_size() == n + 1
+    # the step config keeps every other field and puts the per-plot ones at their defaults
+    sc = step_config(plot)
+    for f in dataclasses.fields(DepthConfig):
+        want = getattr(DepthConfig(), f.name) if f.name in PLOT_STAGE_FIELDS else \
+            getattr(plot, f.name)
+        assert getattr(sc, f.name) == want, f.name
 
 
 def test_output_shapes_and_conventions(small_session):
