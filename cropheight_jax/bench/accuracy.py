@@ -212,7 +212,8 @@ WRONG_FRAC = 0.10
 
 def _field_matches(path: str, seeds, *, n_plots: int, tops: str,
                    calibration_error: bool = False, roll: bool = True,
-                   noise: bool = True, frame_shape=None, travel=None) -> bool:
+                   noise: bool = True, frame_shape=None, travel=None,
+                   ranges: str = "generator") -> bool:
     """Whether the random-rig field at ``path`` holds exactly the sessions the generator
     draws now for ``seeds`` (a field left by another version of the generator does not)."""
     import json
@@ -230,7 +231,7 @@ def _field_matches(path: str, seeds, *, n_plots: int, tops: str,
         return False
     want = {f"rig_{s}": json.loads(json.dumps(
         sd.random_session(s, n_plots=n_plots, tops=tops, roll=roll, noise=noise,
-                          frame_shape=frame_shape, travel=travel).describe(
+                          frame_shape=frame_shape, travel=travel, ranges=ranges).describe(
             with_calibration_error=calibration_error))) for s in seeds}
     return got == want
 
@@ -403,6 +404,7 @@ def random_rig_accuracy(config, *, seeds: Sequence[int] = REPORT_SEEDS,
                         floor: bool = False, calibration_error: bool = False,
                         roll: bool = True, noise: bool = True, frame_shape=None,
                         travel: float | None = None, replot: bool = False,
+                        ranges: str = "generator",
                         progress: Callable[[dict], None] | None = None) -> dict:
     """The engine's accuracy and QA flags on random rigs (one session per seed).
 
@@ -441,6 +443,9 @@ def random_rig_accuracy(config, *, seeds: Sequence[int] = REPORT_SEEDS,
       travel: every pass's steady travel per frame (m); None (default): each rig's own
         speed (:func:`cropheight_jax.synth.depth.rig_speed`; before it every pass moved
         5 cm per frame), plots as long as ``frames_per_plot`` frames at 5 cm.
+      ranges: ``"generator"`` (default) or ``"wide"``: the rigs and plantings drawn from the
+        probe's wider ranges (:data:`cropheight_jax.synth.depth.WIDE_RIG_RANGES`), which
+        nothing was chosen on.
       replot: run only the per-plot stage again, on the engine's finished run of the
         same rigs in ``workdir`` (:func:`replot_random_rigs`: ``config`` may differ from
         that run's in ``[qa]`` and the per-plot ``[depth]`` fields only); ValueError
@@ -486,6 +491,8 @@ def random_rig_accuracy(config, *, seeds: Sequence[int] = REPORT_SEEDS,
         if travel is not None:
             travel = float(travel)
             tag += f"_t{travel:g}"
+        if ranges != "generator":
+            tag += f"_{ranges}"
         if len(tag) > 80:
             import hashlib
             tag = "rigs_" + hashlib.sha256(tag.encode()).hexdigest()[:16]
@@ -495,18 +502,19 @@ def random_rig_accuracy(config, *, seeds: Sequence[int] = REPORT_SEEDS,
             if tmp or not os.path.exists(os.path.join(out, "run.json")) or not _field_matches(
                     field, seeds, n_plots=n_plots, tops=tops,
                     calibration_error=calibration_error, roll=roll, noise=noise,
-                    frame_shape=frame_shape, travel=travel):
+                    frame_shape=frame_shape, travel=travel, ranges=ranges):
                 raise ValueError(f"{out}: no finished run of these rigs to run the per-plot "
                                  "stage on again; run them once without replot")
             return replot_random_rigs(config, field, out, floor=floor, progress=progress)
         if not _field_matches(field, seeds, n_plots=n_plots, tops=tops,
                               calibration_error=calibration_error, roll=roll, noise=noise,
-                              frame_shape=frame_shape, travel=travel):
+                              frame_shape=frame_shape, travel=travel, ranges=ranges):
             shutil.rmtree(out, ignore_errors=True)       # results of another field
             make_random_depth_field(field, seeds=seeds, n_plots=n_plots,
                                     frames_per_plot=frames_per_plot, tops=tops,
                                     calibration_error=calibration_error, roll=roll,
-                                    noise=noise, depth_shape=frame_shape, travel=travel)
+                                    noise=noise, depth_shape=frame_shape, travel=travel,
+                                    ranges=ranges)
         res = process_season(field, out, config=config, progress=False)
         floors = random_rig_floor(field, out, config) if floor else {}
         with h5py.File(field, "r") as f:

@@ -76,6 +76,12 @@ def cmd_accuracy(argv: Sequence[str], prog: str = "cropheight accuracy") -> int:
                    "each pass's speed drawn, 1-15 cm per frame, swinging along the pass, a "
                    "third of them stopping once; synth.depth.rig_speed; 0.05: the passes "
                    "before it)")
+    p.add_argument("--rig-ranges", choices=("generator", "wide"), default="generator",
+                   help="the ranges the random rigs and their plantings are drawn from: "
+                   "generator (default, synth.depth.RIG_RANGES) or wide (the probe's, "
+                   "synth.depth.WIDE_RIG_RANGES: masts 1.5-4.5 m, pitch 20-80 deg, field of "
+                   "view 45-100 deg, rows 0.35-2.2 m away and 0.45-1.1 m apart, plants "
+                   "3-18 cm apart, plot CVs 2-16 %%)")
     p.add_argument("--floor", action="store_true",
                    help="also give method 2's floor on the random rigs: its plot means had it "
                    "measured every plant it saw exactly (true heights; the plants hidden "
@@ -165,7 +171,8 @@ def cmd_accuracy(argv: Sequence[str], prog: str = "cropheight accuracy") -> int:
                     calibration_error=args.rig_calibration_error, roll=not args.rig_level,
                     noise=not args.rig_nominal_noise,
                     frame_shape=tuple(args.rig_frame_size) if args.rig_frame_size else None,
-                    travel=args.rig_travel, replot=args.replot, progress=show_rig)
+                    travel=args.rig_travel, replot=args.replot, ranges=args.rig_ranges,
+                    progress=show_rig)
             except ValueError as e:
                 if not args.replot:
                     raise

@@ -38,6 +38,9 @@ def cmd_synth(argv: Sequence[str], prog: str = "cropheight synth") -> int:
     p.add_argument("--rig-travel", type=float, metavar="M",
                    help="with --random-rigs: every pass at a steady M metres per frame "
                    "(default: each pass's own speed, synth.depth.rig_speed)")
+    p.add_argument("--rig-ranges", choices=("generator", "wide"), default="generator",
+                   help="with --random-rigs: the ranges the rigs and plantings are drawn from "
+                   "(wide: the probe's wider ones, synth.depth.WIDE_RIG_RANGES)")
     p.add_argument("--geo", action="store_true",
                    help="also write a field map (OUT_map.geojson) and GNSS tracks "
                    "(OUT_<session>.nmea/.csv), frame times in UTC (needs [gis])")
@@ -60,7 +63,8 @@ def cmd_synth(argv: Sequence[str], prog: str = "cropheight synth") -> int:
                                     n_plots=args.plots or 4, frames_per_plot=args.frames_per_plot,
                                     depth_shape=tuple(args.depth_shape)
                                     if args.depth_shape else None,
-                                    compression=args.compression, travel=args.rig_travel)
+                                    compression=args.compression, travel=args.rig_travel,
+                                    ranges=args.rig_ranges)
             print(args.out)
             return EXIT_OK
         make_synthetic_field(args.out, modality=args.modality, n_plots=args.plots or 7,

@@ -55,8 +55,9 @@ class DepthConfig:
     session. Default: biomass sorghum, ~6 cm; set your trial's."""
     front_row: FrontRow = "session"
     """How the front (measured) row's distance Z is found: "session" (one row per
-    session from ``row_sample_frames`` sampled frames, the nearest prominent mode of their
-    pooled Z histogram or the mode nearest the session's ``row_distance_m`` attribute,
+    session from ``row_sample_frames`` sampled frames, the nearest mode of their pooled Z
+    histogram (``row_min_prominence``) or the mode nearest the session's ``row_distance_m``
+    attribute,
     followed within ``row_track_m`` and refined per frame within ``row_refine_m``;
     without a session estimate it acts as "mode"), "mode" (per frame, the nearest dense
     mode of the Z histogram of above-ground pixels), "radial" (the paper: mean Z of the
@@ -131,6 +132,16 @@ class DepthConfig:
     mode_min_prominence: float = 0.5
     """A histogram mode counts as a row when its prominence is at least this fraction of
     its height, in [0, 1]."""
+    row_min_prominence: float = 0.1
+    """The same for the session's row (``front_row = "session"``): the nearest mode of the
+    histogram pooled over the sampled frames whose prominence is at least this fraction
+    of its height, in [0, 1] (the rows behind it, for the row spacing, keep
+    ``mode_min_prominence``). A short measured row in front of tall rows at a narrow row
+    spacing (0.45-0.5 m) is a weak mode on the tall row's flank, 0.2-0.43 of its height
+    above the dip between them, which ``mode_min_prominence`` passed over: the session
+    measured the row behind (+190-480 %, unflagged). Modes in front of the measured row
+    (stray objects; a pooled histogram averages out leaf bumps) rose at most 0.047 on the
+    224 tuning and probe sessions (docs/measurements.md, fifteenth round)."""
     mode_stride: int = 4
     """Pixel sub-sampling step of the Z histogram (>= 1; 4 = 1/16 of the pixels)."""
     max_range_m: float = 6.0
@@ -338,6 +349,7 @@ class DepthConfig:
         need(self.ground_clearance_m >= 0, "ground_clearance_m must be >= 0")
         need(0 < self.mode_min_frac <= 1, "mode_min_frac must be in (0, 1]")
         need(0 <= self.mode_min_prominence <= 1, "mode_min_prominence must be in [0, 1]")
+        need(0 <= self.row_min_prominence <= 1, "row_min_prominence must be in [0, 1]")
         need(0 < self.reg_middle_frac <= 1, "reg_middle_frac must be in (0, 1]")
         need(0 < self.reg_min_overlap <= 1, "reg_min_overlap must be in (0, 1]")
         need(0 <= self.reg_baseline_m <= self.reg_max_shift_m,

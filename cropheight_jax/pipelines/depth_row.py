@@ -9,12 +9,15 @@ spread over it, then followed slowly:
 1. each sampled frame's Z histogram of above-ground pixels
    (:func:`~cropheight_jax.pipelines.depth.row_histogram`), normalised to sum 1
    (every frame weighs the same), averaged over the frames;
-2. the session's row: the nearest prominent mode of the pooled histogram (the
-   rule of :func:`~cropheight_jax.kernels.geometry.nearest_mode`), or, when the
+2. the session's row: the nearest mode of the pooled histogram (the rule of
+   :func:`~cropheight_jax.kernels.geometry.nearest_mode`, with the lower
+   ``DepthConfig.row_min_prominence``: a short row in front of a tall one at a narrow
+   spacing is a weak mode on the tall row's flank), or, when the
    session carries the rig's nominal ``row_distance_m``, the mode nearest to it
    within half a row spacing (the prior itself when there is none);
 3. the row spacing the band is scaled by: the distance to the next prominent
-   mode when it is closer than ``DepthConfig.row_spacing_m``;
+   mode (``DepthConfig.mode_min_prominence``) when it is closer than
+   ``DepthConfig.row_spacing_m``;
 4. the followed row: each sampled frame's highest mode within
    ``row_track_m`` of the session's row, a running median over 5 sampled
    frames, interpolated to every frame (:meth:`SessionRow.at`).
@@ -169,8 +172,9 @@ def session_noise(read: Callable[[np.ndarray], np.ndarray], n_frames: int,
     return float(np.median(est)) if est.size else math.nan
 
 
-def _modes(h: np.ndarray, *, cfg: DepthConfig) -> np.ndarray:
-    """Bins of the prominent modes of a pooled histogram, nearest first."""
+def _modes(h: np.ndarray, *, cfg: DepthConfig, min_prominence: float) -> np.ndarray:
+    """Bins of the modes of a pooled histogram whose prominence is at least
+    ``min_prominence`` of their height, nearest first."""
     hs = np.asarray(signal1d.triangle_smooth(jnp.asarray(h, jnp.float32),
                                              half=cfg.mode_smooth_bins), np.float64)
     prom = np.asarray(geometry.prominences(jnp.asarray(hs, jnp.float32)), np.float64)
@@ -178,7 +182,7 @@ def _modes(h: np.ndarray, *, cfg: DepthConfig) -> np.ndarray:
     right = np.concatenate([hs[1:], [0.0]])
     top = hs.max() if hs.size else 0.0
     is_mode = ((hs > left) & (hs >= right) & (hs >= cfg.mode_min_frac * top) & (hs > 0)
-               & (prom >= cfg.mode_min_prominence * hs))
+               & (prom >= min_prominence * hs))
     return np.flatnonzero(is_mode)
 
 
@@ -212,7 +216,7 @@ def estimate_session_row(hists, frames, *, cfg: DepthConfig,
         return none._replace(z_m=float(prior_m), source="prior",
                              track_m=np.full(frames.size, float(prior_m)))
     pooled = (h[use] / tot[use]).mean(axis=0)
-    modes = _modes(pooled, cfg=cfg)
+    modes = _modes(pooled, cfg=cfg, min_prominence=cfg.row_min_prominence)
     zs = np.array([_centroid(pooled, int(i), cfg=cfg) for i in modes])
     if prior_m is not None:
         near = np.flatnonzero(np.abs(zs - prior_m) <= 0.5 * cfg.row_spacing_m)
@@ -227,7 +231,10 @@ def estimate_session_row(hists, frames, *, cfg: DepthConfig,
         return none
     spacing = cfg.row_spacing_m
     if cfg.estimate_row_spacing:
-        d = zs - z
+        # the rows behind: modes as prominent as a single frame's (a weaker bump between
+        # two rows is no row spacing)
+        rows = _modes(pooled, cfg=cfg, min_prominence=cfg.mode_min_prominence)
+        d = np.array([_centroid(pooled, int(i), cfg=cfg) for i in rows]) - z
         d = d[(d >= SPACING_RANGE_M[0]) & (d <= SPACING_RANGE_M[1])]
         if d.size and d[0] < spacing:
             spacing = float(d[0])

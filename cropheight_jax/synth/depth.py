@@ -937,6 +937,28 @@ MISSING_P_RANGE = (0.02, 0.12)
 #: plot's plant-height CV (genotypes and stands differ), both uniform.
 PLANT_SPACING_RANGE_M = (0.04, 0.14)
 PLANT_HEIGHT_CV_RANGE = (0.03, 0.12)
+#: The probe's ranges (``random_session(ranges="wide")``), wider than the generator's in
+#: every rig dimension and in the planting: rigs and stands nothing here was chosen on
+#: (docs/measurements.md, fifteenth round).
+WIDE_RIG_RANGES: dict[str, tuple[float, float]] = {
+    "mast_height_m": (1.5, 4.5), "camera_pitch_deg": (20.0, 80.0), "hfov_deg": (45.0, 100.0),
+    "row_distance_m": (0.35, 2.2), "row_spacing_m": (0.45, 1.1),
+    "principal_offset": (-0.06, 0.06)}
+WIDE_PLANT_SPACING_RANGE_M = (0.03, 0.18)
+WIDE_PLANT_HEIGHT_CV_RANGE = (0.02, 0.16)
+#: Which ranges a random session is drawn from: "generator" (:data:`RIG_RANGES`,
+#: :data:`PLANT_SPACING_RANGE_M`, :data:`PLANT_HEIGHT_CV_RANGE`) or "wide" (the ``WIDE_``
+#: ones).
+RANGES = ("generator", "wide")
+
+
+def _ranges(ranges: str):
+    """(rig ranges, plant spacing range, plant-height CV range) of ``ranges``."""
+    if ranges == "wide":
+        return WIDE_RIG_RANGES, WIDE_PLANT_SPACING_RANGE_M, WIDE_PLANT_HEIGHT_CV_RANGE
+    if ranges == "generator":
+        return RIG_RANGES, PLANT_SPACING_RANGE_M, PLANT_HEIGHT_CV_RANGE
+    raise ValueError(f"ranges must be one of {RANGES}, got {ranges!r}")
 #: A random rig's calibration error when one is asked for (:func:`calibration_error`): the
 #: file's mast height minus the rig's (m) and its pitch minus the rig's (degrees), each
 #: uniform in +- these (a mast measured to a few cm, a pitch read off an inclinometer).
@@ -1101,6 +1123,8 @@ class RandomSession:
     noise_sigma_1m_m: float | None = None
     #: how the pass moves; None: :data:`TRAVEL_M` per frame (not drawn)
     speed: PassSpeed | None = None
+    #: the ranges it was drawn from (:data:`RANGES`)
+    ranges: str = "generator"
 
     def describe(self, *, with_calibration_error: bool = False) -> dict:
         """The conditions as plain numbers (a random field's ``synthetic_rig``), with the
@@ -1115,6 +1139,8 @@ class RandomSession:
             d["noise_sigma_1m_m"] = self.noise_sigma_1m_m
         if self.speed is not None:
             d.update(self.speed.describe())
+        if self.ranges != "generator":
+            d["ranges"] = self.ranges
         if with_calibration_error:
             dh, dp = calibration_error(self.seed)
             d["calibration_error"] = {"mast_height_m": dh, "camera_pitch_deg": dp,
@@ -1174,8 +1200,10 @@ def view_top_m(rig: Rig, frame_shape, z_m: float) -> float:
 RIG_DRAWS_MAX = 10_000
 
 
-def random_rig(rng: np.random.Generator, *, frame_shape=(480, 640)) -> Rig:
-    """A rig drawn uniformly from :data:`RIG_RANGES` that sees its measured row.
+def random_rig(rng: np.random.Generator, *, frame_shape=(480, 640),
+               ranges: str = "generator") -> Rig:
+    """A rig drawn uniformly from :data:`RIG_RANGES` (``ranges="wide"``:
+    :data:`WIDE_RIG_RANGES`) that sees its measured row.
 
     Draws are repeated until the measured row (from 0.15 m up to 1 m, or the
     camera's reach) lies inside the frame: pitch, mast and row distance are
@@ -1183,7 +1211,7 @@ def random_rig(rng: np.random.Generator, *, frame_shape=(480, 640)) -> Rig:
     see the row they measure are discarded (ValueError after
     :data:`RIG_DRAWS_MAX` draws: a frame no rig of the ranges sees its row in).
     """
-    R = RIG_RANGES
+    R = _ranges(ranges)[0]
     for _ in range(RIG_DRAWS_MAX):
         u = {k: rng.uniform(*v) for k, v in R.items() if k != "principal_offset"}
         off = tuple(float(x) for x in rng.uniform(*R["principal_offset"], size=2))
@@ -1194,13 +1222,14 @@ def random_rig(rng: np.random.Generator, *, frame_shape=(480, 640)) -> Rig:
                   hfov_deg=round(u["hfov_deg"], 2), principal_offset=off, n_rows=3)
         if _row_in_view(rig, frame_shape, min(1.0, rig.mast_height_m - 0.6)):
             return rig
-    raise ValueError(f"no rig of RIG_RANGES sees its row in a {frame_shape[0]}x"
+    raise ValueError(f"no rig of the {ranges} ranges sees its row in a {frame_shape[0]}x"
                      f"{frame_shape[1]} frame ({RIG_DRAWS_MAX} draws)")
 
 
 def random_session(seed: int, *, n_plots: int = 4, frame_shape=None,
                    tops: str = "in_view", roll: bool = True,
-                   noise: bool = True, travel: float | None = None) -> RandomSession:
+                   noise: bool = True, travel: float | None = None,
+                   ranges: str = "generator") -> RandomSession:
     """The conditions of a random depth session: a rig and a season, deterministic in ``seed``.
 
     One plot is short (:data:`SHORT_PLOT_M`) in front of rows
@@ -1223,8 +1252,11 @@ def random_session(seed: int, *, n_plots: int = 4, frame_shape=None,
     the travel per frame, a slow swing, a stop; ``travel`` in m pins a steady nominal
     travel instead, 0.05 the passes before it). Half the sessions carry the nominal
     ``row_distance_m``; :func:`cropheight_jax.synth.field.make_random_depth_field`
-    writes every session's ``plant_spacing_m`` (a trial's seeding is known).
+    writes every session's ``plant_spacing_m`` (a trial's seeding is known). ``ranges``
+    (:data:`RANGES`): ``"wide"`` draws the rig, the plant spacing and the CVs from the
+    probe's wider ranges (:data:`WIDE_RIG_RANGES`; the same seed, the same other draws).
     """
+    rig_r, spacing_r, cv_r = _ranges(ranges)
     if n_plots < 2:
         raise ValueError("n_plots must be >= 2 (a short and a tall plot)")
     if tops not in TOPS:
@@ -1241,13 +1273,13 @@ def random_session(seed: int, *, n_plots: int = 4, frame_shape=None,
     else:
         raise ValueError(f"travel must be in (0, 1] m per frame, got {travel!r}")
     rng = np.random.default_rng(np.random.SeedSequence([int(seed), 0x416]))
-    rig = random_rig(rng, frame_shape=frame_shape)
+    rig = random_rig(rng, frame_shape=frame_shape, ranges=ranges)
     if roll:
         rig = dataclasses.replace(rig, camera_roll_deg=rig_roll(seed))
     # the planting's draws come from a stream of their own (the same seed, the same rig)
     rng_plant = np.random.default_rng(np.random.SeedSequence([int(seed), 0x416, 1]))
-    spacing = round(float(rng_plant.uniform(*PLANT_SPACING_RANGE_M)), 4)
-    cv = np.round(rng_plant.uniform(*PLANT_HEIGHT_CV_RANGE, n_plots), 4)
+    spacing = round(float(rng_plant.uniform(*spacing_r)), 4)
+    cv = np.round(rng_plant.uniform(*cv_r, n_plots), 4)
     grow = 1 + 2.5 * float(cv.max())
     hmax = (rig.mast_height_m - 0.25) / grow
     hfront = hmax
@@ -1273,7 +1305,7 @@ def random_session(seed: int, *, n_plots: int = 4, frame_shape=None,
                          write_row_distance=bool(rng.random() < 0.5),
                          frame_shape=tuple(frame_shape), plant_spacing_m=spacing,
                          height_cv=cv, noise_sigma_1m_m=rig_noise(seed) if noise else None,
-                         speed=speed)
+                         speed=speed, ranges=ranges)
 
 
 def build_random_scene(rs: RandomSession, *, frames_per_plot: int = 30,

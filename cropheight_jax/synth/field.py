@@ -125,7 +125,8 @@ def make_random_depth_field(path: str | os.PathLike, *, seeds, n_plots: int = 4,
                             frames_per_plot: int = 30, depth_shape=None,
                             compression: str = "lzf", tops: str = "in_view",
                             calibration_error: bool = False, roll: bool = True,
-                            noise: bool = True, travel: float | None = None) -> str:
+                            noise: bool = True, travel: float | None = None,
+                            ranges: str = "generator") -> str:
     """Writes a season file of random depth rigs (one session per seed) and returns its path.
 
     Session ``rig_<seed>`` is :func:`cropheight_jax.synth.depth.random_session` of that
@@ -146,7 +147,8 @@ def make_random_depth_field(path: str | os.PathLike, *, seeds, n_plots: int = 4,
     (:func:`cropheight_jax.synth.depth.rig_speed`: travel per frame, swing, stop), with
     ``frames_per_plot`` counted at 5 cm per frame (plots keep their length). The rig's
     conditions are in the session's ``synthetic_rig`` attribute (JSON, with
-    ``calibration_error`` when drawn). Written atomically.
+    ``calibration_error`` when drawn). ``ranges``: the generator's or the probe's wider
+    ones (:data:`cropheight_jax.synth.depth.RANGES`). Written atomically.
     """
     import json
 
@@ -161,7 +163,8 @@ def make_random_depth_field(path: str | os.PathLike, *, seeds, n_plots: int = 4,
         write_root(f, plot_ids, None, field=f"random depth rigs (seeds {seeds})")
         for j, s in enumerate(seeds):
             rs = sd.random_session(s, n_plots=n_plots, frame_shape=depth_shape,
-                                   tops=tops, roll=roll, noise=noise, travel=travel)
+                                   tops=tops, roll=roll, noise=noise, travel=travel,
+                                   ranges=ranges)
             fpp, alley = sd.pass_frames(rs.speed, frames_per_plot, 4)
             name = f"rig_{s}"
             sd.write_depth_session(

@@ -62,3 +62,39 @@ def test_short_before_tall_and_tall_before_short(name):
     e1, e2, _ = A.plot_errors(res, sc.plot_index, sc.truth, cfg, signed=True)
     assert np.all(np.abs(e2) < METHOD2_TOL.get(name, 0.03)), (e1, e2)
     assert np.all(np.abs(e1) < 0.05), (e1, e2)
+
+
+#: A high mast over narrow rows (0.47 m apart): a probe rig outside the random rigs' ranges
+#: (rig 7013 of the probe, docs/measurements.md, fifteenth round).
+NARROW_RIG = sd.Rig(mast_height_m=4.1, camera_pitch_deg=54.0, row_distance_m=1.64,
+                    row_spacing_m=0.47, hfov_deg=88.0)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("seed", [3, 4])
+def test_short_plots_before_tall_rows_at_a_narrow_row_spacing(seed):
+    """Every plot short (0.40-0.50 m) before rows 1.7-2.2 m tall, rows 0.47 m apart: the
+    measured row is a weak mode on the flank of the row behind (0.2 of its height above
+    the dip between them), which a single frame's prominence rule passes over. The
+    session's row (``row_min_prominence``) is the front row on every frame, and both
+    methods measure it within 8 % (2.9 m from the camera a pixel spans 8 mm, 2 % of a
+    0.4 m plant: these plots read 1-6 % low); with ``mode_min_prominence``'s 0.5 for the
+    row, the row behind was measured (+280-390 %)."""
+    import dataclasses
+    back = np.array([[1.9, 2.1, 1.8], [2.0, 1.7, 2.2]])
+    sc = sd.build_scene(plot_order=[0, 1, 2], plot_height_m=[0.4, 0.5, 0.45], setup=NARROW_RIG,
+                        seed=seed, frames_per_plot=20, alley_frames=3, back_height_m=back)
+    assert sd._row_in_view(NARROW_RIG, sc.frame_shape, 1.0)
+    depth = sd.render_depth_frames(sc)
+    for cfg, right in ((DepthConfig(), True),
+                       (dataclasses.replace(DepthConfig(), row_min_prominence=0.5), False)):
+        _, res, _ = A.run_depth_session(depth, sc.plot_index, sc.calibration, cfg)
+        zf = res["front_row_z_m"][sc.plot_index >= 0]
+        e1, e2, _ = A.plot_errors(res, sc.plot_index, sc.truth, cfg, signed=True)
+        if right:
+            assert np.all(np.abs(zf - NARROW_RIG.row_distance_m) < 0.12), (zf.min(), zf.max())
+            assert np.all(np.abs(e1) < 0.08) and np.all(np.abs(e2) < 0.08), (e1, e2)
+        else:   # the old rule: the row behind, and the test scene shows it
+            assert np.all(np.abs(zf - NARROW_RIG.row_distance_m - NARROW_RIG.row_spacing_m)
+                          < 0.12), (zf.min(), zf.max())
+            assert np.all(e2 > 1.0), e2

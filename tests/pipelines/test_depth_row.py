@@ -3,11 +3,13 @@
 | what | reference | tolerance |
 | --- | --- | --- |
 | session row from pooled histograms | the row the histograms were drawn around | one bin (0.05 m) |
+| a weak front row on a close tall row's flank | the front row (row_min_prominence), the old rule the row behind | one bin |
 | row with a prior | the mode nearest the prior within half a spacing; the prior without one | exact source, one bin |
 | row spacing | distance to the next row's mode, only when closer than the config's | one bin |
 | followed row | a drift drawn into the histograms, clipped to row_track_m | 2 bins |
 | plot_qa | each flag's threshold in QAConfig, just over and just under | exact |
 """
+import dataclasses
 import math
 
 import numpy as np
@@ -23,12 +25,15 @@ CFG = DepthConfig()
 NB = int(round(CFG.max_range_m / CFG.mode_bin_m))
 
 
-def _hists(rng, rows, weights, n=40, drift=None):
-    """n histograms of Z: rows (m) with pixel weights, plus noise and a drift per frame."""
+def _hists(rng, rows, weights, n=40, drift=None, sigma=None):
+    """n histograms of Z: rows (m) with pixel weights and spreads (``sigma``, m; default
+    0.04 each), plus noise and a drift per frame."""
     out = np.zeros((n, NB), np.float32)
+    sigma = (0.04,) * len(rows) if sigma is None else sigma
     for f in range(n):
         d = 0.0 if drift is None else drift[f]
-        z = np.concatenate([rng.normal(r + d, 0.04, int(w)) for r, w in zip(rows, weights)]
+        z = np.concatenate([rng.normal(r + d, s, int(w))
+                            for r, w, s in zip(rows, weights, sigma)]
                            + [rng.uniform(0, CFG.max_range_m, 50)])
         out[f] = np.bincount(np.clip((z / CFG.mode_bin_m).astype(int), 0, NB - 1), minlength=NB)
     return out
@@ -41,6 +46,25 @@ def test_sparse_front_row_before_a_dense_one(rng):
     assert abs(row.z_m - 0.8) < 0.05
     assert abs(row.spacing_m - 0.7) < 0.05          # closer than the config's 0.75
     np.testing.assert_allclose(row.at([0, 7, 195]), row.z_m, atol=0.1)
+
+
+def test_weak_front_row_on_the_flank_of_a_close_tall_one(rng):
+    """A short row 0.45 m before a tall one (an eighth of its pixels; the tall row's leaves
+    spread +-0.15 m): in the pooled histogram a mode whose prominence is about a quarter
+    of its height; the session's row is still the front one (``row_min_prominence``),
+    the spacing that of the next row's mode, and the single-frame rule (0.5) would have
+    taken the row behind."""
+    h = _hists(rng, (1.6, 2.05, 2.55), (400, 3000, 2000), sigma=(0.05, 0.15, 0.08))
+    row = R.estimate_session_row(h, np.arange(40), cfg=CFG)
+    assert row.source == "histogram" and abs(row.z_m - 1.6) < 0.05
+    assert abs(row.spacing_m - 0.45) < 0.1
+    old = R.estimate_session_row(h, np.arange(40),
+                                 cfg=dataclasses.replace(CFG, row_min_prominence=0.5))
+    assert abs(old.z_m - 2.05) < 0.1
+    # the pooled front mode's prominence lies between the two thresholds
+    pooled = (h / h.sum(1, keepdims=True)).mean(0)
+    for p, n in ((CFG.row_min_prominence, 3), (CFG.mode_min_prominence, 2)):
+        assert R._modes(pooled, cfg=CFG, min_prominence=p).size == n
 
 
 def test_prior_picks_its_mode_or_stands_alone(rng):

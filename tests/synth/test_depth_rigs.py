@@ -48,6 +48,34 @@ def test_random_sessions_cover_the_ranges_and_see_their_row():
     assert [sd.rig_roll(s) for s in range(60)] == list(roll)
 
 
+def test_wide_ranges_reach_beyond_the_generator_and_keep_the_other_draws():
+    """ranges="wide" draws rigs and plantings from the probe's wider ranges (and beyond the
+    generator's), sees its row, and leaves every draw that is not a range as it was."""
+    gen = [sd.random_session(s) for s in range(40)]
+    wide = [sd.random_session(s, ranges="wide") for s in range(40)]
+    R, W = sd.RIG_RANGES, sd.WIDE_RIG_RANGES
+    outside = set()
+    for rs, rw in zip(gen, wide):
+        for k in ("mast_height_m", "camera_pitch_deg", "row_distance_m", "row_spacing_m",
+                  "hfov_deg"):
+            v = getattr(rw.rig, k)
+            assert W[k][0] - 1e-6 <= v <= W[k][1] + 1e-6, (k, rw.rig)
+            if not R[k][0] <= v <= R[k][1]:
+                outside.add(k)
+        assert sd._row_in_view(rw.rig, rw.frame_shape, min(1.0, rw.rig.mast_height_m - 0.6))
+        lo, hi = sd.WIDE_PLANT_SPACING_RANGE_M
+        assert lo <= rw.plant_spacing_m <= hi
+        assert np.all((rw.height_cv >= sd.WIDE_PLANT_HEIGHT_CV_RANGE[0])
+                      & (rw.height_cv <= sd.WIDE_PLANT_HEIGHT_CV_RANGE[1]))
+        assert (rw.frame_shape, rw.speed, rw.rig.camera_roll_deg, rw.noise_sigma_1m_m) == (
+            rs.frame_shape, rs.speed, rs.rig.camera_roll_deg, rs.noise_sigma_1m_m)
+        assert rw.describe()["ranges"] == "wide" and "ranges" not in rs.describe()
+    assert outside == {"mast_height_m", "camera_pitch_deg", "row_distance_m", "row_spacing_m",
+                       "hfov_deg"}
+    with pytest.raises(ValueError, match="ranges"):
+        sd.random_session(1, ranges="narrow")
+
+
 def _image_row(rig, frame_shape, Y, Z):
     """Image row (v) of the point at height Y, horizontal distance Z (pinhole, pitched down)."""
     i = rig.intrinsics(frame_shape)
@@ -319,6 +347,16 @@ def test_synth_command_draws_or_pins_the_random_rigs_frame_size(tmp_path, capsys
         with pytest.raises(SystemExit) as e:
             main(["synth", str(steady), *argv, "--rig-travel", bad])
         assert e.value.code == 2
+    wide = tmp_path / "wide.h5"
+    assert main(["synth", str(wide), *argv, "--depth-shape", "48", "64",
+                 "--rig-ranges", "wide"]) == 0
+    with h5py.File(wide, "r") as f:
+        rig = json.loads(f["sessions/rig_4"].attrs["synthetic_rig"])
+        want = sd.random_session(4, n_plots=2, frame_shape=(48, 64), ranges="wide")
+        assert rig["ranges"] == "wide" and rig["mast_height_m"] == want.rig.mast_height_m
+    with pytest.raises(SystemExit) as e:
+        main(["synth", str(wide), *argv, "--rig-ranges", "narrow"])
+    assert e.value.code == 2
     capsys.readouterr()
 
 
