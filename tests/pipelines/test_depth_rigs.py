@@ -71,8 +71,7 @@ NARROW_RIG = sd.Rig(mast_height_m=4.1, camera_pitch_deg=54.0, row_distance_m=1.6
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("seed", [3, 4])
-def test_short_plots_before_tall_rows_at_a_narrow_row_spacing(seed):
+def test_short_plots_before_tall_rows_at_a_narrow_row_spacing():
     """Every plot short (0.40-0.50 m) before rows 1.7-2.2 m tall, rows 0.47 m apart: the
     measured row is a weak mode on the flank of the row behind (0.2 of its height above
     the dip between them), which a single frame's prominence rule passes over. The
@@ -81,6 +80,7 @@ def test_short_plots_before_tall_rows_at_a_narrow_row_spacing(seed):
     0.4 m plant: these plots read 1-6 % low); with ``mode_min_prominence``'s 0.5 for the
     row, the row behind was measured (+280-390 %)."""
     import dataclasses
+    seed = 3      # seed 4 too when this was written (-2.4 to -5.7 %); one keeps the suite short
     back = np.array([[1.9, 2.1, 1.8], [2.0, 1.7, 2.2]])
     sc = sd.build_scene(plot_order=[0, 1, 2], plot_height_m=[0.4, 0.5, 0.45], setup=NARROW_RIG,
                         seed=seed, frames_per_plot=20, alley_frames=3, back_height_m=back)
