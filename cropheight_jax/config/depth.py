@@ -135,13 +135,9 @@ class DepthConfig:
     row_min_prominence: float = 0.1
     """The same for the session's row (``front_row = "session"``): the nearest mode of the
     histogram pooled over the sampled frames whose prominence is at least this fraction
-    of its height, in [0, 1] (the rows behind it, for the row spacing, keep
-    ``mode_min_prominence``). A short measured row in front of tall rows at a narrow row
-    spacing (0.45-0.5 m) is a weak mode on the tall row's flank, 0.2-0.43 of its height
-    above the dip between them, which ``mode_min_prominence`` passed over: the session
-    measured the row behind (+190-480 %, unflagged). Modes in front of the measured row
-    (stray objects; a pooled histogram averages out leaf bumps) rose at most 0.047 on the
-    224 tuning and probe sessions (docs/measurements.md, fifteenth round)."""
+    of its height is the measured row, in [0, 1]; the rows behind it (the row spacing)
+    keep ``mode_min_prominence``. Lower: a short row before tall rows at a narrow spacing
+    is a weak mode on their flank (docs/depth_method.md, "Which row is measured")."""
     mode_stride: int = 4
     """Pixel sub-sampling step of the Z histogram (>= 1; 4 = 1/16 of the pixels)."""
     max_range_m: float = 6.0

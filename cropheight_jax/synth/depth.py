@@ -959,6 +959,8 @@ def _ranges(ranges: str):
     if ranges == "generator":
         return RIG_RANGES, PLANT_SPACING_RANGE_M, PLANT_HEIGHT_CV_RANGE
     raise ValueError(f"ranges must be one of {RANGES}, got {ranges!r}")
+
+
 #: A random rig's calibration error when one is asked for (:func:`calibration_error`): the
 #: file's mast height minus the rig's (m) and its pitch minus the rig's (degrees), each
 #: uniform in +- these (a mast measured to a few cm, a pitch read off an inclinometer).
@@ -1256,7 +1258,7 @@ def random_session(seed: int, *, n_plots: int = 4, frame_shape=None,
     (:data:`RANGES`): ``"wide"`` draws the rig, the plant spacing and the CVs from the
     probe's wider ranges (:data:`WIDE_RIG_RANGES`; the same seed, the same other draws).
     """
-    rig_r, spacing_r, cv_r = _ranges(ranges)
+    _, spacing_r, cv_r = _ranges(ranges)       # the rig's: random_rig draws it
     if n_plots < 2:
         raise ValueError("n_plots must be >= 2 (a short and a tall plot)")
     if tops not in TOPS:
