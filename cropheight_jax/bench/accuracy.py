@@ -115,9 +115,13 @@ def plot_errors(res: dict, plot_index, truth: dict, cfg: DepthConfig, *,
         th = truth["plant_height_m"][truth["plant_plot_index"] == p]
         cx = res["contour_x_m"] if res["contour_x_m"].ndim == 1 else res["contour_x_m"][fr]
         cz = res["contour_z_m"][fr] if "contour_z_m" in res else None
-        rp = P.register_plot(res["contour_m"][fr], cx, res["shift_m"][fr], cfg=cfg,
-                             contour_z_m=cz)
-        fp = P.frames_plot(res["peak_height_m"][fr], res["peak_x_m"][fr], res["contour_m"][fr],
+        contour, ph = res["contour_m"][fr], res["peak_height_m"][fr]
+        if "ground_level_m" in res:             # heights above the ground near the row
+            contour, ph, _ = P.above_local_ground(
+                contour, cx, ph, res["peak_x_m"][fr], res["ground_level_m"][fr],
+                res["ground_pixels"][fr], res["shift_m"][fr], cfg=cfg)
+        rp = P.register_plot(contour, cx, res["shift_m"][fr], cfg=cfg, contour_z_m=cz)
+        fp = P.frames_plot(ph, res["peak_x_m"][fr], contour,
                            cx, res["shift_m"][fr], cfg=cfg, gaps_m=rp.gaps_m,
                            reference_m=rp.plant_height_m, leaves_m=rp.leaf_x_m,
                            frame_peaks=rp.frame_peaks)
@@ -213,7 +217,7 @@ WRONG_FRAC = 0.10
 def _field_matches(path: str, seeds, *, n_plots: int, tops: str,
                    calibration_error: bool = False, roll: bool = True,
                    noise: bool = True, frame_shape=None, travel=None,
-                   ranges: str = "generator") -> bool:
+                   ranges: str = "generator", relief: bool = True) -> bool:
     """Whether the random-rig field at ``path`` holds exactly the sessions the generator
     draws now for ``seeds`` (a field left by another version of the generator does not)."""
     import json
@@ -231,7 +235,8 @@ def _field_matches(path: str, seeds, *, n_plots: int, tops: str,
         return False
     want = {f"rig_{s}": json.loads(json.dumps(
         sd.random_session(s, n_plots=n_plots, tops=tops, roll=roll, noise=noise,
-                          frame_shape=frame_shape, travel=travel, ranges=ranges).describe(
+                          frame_shape=frame_shape, travel=travel, ranges=ranges,
+                          relief=relief).describe(
             with_calibration_error=calibration_error))) for s in seeds}
     return got == want
 
@@ -404,7 +409,7 @@ def random_rig_accuracy(config, *, seeds: Sequence[int] = REPORT_SEEDS,
                         floor: bool = False, calibration_error: bool = False,
                         roll: bool = True, noise: bool = True, frame_shape=None,
                         travel: float | None = None, replot: bool = False,
-                        ranges: str = "generator",
+                        ranges: str = "generator", relief: bool = True,
                         progress: Callable[[dict], None] | None = None) -> dict:
     """The engine's accuracy and QA flags on random rigs (one session per seed).
 
@@ -446,6 +451,10 @@ def random_rig_accuracy(config, *, seeds: Sequence[int] = REPORT_SEEDS,
       ranges: ``"generator"`` (default) or ``"wide"``: the rigs and plantings drawn from the
         probe's wider ranges (:data:`cropheight_jax.synth.depth.WIDE_RIG_RANGES`), which
         nothing was chosen on.
+      relief: the ground under the rows undulates
+        (:func:`cropheight_jax.synth.depth.rig_relief`, a few cm over metres, the
+        vehicle riding the ground under the camera; default); False: the flat ground the
+        calibration describes (the rigs before it).
       replot: run only the per-plot stage again, on the engine's finished run of the
         same rigs in ``workdir`` (:func:`replot_random_rigs`: ``config`` may differ from
         that run's in ``[qa]`` and the per-plot ``[depth]`` fields only); ValueError
@@ -493,6 +502,8 @@ def random_rig_accuracy(config, *, seeds: Sequence[int] = REPORT_SEEDS,
             tag += f"_t{travel:g}"
         if ranges != "generator":
             tag += f"_{ranges}"
+        if not relief:
+            tag += "_flat"
         if len(tag) > 80:
             import hashlib
             tag = "rigs_" + hashlib.sha256(tag.encode()).hexdigest()[:16]
@@ -502,19 +513,20 @@ def random_rig_accuracy(config, *, seeds: Sequence[int] = REPORT_SEEDS,
             if tmp or not os.path.exists(os.path.join(out, "run.json")) or not _field_matches(
                     field, seeds, n_plots=n_plots, tops=tops,
                     calibration_error=calibration_error, roll=roll, noise=noise,
-                    frame_shape=frame_shape, travel=travel, ranges=ranges):
+                    frame_shape=frame_shape, travel=travel, ranges=ranges, relief=relief):
                 raise ValueError(f"{out}: no finished run of these rigs to run the per-plot "
                                  "stage on again; run them once without replot")
             return replot_random_rigs(config, field, out, floor=floor, progress=progress)
         if not _field_matches(field, seeds, n_plots=n_plots, tops=tops,
                               calibration_error=calibration_error, roll=roll, noise=noise,
-                              frame_shape=frame_shape, travel=travel, ranges=ranges):
+                              frame_shape=frame_shape, travel=travel, ranges=ranges,
+                              relief=relief):
             shutil.rmtree(out, ignore_errors=True)       # results of another field
             make_random_depth_field(field, seeds=seeds, n_plots=n_plots,
                                     frames_per_plot=frames_per_plot, tops=tops,
                                     calibration_error=calibration_error, roll=roll,
                                     noise=noise, depth_shape=frame_shape, travel=travel,
-                                    ranges=ranges)
+                                    ranges=ranges, relief=relief)
         res = process_season(field, out, config=config, progress=False)
         floors = random_rig_floor(field, out, config) if floor else {}
         with h5py.File(field, "r") as f:

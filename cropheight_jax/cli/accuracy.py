@@ -82,6 +82,11 @@ def cmd_accuracy(argv: Sequence[str], prog: str = "cropheight accuracy") -> int:
                    "synth.depth.WIDE_RIG_RANGES: masts 1.5-4.5 m, pitch 20-80 deg, field of "
                    "view 45-100 deg, rows 0.35-2.2 m away and 0.45-1.1 m apart, plants "
                    "3-18 cm apart, plot CVs 2-16 %%)")
+    p.add_argument("--rig-flat", action="store_true",
+                   help="the ground under the random rigs' rows flat, the plane the "
+                   "calibration describes (default: it undulates, synth.depth.rig_relief: "
+                   "an RMS of 0.5-4 cm over wavelengths of 1.5-15 m, the vehicle riding the "
+                   "ground under the camera)")
     p.add_argument("--floor", action="store_true",
                    help="also give method 2's floor on the random rigs: its plot means had it "
                    "measured every plant it saw exactly (true heights; the plants hidden "
@@ -172,7 +177,7 @@ def cmd_accuracy(argv: Sequence[str], prog: str = "cropheight accuracy") -> int:
                     noise=not args.rig_nominal_noise,
                     frame_shape=tuple(args.rig_frame_size) if args.rig_frame_size else None,
                     travel=args.rig_travel, replot=args.replot, ranges=args.rig_ranges,
-                    progress=show_rig)
+                    relief=not args.rig_flat, progress=show_rig)
             except ValueError as e:
                 if not args.replot:
                     raise

@@ -41,6 +41,9 @@ def cmd_synth(argv: Sequence[str], prog: str = "cropheight synth") -> int:
     p.add_argument("--rig-ranges", choices=("generator", "wide"), default="generator",
                    help="with --random-rigs: the ranges the rigs and plantings are drawn from "
                    "(wide: the probe's wider ones, synth.depth.WIDE_RIG_RANGES)")
+    p.add_argument("--rig-flat", action="store_true",
+                   help="with --random-rigs: the ground under the rows flat (default: it "
+                   "undulates, synth.depth.rig_relief)")
     p.add_argument("--geo", action="store_true",
                    help="also write a field map (OUT_map.geojson) and GNSS tracks "
                    "(OUT_<session>.nmea/.csv), frame times in UTC (needs [gis])")
@@ -64,7 +67,7 @@ def cmd_synth(argv: Sequence[str], prog: str = "cropheight synth") -> int:
                                     depth_shape=tuple(args.depth_shape)
                                     if args.depth_shape else None,
                                     compression=args.compression, travel=args.rig_travel,
-                                    ranges=args.rig_ranges)
+                                    ranges=args.rig_ranges, relief=not args.rig_flat)
             print(args.out)
             return EXIT_OK
         make_synthetic_field(args.out, modality=args.modality, n_plots=args.plots or 7,

@@ -122,6 +122,24 @@ class DepthConfig:
     ground_clearance_m: float = 0.1
     """Pixels at or below this height (m, >= 0) count as ground and stay out of the Z
     histogram."""
+    ground_search_m: float = 0.15
+    """The step looks for the ground each frame sees in its front-row band within this
+    (m, > 0) of the ground plane (``kernels.geometry.ground_level``; frames.h5's
+    ``ground_level_m``): the ground under a row stands off the plane the vehicle rides on
+    by beds, furrows and the field's undulation."""
+    ground_half_width_m: float = 0.3
+    """The step looks for that ground within this (m, > 0) of the camera along X: the
+    ground under the plants the frame measures (its view of the row spans metres)."""
+    local_ground: bool = True
+    """Heights above the ground seen near the row (each frame's ``ground_level_m``,
+    smoothed along the plot over ``local_ground_window_m``;
+    ``pipelines.depth_plots.local_ground``) instead of above the session's ground plane
+    alone. See docs/depth_method.md ("Local ground")."""
+    local_ground_window_m: float = 0.3
+    """Length of row (m, > 0) the local ground is the median over (frames by their travel)."""
+    local_ground_min_pixels: int = 10
+    """A frame sees the ground when its level took at least this many pixels (>= 1; the
+    step counts every ``pipelines.depth.GROUND_STRIDE``-th row and column)."""
     mode_bin_m: float = 0.05
     """Bin width of the Z histogram (m, > 0; max_range_m / mode_bin_m <= 4096)."""
     mode_smooth_bins: int = 2
@@ -343,6 +361,11 @@ class DepthConfig:
         need(self.leaf_off_line_frac >= 0, "leaf_off_line_frac must be >= 0")
         need(self.leaf_as in ("gap", "hidden"), "leaf_as must be 'gap' or 'hidden'")
         need(self.ground_clearance_m >= 0, "ground_clearance_m must be >= 0")
+        need(self.ground_search_m > 0, "ground_search_m must be > 0")
+        need(self.ground_half_width_m > 0, "ground_half_width_m must be > 0")
+        need(isinstance(self.local_ground, bool), "local_ground must be true or false")
+        need(self.local_ground_window_m > 0, "local_ground_window_m must be > 0")
+        need(self.local_ground_min_pixels >= 1, "local_ground_min_pixels must be >= 1")
         need(0 < self.mode_min_frac <= 1, "mode_min_frac must be in (0, 1]")
         need(0 <= self.mode_min_prominence <= 1, "mode_min_prominence must be in [0, 1]")
         need(0 <= self.row_min_prominence <= 1, "row_min_prominence must be in [0, 1]")
@@ -408,7 +431,8 @@ PLOT_STAGE_FIELDS: tuple[str, ...] = (
     "plant_spacing_m", "frames_mean", "frames_plot_outliers", "reg_baseline_m",
     "registered_estimator", "registered_mean", "hidden_plants", "hidden_min_frac",
     "reg_peak_frac", "cluster_radius_frac", "cluster_min_support", "gap_low_z",
-    "leaf_off_line_m", "leaf_off_line_frac", "leaf_off_line_sides", "leaf_as")
+    "leaf_off_line_m", "leaf_off_line_frac", "leaf_off_line_sides", "leaf_as",
+    "local_ground", "local_ground_window_m", "local_ground_min_pixels")
 
 
 @functools.lru_cache(maxsize=64)

@@ -62,6 +62,11 @@ class QAConfig:
         if not math.isfinite(k):
             return self.depth_ground_offset_m
         return max(self.depth_ground_offset_m, k)
+    depth_min_ground_seen: float = 0.5
+    """ground_offset: not raised for a plot whose heights stand on the ground seen near the
+    row (``depth.local_ground``) in at least this fraction of its frames (> 1: always
+    checked): a mast height or pitch off the rig's moves that ground and the plants at
+    the row by the same height, which the local ground takes out."""
     depth_roll_deg: float = 2.0
     """camera_roll: the ground fitted to the session's frames gives the camera a roll about
     its optical axis farther than this (degrees) from the calibration's (its
@@ -121,6 +126,7 @@ class QAConfig:
             if not 0.0 <= getattr(self, k) <= 1.0:
                 raise ValueError(f"{k} must be in [0, 1]")
         for k in ("depth_row_moved_m", "depth_camera_margin_m", "depth_disagree_frac",
+                  "depth_min_ground_seen",
                   "depth_ground_offset_m", "depth_ground_offset_noise", "depth_roll_deg",
                   "depth_drift_frac"):
             if not getattr(self, k) >= 0:

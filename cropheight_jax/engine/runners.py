@@ -442,7 +442,9 @@ class DepthRunner:
         # hidden plants' upper bounds, pooled per plot (methods 1 and 2)
         bounds: dict[str, dict[int, list[np.ndarray]]] = {"frames": {}, "registered": {}}
         keys = ("contour_m", "contour_x_m", "shift_m", "peak_height_m", "peak_x_m",
-                "contour_z_m")
+                "contour_z_m", "ground_level_m", "ground_pixels")
+        # the local ground per plot: frames looked at, frames that saw the ground, levels used
+        ground: dict[int, list] = {}
         run_plot, run = -1, {k: [] for k in keys}
         estimator = []      # the registered estimator of the last run (run.json)
 
@@ -454,6 +456,19 @@ class DepthRunner:
             cz = None if any(v is None for v in run["contour_z_m"]) \
                 else np.concatenate(run["contour_z_m"])
             contour, shift = np.concatenate(run["contour_m"]), np.concatenate(run["shift_m"])
+            ph = np.concatenate(run["peak_height_m"])
+            # heights above the ground seen near the row (parts of older runs lack it)
+            px = np.concatenate(run["peak_x_m"])
+            gq = ground.setdefault(run_plot, [0, 0, []])
+            if not any(v is None for v in run["ground_level_m"]):
+                contour, ph, lg = self.pipe.above_local_ground(
+                    contour, contour_x, ph, px, np.concatenate(run["ground_level_m"]),
+                    np.concatenate(run["ground_pixels"]), shift, cfg=self.plot_cfg)
+                if lg.x_m.size:
+                    gq[2].append(lg.at(np.zeros((contour.shape[0], 1)))[:, 0])
+                gq[0] += lg.frames_looked
+                gq[1] += lg.frames_seen
+            peaks.setdefault(run_plot, []).append(ph.ravel())
             offsets = self.pipe.run_offsets(contour, shift, cfg=self.plot_cfg)
             if offsets.check_residual is not None:
                 drift.setdefault(run_plot, []).append(offsets.check_residual)
@@ -461,8 +476,7 @@ class DepthRunner:
             res = self.pipe.register_plot(contour, contour_x, shift, cfg=self.plot_cfg,
                                           fit_mean=False, contour_z_m=cz, offsets=offsets)
             estimator[:] = [res.estimator]
-            fp = self.pipe.frames_plot(np.concatenate(run["peak_height_m"]),
-                                       np.concatenate(run["peak_x_m"]), contour, contour_x,
+            fp = self.pipe.frames_plot(ph, px, contour, contour_x,
                                        shift, cfg=self.plot_cfg, fit_mean=False,
                                        gaps_m=res.gaps_m, reference_m=res.plant_height_m,
                                        leaves_m=res.leaf_x_m, offsets=offsets,
@@ -484,11 +498,9 @@ class DepthRunner:
         for part in parts:
             n = part["contour_m"].shape[0]
             pi = plot_index[pos:pos + n]
-            ph = part["peak_height_m"]
             has = np.isfinite(part["contour_m"]).any(axis=1)
             for plot in np.unique(pi[pi >= 0]):
                 sel = pi == plot
-                peaks.setdefault(int(plot), []).append(ph[sel].ravel())
                 nanf = np.full(n, np.nan, np.float32)     # parts of older runs lack these
                 frame_qa.setdefault(int(plot), []).append(
                     (pos + np.flatnonzero(sel), part.get("front_row_z_m", nanf)[sel],
@@ -549,11 +561,28 @@ class DepthRunner:
                     self.calibration, z_med, rows=int(self.session.frame_shape[0])),
                 ground_offset_m=float(self.ground[2]), roll_error_deg=self.roll_error_deg,
                 drift_residual=np.concatenate(drift.get(p, [np.zeros(0)])),
-                gap_cover=g[2] / g[3] if g[3] > 0 else 0.0, noise_1m_m=noise_used)
+                gap_cover=g[2] / g[3] if g[3] > 0 else 0.0, noise_1m_m=noise_used,
+                ground_seen_frac=self._ground_seen_frac(ground.get(p)))
             flags = self.pipe.plot_qa(ev, qa=self.qa)
             out.append(PlotSamples(p, "frames", pk, None, m1, qa_flags=flags))
             out.append(PlotSamples(p, "registered", pl, counts.get(p, 0), m2, qa_flags=flags))
-        return PlotResults(out, {"registered_estimator": estimator[0]} if estimator else {})
+        info = {"registered_estimator": estimator[0]} if estimator else {}
+        if self.plot_cfg.local_ground and ground:
+            lv = [v for g in ground.values() for v in g[2]]
+            lv = np.concatenate(lv) if lv else np.zeros(0)
+            info["local_ground"] = {      # the ground the heights stood on, over the plots
+                "frames_looked": int(sum(g[0] for g in ground.values())),
+                "frames_seen": int(sum(g[1] for g in ground.values())),
+                "median_m": round(float(np.median(lv)), 4) if lv.size else None,
+                "max_abs_m": round(float(np.max(np.abs(lv))), 4) if lv.size else None}
+        return PlotResults(out, info)
+
+    def _ground_seen_frac(self, g) -> float:
+        """The fraction of a plot's frames looked at whose heights stand on the ground they
+        saw (``ground``'s [frames looked, seen, levels]; NaN with local_ground off or none)."""
+        if not self.plot_cfg.local_ground or not g or not g[0] or not g[2]:
+            return float("nan")
+        return g[1] / g[0]
 
     def truth(self, plot_index: np.ndarray) -> Truth:
         h = self.session.truth("plant_height_m")

@@ -17,6 +17,8 @@ Conventions (every function here, see SEASON_FORMAT.md "depth sessions"):
 """
 from __future__ import annotations
 
+import math
+
 import jax.numpy as jnp
 
 from cropheight_jax.kernels import contours, signal1d
@@ -214,6 +216,70 @@ def z_histogram(Y: jnp.ndarray, Z: jnp.ndarray, valid: jnp.ndarray, *, bin_m: fl
     b = jnp.clip(jnp.floor(Z / bin_m).astype(jnp.int32), 0, nb - 1)
     b = jnp.where(keep, b, nb).reshape(-1)
     return jnp.zeros((nb,), _F32).at[b].add(1.0, mode="drop")
+
+
+#: Refinements of :func:`ground_level`'s fit, each to the pixels within ``refine_m`` of the
+#: last (the first around the fullest bin's centre, which may lie half a bin off the ground).
+GROUND_LEVEL_PASSES = 2
+#: Ridge (m^2) on the spread of the ground pixels' Z in :func:`ground_level`'s slope: a
+#: ground seen over a few cm of Z keeps its level and gets no slope.
+GROUND_SLOPE_RIDGE_M2 = 0.05 ** 2
+
+
+def ground_level(Y: jnp.ndarray, Z: jnp.ndarray, mask: jnp.ndarray, z_row, *, search_m: float,
+                 bin_m: float, refine_m: float,
+                 stride: int = 1) -> tuple[jnp.ndarray, jnp.ndarray]:
+    """Height of the ground at ``Z = z_row`` from ``mask``'s pixels, relative to ``Y = 0``.
+
+    The pixels of ``mask`` within ``search_m`` of ``Y = 0`` (every ``stride``-th row and
+    column) are binned by height (``bin_m``); the bin whose sum with its two neighbours is
+    largest (ties: the lowest) holds the ground, the densest layer near the plane (leaves
+    and stalk bases spread over heights, the ground does not). A line ``Y = a + b (Z -
+    z_row)`` is then fitted by least squares to the pixels within ``refine_m`` of that
+    bin's centre, and again (:data:`GROUND_LEVEL_PASSES` fits in all) to those within
+    ``refine_m`` of the last line (the slope's denominator, the pixels' Z variance, plus
+    :data:`GROUND_SLOPE_RIDGE_M2`); the level is ``a``, the ground under the row when the
+    band's ground slopes across it.
+
+    Args:
+      Y, Z: (H, W) float32 robot-frame height and horizontal distance (m).
+      mask: (H, W) bool, the pixels to look at (e.g. the front-row band).
+      z_row: () the distance the level is given at (m; NaN: no level).
+      search_m, bin_m, refine_m: search half-range, bin width and refinement half-width
+        (m, static).
+      stride: pixel sub-sampling step (static), 1 = every pixel.
+
+    Returns:
+      (level (), count ()) float32: the ground's height at ``z_row`` (m; NaN without a
+      pixel in the search range) and the number of pixels the last fit took.
+    """
+    nb = max(int(math.ceil(2 * search_m / bin_m)), 3)
+    if stride > 1:
+        Y, Z, mask = Y[::stride, ::stride], Z[::stride, ::stride], mask[::stride, ::stride]
+    lo = -0.5 * nb * bin_m
+    keep = mask & (Y >= lo) & (Y < -lo)
+    b = jnp.clip(jnp.floor((Y - lo) / bin_m).astype(jnp.int32), 0, nb - 1)
+    counts = jnp.zeros((nb,), _F32).at[jnp.where(keep, b, nb).reshape(-1)].add(
+        1.0, mode="drop")
+    pad = jnp.pad(counts, 1)
+    i = jnp.argmax(pad[:-2] + pad[1:-1] + pad[2:])
+    level = lo + (i.astype(_F32) + 0.5) * bin_m
+    slope = jnp.zeros((), _F32)
+    dz = jnp.where(keep, Z - jnp.asarray(z_row, _F32), 0.0)
+    n = jnp.zeros((), _F32)
+    for _ in range(GROUND_LEVEL_PASSES):
+        near = keep & (jnp.abs(Y - level - slope * dz) <= refine_m)
+        w = near.astype(_F32)
+        n = jnp.sum(w)
+        m = jnp.maximum(n, 1.0)
+        zm = jnp.sum(w * dz) / m
+        ym = jnp.sum(jnp.where(near, Y, 0.0)) / m
+        var = jnp.sum(w * (dz - zm) ** 2) / m
+        cov = jnp.sum(jnp.where(near, (dz - zm) * (Y - ym), 0.0)) / m
+        s_new = cov / (var + GROUND_SLOPE_RIDGE_M2)
+        level = jnp.where(n > 0, ym - s_new * zm, level)
+        slope = jnp.where(n > 0, s_new, slope)
+    return jnp.where(n > 0, level, jnp.nan).astype(_F32), n
 
 
 def _centroid(counts: jnp.ndarray, i, *, bin_m: float, smooth_bins: int) -> jnp.ndarray:

@@ -108,12 +108,15 @@ class DepthState(NamedTuple):
       has_prev: () bool whether a valid frame was seen.
       plot_travel_m: () float32 travel since the first frame of the current plot run (m).
       direction: () float32 travel direction along X (+1 or -1) from the last shift.
+      valid_frames: () int32 valid frames seen so far (the ground is measured on every
+        ``GROUND_EVERY``-th of them, whatever the batches).
     """
     prev_smooth: jnp.ndarray
     prev_plot: jnp.ndarray
     has_prev: jnp.ndarray
     plot_travel_m: jnp.ndarray
     direction: jnp.ndarray
+    valid_frames: jnp.ndarray
 
 
 class DepthFrames(NamedTuple):
@@ -134,6 +137,12 @@ class DepthFrames(NamedTuple):
       contour_z_m: (B, K) float32 robot-frame Z (distance towards the rows, m) of each
         contour sample's highest pixel, NaN where the contour is: a plant's top
         (its panicle) stands over the row line, a leaf's top may stand in front of it.
+      ground_level_m: (B,) float32 height of the ground the frame sees in its front-row
+        band around its camera above the session's ground plane (m,
+        :func:`ground_level`), NaN where it sees none.
+      ground_pixels: (B,) float32 the pixels that level took (every
+        ``GROUND_STRIDE``-th row and column); NaN on the frames the step does not look
+        at the ground on (all but every ``GROUND_EVERY``-th valid frame) and padding frames.
     """
     contour_m: jnp.ndarray
     contour_x_m: jnp.ndarray
@@ -144,6 +153,8 @@ class DepthFrames(NamedTuple):
     n_peaks: jnp.ndarray
     band_coverage: jnp.ndarray
     contour_z_m: jnp.ndarray
+    ground_level_m: jnp.ndarray
+    ground_pixels: jnp.ndarray
 
 
 # ---------------------------------------------------------------------------------------
@@ -167,7 +178,8 @@ def init_state(frame_shape, *, cfg: DepthConfig) -> DepthState:
     """
     k = contour_length(frame_shape, cfg)
     nan = jnp.full((k,), jnp.nan, jnp.float32)
-    return DepthState(nan, jnp.int32(-1), jnp.bool_(False), jnp.float32(0.0), jnp.float32(1.0))
+    return DepthState(nan, jnp.int32(-1), jnp.bool_(False), jnp.float32(0.0), jnp.float32(1.0),
+                      jnp.int32(0))
 
 
 class FramePlanes(NamedTuple):
@@ -332,7 +344,7 @@ def row_line(Y: jnp.ndarray, Z: jnp.ndarray, mask: jnp.ndarray) -> jnp.ndarray:
 
 
 def frame_contour(depth: jnp.ndarray, calib: DepthCalib, *, cfg: DepthConfig,
-                  z_prior=jnp.nan, spacing_m=None, noise_1m=jnp.nan):
+                  z_prior=jnp.nan, spacing_m=None, noise_1m=jnp.nan, with_ground=True):
     """One depth frame to its height contour (stage 4: per-column max of Y).
 
     Args:
@@ -341,24 +353,57 @@ def frame_contour(depth: jnp.ndarray, calib: DepthCalib, *, cfg: DepthConfig,
       cfg: static config.
       z_prior, spacing_m, noise_1m: the session's row at this frame and its depth noise
         (see :func:`frame_planes`).
+      with_ground: () bool whether to measure the ground under the row (else NaN level and
+        NaN pixels; traced: a branch under ``lax.map``, both computed under ``vmap``).
 
     Returns:
-      (contour (K,), contour_x (K,), z_front (), coverage (), contour_z (K,)) float32;
-      coverage is the fraction of image columns with a pixel in the front-row band,
-      contour_z the robot-frame Z (distance towards the rows, m) of each sample's
-      highest pixel (NaN where the contour is).
+      (contour (K,), contour_x (K,), z_front (), coverage (), contour_z (K,),
+      ground (), ground_pixels ()) float32; coverage is the fraction of image columns
+      with a pixel in the front-row band, contour_z the robot-frame Z (distance towards
+      the rows, m) of each sample's highest pixel (NaN where the contour is), ground the
+      height of the ground seen in the band (:func:`ground_level`).
     """
     X, Y, Z, z, _, zf, mask = frame_planes(depth, calib, cfg=cfg, z_prior=z_prior,
                                            spacing_m=spacing_m, noise_1m=noise_1m)
+    if with_ground is True:
+        ground, npx = ground_level(X, Y, Z, mask, zf, cfg=cfg)
+    else:
+        nan = jnp.float32(jnp.nan)
+        ground, npx = jax.lax.cond(jnp.asarray(with_ground, bool),
+                                   lambda: ground_level(X, Y, Z, mask, zf, cfg=cfg),
+                                   lambda: (nan, nan))
     if cfg.grid == "metric":
         ymax, xat, zat, Zat = geometry.column_max(Y, mask, X, z, Z)
         grid = metric_grid(cfg)
         contour, ztop = geometry.grid_resample_at(
             ymax, Zat, xat, 0.5 * zat / calib.fx, x0_m=float(grid[0]),
             step_m=cfg.grid_step_m, size=cfg.grid_size, max_span=cfg.grid_max_span)
-        return contour, jnp.asarray(grid), zf, _coverage(ymax), ztop
+        return contour, jnp.asarray(grid), zf, _coverage(ymax), ztop, ground, npx
     ymax, xat, Zat = geometry.column_max(Y, mask, X, Z)
-    return ymax, xat, zf, _coverage(ymax), Zat
+    return ymax, xat, zf, _coverage(ymax), Zat, ground, npx
+
+
+#: The ground level's height bins and refinement half-width (m) and its pixel stride
+#: (:func:`ground_level`): the ground's pixels lie within a few mm of its level (roughness
+#: and smoothed depth noise), a frame's band near its camera holds hundreds of them.
+GROUND_BIN_M = 0.01
+GROUND_REFINE_M = 0.02
+GROUND_STRIDE = 4
+#: The step measures the ground on every this-many-th valid frame (the ground under a
+#: row changes over metres; a frame's level costs a fifth of the rest of its step).
+GROUND_EVERY = 4
+
+
+def ground_level(X: jnp.ndarray, Y: jnp.ndarray, Z: jnp.ndarray, mask: jnp.ndarray, z_row, *,
+                 cfg: DepthConfig):
+    """() height (m) above the session's plane of the ground under the row at ``z_row``
+    that a frame sees in its front-row band ``mask`` within ``cfg.ground_half_width_m`` of
+    its camera along X, and () the pixels it took
+    (:func:`cropheight_jax.kernels.geometry.ground_level` within ``cfg.ground_search_m``)."""
+    near = mask & (jnp.abs(X) <= cfg.ground_half_width_m)
+    return geometry.ground_level(Y, Z, near, z_row, search_m=cfg.ground_search_m,
+                                 bin_m=GROUND_BIN_M, refine_m=GROUND_REFINE_M,
+                                 stride=GROUND_STRIDE)
 
 
 def _coverage(column_top: jnp.ndarray) -> jnp.ndarray:
@@ -439,10 +484,11 @@ def _process(state: DepthState, depth, valid, plot_index, calib: DepthCalib, row
 
     def one(a):
         return frame_contour(a[0], calib, cfg=cfg, z_prior=a[1], spacing_m=row.spacing_m,
-                             noise_1m=row.noise_1m)
-    args = (depth, row.z_m)
+                             noise_1m=row.noise_1m, with_ground=a[2])
+    ordinal = state.valid_frames + jnp.cumsum(valid.astype(jnp.int32)) - 1
+    args = (depth, row.z_m, valid & (ordinal % GROUND_EVERY == 0))
     run = jax.vmap(one) if frame_map == "vmap" else (lambda a: jax.lax.map(one, a))
-    contour, contour_x, zf, cov, ztop = run(args)
+    contour, contour_x, zf, cov, ztop, ground, npx = run(args)
     if cfg.grid == "metric":
         contour_x = contour_x[0]
     k = contour.shape[-1]
@@ -451,6 +497,8 @@ def _process(state: DepthState, depth, valid, plot_index, calib: DepthCalib, row
     ztop = jnp.where(valid[:, None], ztop, nanf)
     zf = jnp.where(valid, zf, nanf)
     cov = jnp.where(valid, cov, nanf)
+    ground = jnp.where(valid, ground, nanf)
+    npx = jnp.where(valid, npx, nanf)
     med, sm = smooth_contours(contour, cfg=cfg)
     pos = _peak_positions(contour_x, B)
     if cfg.grid == "columns":
@@ -510,10 +558,12 @@ def _process(state: DepthState, depth, valid, plot_index, calib: DepthCalib, row
         prev_smooth=jnp.where(any_valid, sm[jl], state.prev_smooth),
         prev_plot=jnp.where(any_valid, plot_index[jl], state.prev_plot),
         has_prev=any_valid | state.has_prev,
-        plot_travel_m=t_last, direction=d_last)
+        plot_travel_m=t_last, direction=d_last,
+        valid_frames=state.valid_frames + jnp.sum(valid.astype(jnp.int32)))
     out = DepthFrames(contour_m=contour, contour_x_m=contour_x if cfg.grid == "metric" else pos,
                       peak_height_m=ph, peak_x_m=px, shift_m=shift_m, front_row_z_m=zf,
-                      n_peaks=jnp.where(valid, npk, 0), band_coverage=cov, contour_z_m=ztop)
+                      n_peaks=jnp.where(valid, npk, 0), band_coverage=cov, contour_z_m=ztop,
+                      ground_level_m=ground, ground_pixels=npx)
     return new_state, out
 
 
@@ -578,7 +628,8 @@ def _process_batch_jit(state, depth, valid, plot_index, calib, row, *, cfg, fram
 # the host-side per-plot estimators live in depth_plots; their names resolve here too
 _PLOT_NAMES = frozenset({
     "FramesPlot", "PlotEvidence", "RegisteredPlot", "censored_mean", "frames_estimator",
-    "frames_plot", "frames_plot_mean", "hidden_plant_positions", "leaf_tops", "plot_qa",
+    "frames_plot", "frames_plot_mean", "hidden_plant_positions", "leaf_tops", "local_ground",
+    "above_local_ground", "plot_qa",
     "register_plot", "registered_plot_mean", "RunOffsets", "run_offsets", "view_bottom_height",
     "view_top_height"})
 

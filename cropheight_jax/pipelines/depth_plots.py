@@ -93,6 +93,101 @@ class RegisteredPlot(NamedTuple):
     frame_peaks: np.ndarray | None = None
 
 
+class LocalGround(NamedTuple):
+    """The ground under one run of frames of a plot (:func:`local_ground`).
+
+    Attributes:
+      offset_m: (F,) float64 each frame's camera position along the run (m from its
+        first camera, the chained shifts).
+      x_m: (M,) float64 positions of the frames that see the ground, ascending.
+      level_m: (M,) float64 the local ground there (m above the session's plane).
+      frames_seen: M, the frames that see the ground.
+      frames_looked: the frames the step looked for the ground on (finite ``pixels``).
+    """
+    offset_m: np.ndarray
+    x_m: np.ndarray
+    level_m: np.ndarray
+    frames_seen: int
+    frames_looked: int = 0
+
+    def at(self, x_rel_m) -> np.ndarray:
+        """The local ground (m) under positions ``x_rel_m`` (F, n) relative to each frame's
+        camera (NaN stays NaN); between the frames that see the ground linear, beyond
+        them their end values; zeros when none does."""
+        x = np.asarray(x_rel_m, np.float64)
+        if self.x_m.size == 0:
+            return np.where(np.isnan(x), np.nan, 0.0)
+        pos = self.offset_m.reshape((-1,) + (1,) * (x.ndim - 1)) + x
+        return np.interp(pos, self.x_m, self.level_m)
+
+
+#: Frames of a run whose window median is found at once (memory (chunk, M) per pass).
+LOCAL_GROUND_CHUNK = 1024
+
+
+def local_ground(level_m, pixels, shift_m, *, cfg: DepthConfig) -> LocalGround:
+    """The ground under one run of frames of a plot, above the session's ground plane.
+
+    A frame sees the ground when its level (the step's ``ground_level_m``, the ground in
+    its front-row band around its camera) took at least ``cfg.local_ground_min_pixels``
+    pixels. Frames are placed along the run by their chained shifts (missing ones the
+    run's median step); the local ground at a seeing frame is the median level of the
+    seeing frames within half ``cfg.local_ground_window_m`` of it (a frame that took
+    leaves for the ground stands out), and :meth:`LocalGround.at` interpolates it.
+    Heights above the local ground are the heights above the plane minus it.
+
+    Args:
+      level_m: (F,) the run's ground levels (m; NaN: none seen).
+      pixels: (F,) the pixels each level took (NaN: the step did not look).
+      shift_m: (F,) the run's shifts (``shift_m[0]`` ignored).
+      cfg: ``local_ground`` (False: no frame counts as seeing the ground, the plane
+        stays), ``local_ground_window_m``, ``local_ground_min_pixels``.
+
+    Returns:
+      :class:`LocalGround` (``frames_seen`` counts the seeing frames either way).
+    """
+    lv = np.asarray(level_m, np.float64).reshape(-1)
+    F = lv.size
+    px = np.asarray(pixels, np.float64).reshape(-1)
+    seen = np.isfinite(lv) & (px >= cfg.local_ground_min_pixels)
+    offset, _ = _run_offsets(shift_m, F)
+    n_seen, n_looked = int(seen.sum()), int(np.isfinite(px).sum())
+    if not cfg.local_ground or n_seen == 0:
+        return LocalGround(offset, np.zeros(0), np.zeros(0), n_seen, n_looked)
+    o = np.argsort(offset[seen], kind="stable")
+    xs, ls = offset[seen][o], lv[seen][o]
+    half = 0.5 * cfg.local_ground_window_m
+    med = np.empty(xs.size)
+    for a in range(0, xs.size, LOCAL_GROUND_CHUNK):
+        d = np.abs(xs[a:a + LOCAL_GROUND_CHUNK, None] - xs[None, :])
+        med[a:a + LOCAL_GROUND_CHUNK] = np.nanmedian(
+            np.where(d <= half + 1e-9, ls[None, :], np.nan), axis=1)
+    return LocalGround(offset, xs, med, n_seen, n_looked)
+
+
+def above_local_ground(contour_m, contour_x_m, peak_height_m, peak_x_m, level_m, pixels,
+                       shift_m, *, cfg: DepthConfig):
+    """One run's contours and peak heights above its local ground (:func:`local_ground`).
+
+    Args:
+      contour_m: (F, K) the run's contours; contour_x_m: (K,) or (F, K) their X.
+      peak_height_m, peak_x_m: (F, P) its peaks (NaN-padded) and their X.
+      level_m, pixels, shift_m: (F,) its ground levels, their pixels and its shifts.
+      cfg: as :func:`local_ground`'s.
+
+    Returns:
+      (contour (F, K) float32, peak heights (F, P) float32, :class:`LocalGround`); the
+      inputs unchanged where no frame sees the ground.
+    """
+    c = np.asarray(contour_m, np.float32)
+    ph = np.asarray(peak_height_m, np.float32)
+    lg = local_ground(level_m, pixels, shift_m, cfg=cfg)
+    if lg.x_m.size:
+        c = (c - lg.at(np.broadcast_to(np.asarray(contour_x_m), c.shape))).astype(np.float32)
+        ph = (ph - lg.at(peak_x_m)).astype(np.float32)
+    return c, ph, lg
+
+
 def covered_length(spans, lo_m: float, hi_m: float) -> float:
     """Length (m) of the union of ``spans`` ((G, 2) [start, end]) within [lo_m, hi_m]."""
     g = np.clip(np.asarray(spans, np.float64).reshape(-1, 2), lo_m, hi_m)
@@ -1037,6 +1132,9 @@ class PlotEvidence(NamedTuple):
         summed over the runs).
       noise_1m_m: the session's depth noise at 1 m (m; NaN: unknown), which widens the
         ``ground_offset`` limit (:meth:`~cropheight_jax.config.QAConfig.depth_ground_offset_limit_m`).
+      ground_seen_frac: the fraction of the plot's frames whose heights stand on the
+        ground they saw near the row (:func:`local_ground`; NaN: on the session's plane
+        alone, ``local_ground`` off or frames of an older run).
     """
     frames: int
     frames_with_contour: int
@@ -1055,6 +1153,7 @@ class PlotEvidence(NamedTuple):
     drift_residual: np.ndarray | None = None
     gap_cover: float = 0.0
     noise_1m_m: float = math.nan
+    ground_seen_frac: float = math.nan
 
 
 def view_bottom_height(calibration, z_row_m: float, *, rows: int) -> float:
@@ -1150,7 +1249,10 @@ def plot_qa(ev: PlotEvidence, *, qa) -> tuple[str, ...]:
     if math.isfinite(a) != math.isfinite(b) or (
             math.isfinite(a) and abs(a - b) > qa.depth_disagree_frac * 0.5 * (a + b)):
         flags.append("methods_disagree")     # one method found plants, the other none
-    if (qa.depth_ground_offset_m > 0
+    # heights on the ground seen near the row do not stand on the calibration's plane: a
+    # mast height or pitch off moves that ground and the plants at the row alike
+    on_seen = ev.ground_seen_frac >= qa.depth_min_ground_seen    # NaN compares False
+    if (qa.depth_ground_offset_m > 0 and not on_seen
             and abs(ev.ground_offset_m) > qa.depth_ground_offset_limit_m(ev.noise_1m_m)):
         flags.append("ground_offset")       # NaN (not checked) compares False
     if qa.depth_roll_deg > 0 and abs(ev.roll_error_deg) > qa.depth_roll_deg:

@@ -10,7 +10,8 @@ front-row filter overestimates them.
 
 Geometry (``SEASON_FORMAT.md``): camera x right, y up, z forward; robot X
 along travel (parallel to x), Y up from the ground (the plane ``Y = 0``, with a
-few millimetres of roughness), Z horizontal towards the rows. A world point
+few millimetres of roughness, clods under half a metre, and optionally a relief,
+:class:`Relief`, which the plants stand on), Z horizontal towards the rows. A world point
 ``(X, Y, Z)`` seen from a camera at travel position ``xc`` has camera
 coordinates ``x = X - xc``, ``y = (Y - h) cos t + Z sin t``,
 ``z = (h - Y) sin t + Z cos t`` and lands on pixel ``u = cx + fx x / z``,
@@ -98,6 +99,9 @@ HOLE_RADIUS_PX = (2.0, 9.0)
 MAX_RANGE_M = 10.0
 #: Ground roughness: RMS height (m) of a periodic random heightmap of GROUND_MAP_N^2 cells.
 GROUND_RMS_M = 0.006
+#: The roughness keeps the components of that field shorter than this (m): clods, which no
+#: plant's base follows; the ground's shape over longer stretches is its relief.
+ROUGHNESS_MAX_WAVELENGTH_M = 0.5
 GROUND_CELL_M = 0.01
 GROUND_MAP_N = 512
 
@@ -179,6 +183,47 @@ class Rig:
                 "row_distance_m": self.row_distance_m, "row_spacing_m": self.row_spacing_m,
                 "hfov_deg": self.hfov_deg, "principal_offset": list(self.principal_offset),
                 "camera_roll_deg": self.camera_roll_deg}
+
+
+@dataclass(frozen=True)
+class Relief:
+    """The ground's relief under the rows, relative to the ground under the camera.
+
+    A smooth height field ``g(X, Z) = rms_m sqrt(2 / K) sum_k cos(2 pi (X cos a_k + Z sin a_k)
+    / wavelength_k + phase_k)`` (``K`` components); the vehicle rides the ground under
+    the camera, so the ground (and every plant's base) at ``(X, Z)`` stands
+    ``g(X, Z) - g(X, 0)`` above the plane ``Y = 0`` the calibration describes. Plant
+    heights (the truth) stay measured from their own base.
+
+    Attributes:
+      rms_m: the field's RMS height (m).
+      wavelength_m: (K,) each component's wavelength (m).
+      direction_rad: (K,) each component's direction off the X axis (radians).
+      phase: (K,) each component's phase (radians).
+    """
+    rms_m: float
+    wavelength_m: tuple[float, ...]
+    direction_rad: tuple[float, ...]
+    phase: tuple[float, ...]
+
+    def _field(self, X, Z):
+        X = np.asarray(X, np.float64)
+        Z = np.asarray(Z, np.float64)
+        out = np.zeros(np.broadcast(X, Z).shape)
+        for lam, a, ph in zip(self.wavelength_m, self.direction_rad, self.phase):
+            out += np.cos(2 * np.pi * (X * math.cos(a) + Z * math.sin(a)) / lam + ph)
+        return self.rms_m * math.sqrt(2.0 / max(len(self.wavelength_m), 1)) * out
+
+    def height(self, X, Z) -> np.ndarray:
+        """The ground's height (m) at robot-frame ``(X, Z)`` above the plane ``Y = 0``."""
+        return self._field(X, Z) - self._field(X, np.zeros_like(np.asarray(Z, np.float64)))
+
+    def describe(self, row_z_m: float, x_m) -> dict:
+        """The relief as plain numbers: its field's RMS and the RMS of the ground's
+        height along the measured row (at ``row_z_m``, over the positions ``x_m``)."""
+        h = self.height(np.asarray(x_m, np.float64), float(row_z_m))
+        return {"relief_rms_m": round(self.rms_m, 4),
+                "relief_row_rms_m": round(float(np.sqrt(np.mean(h ** 2))), 4)}
 
 
 def _roll_canvas(intr: Mapping[str, float], H: int, W: int, roll_deg: float):
@@ -266,6 +311,8 @@ class DepthScene:
     roll_index: np.ndarray | None = None
     #: the sensor's depth noise standard deviation at 1 m (m; grows with z**2)
     noise_sigma_1m_m: float = NOISE_SIGMA_1M_M
+    #: the ground's relief under the rows (None: the plane ``Y = 0`` and its roughness)
+    relief: "Relief | None" = None
     _tiles: OrderedDict = field(default_factory=OrderedDict, repr=False)
     _cache: dict = field(default_factory=dict, repr=False)
 
@@ -322,7 +369,8 @@ def build_scene(*, plot_order: Sequence[int], plot_height_m, setup: "str | Rig",
                 plant_spacing_m: float = PLANT_SPACING_M,
                 height_cv: "float | Sequence[float]" = PLANT_HEIGHT_CV,
                 noise_sigma_1m_m: float = NOISE_SIGMA_1M_M,
-                speed: "PassSpeed | None" = None) -> DepthScene:
+                speed: "PassSpeed | None" = None,
+                relief: "Relief | None" = None) -> DepthScene:
     """Lays out the plots, plants and camera path of a depth session.
 
     Args:
@@ -350,6 +398,9 @@ def build_scene(*, plot_order: Sequence[int], plot_height_m, setup: "str | Rig",
       speed: the pass's speed (:class:`PassSpeed`: nominal travel per frame, a slow swing
         along the pass, a stop); default None: :data:`TRAVEL_M` per frame. The frame
         counts are the caller's (:func:`pass_frames` keeps a plot's length in metres).
+      relief: the ground's relief under the rows (:class:`Relief`: the ground and every
+        plant's base lifted by it; the plants' heights, the truth, from their base);
+        default None: the plane ``Y = 0``.
 
     Returns:
       A :class:`DepthScene`.
@@ -444,6 +495,9 @@ def build_scene(*, plot_order: Sequence[int], plot_height_m, setup: "str | Rig",
         "panicle_r": (0.028 + 0.01 * ph / 2.4) * rng.uniform(0.85, 1.15, M),
         "phase": rng.uniform(0, 2 * np.pi, (M, 2)),
     }
+    # plants stand on the ground's relief (its clods, the roughness, average out under them)
+    plants["base_y"] = (np.zeros(M) if relief is None
+                        else relief.height(px, plants["z"]))
     plants["stalk_top"] = ph - plants["panicle_len"]
     plants["apex_x"] = px + plants["lean_x"]
     plants["apex_z"] = plants["z"] + plants["lean_z"]
@@ -468,7 +522,7 @@ def build_scene(*, plot_order: Sequence[int], plot_height_m, setup: "str | Rig",
                       plot_index=plot_index, timestamp_s=timestamp, row_z_m=row_z,
                       plot_x_m=plot_x, segment_mean_m=seg_mean, plants=plants, leaves=leaves,
                       truth=truth, seed=int(seed), cam=cam, roll_index=roll_index,
-                      noise_sigma_1m_m=float(noise_sigma_1m_m))
+                      noise_sigma_1m_m=float(noise_sigma_1m_m), relief=relief)
 
 
 def _make_leaves(plants: Mapping[str, np.ndarray], rng: np.random.Generator) -> dict:
@@ -543,7 +597,7 @@ def _plant_points(scene: DepthScene, sel: np.ndarray):
     phi = (ib / (nb[it] - 1) - 0.5) * 1.5 * np.pi      # +-135 deg around the -Z direction
     rr = P["stalk_r"][p] * (1 - 0.3 * t)
     out.append((P["x"][p] + t * P["lean_x"][p] + rr * np.sin(phi),
-                t * hs[it],
+                t * hs[it] + P["base_y"][p],
                 P["z"][p] + t * P["lean_z"][p] - rr * np.cos(phi),
                 LABEL_PLANT0 + 3 * P["row"][p] + PART_STALK))
     # --- panicles (ellipsoids; apex = plant height)
@@ -560,7 +614,7 @@ def _plant_points(scene: DepthScene, sel: np.ndarray):
                                              * np.sin(7 * th + ph[:, 1]))
     half = P["panicle_len"][p] / 2
     out.append((P["apex_x"][p] + rad * np.cos(phi),
-                P["height"][p] - half + half * np.cos(th),
+                P["height"][p] - half + half * np.cos(th) + P["base_y"][p],
                 P["apex_z"][p] + rad * np.sin(phi),
                 LABEL_PLANT0 + 3 * P["row"][p] + PART_PANICLE))
     # --- leaves
@@ -608,7 +662,8 @@ def _plant_points(scene: DepthScene, sel: np.ndarray):
         Y = base_y[it] + yy + off * np.sin(roll) + Lv["fold"][q] * np.abs(off)
         X = bx + rr * ca - lat * sa
         Z = bz + rr * sa + lat * ca
-        out.append((X, np.clip(Y, 0.02, None), Z, LABEL_PLANT0 + 3 * P["row"][p] + PART_LEAF))
+        out.append((X, np.clip(Y, 0.02, None) + P["base_y"][p], Z,
+                    LABEL_PLANT0 + 3 * P["row"][p] + PART_LEAF))
     return out
 
 
@@ -680,6 +735,25 @@ def _tiles_for(scene: DepthScene, xc: float) -> list[_Tile]:
     return out
 
 
+def _roughness_map(seed: int) -> np.ndarray:
+    """(GROUND_MAP_N, GROUND_MAP_N) float32 the ground's roughness (m; rows along Z, columns
+    along X, :data:`GROUND_CELL_M` cells, periodic), a deterministic function of ``seed``:
+    clods, the components of wavelengths under :data:`ROUGHNESS_MAX_WAVELENGTH_M` of a field
+    of RMS :data:`GROUND_RMS_M` (the ground's shape over longer stretches is its relief,
+    :class:`Relief`, which the plants stand on)."""
+    n = GROUND_MAP_N
+    rng = np.random.default_rng(np.random.SeedSequence([int(seed), 0x6E0]))
+    fx_ = np.fft.fftfreq(n, GROUND_CELL_M)[:, None]
+    fz_ = np.fft.rfftfreq(n, GROUND_CELL_M)[None, :]
+    f = np.hypot(fx_, fz_)
+    amp = np.where(f > 0, (np.maximum(f, 1.0)) ** -1.5, 0.0)   # flat below 1 cycle/m
+    spec = amp * (rng.standard_normal(f.shape) + 1j * rng.standard_normal(f.shape))
+    scale = GROUND_RMS_M / np.fft.irfft2(spec, s=(n, n)).std()
+    spec = np.where(f >= 1.0 / ROUGHNESS_MAX_WAVELENGTH_M, spec, 0.0)
+    hmap = scale * np.fft.irfft2(spec, s=(n, n))
+    return np.clip(hmap, -3 * GROUND_RMS_M, 3 * GROUND_RMS_M).astype(np.float32)
+
+
 def _ground_model(scene: DepthScene) -> dict:
     """Per-scene ground tables: ray distance to Y = 0 per image row, heightmap."""
     g = scene._cache.get("ground")
@@ -695,19 +769,11 @@ def _ground_model(scene: DepthScene) -> dict:
     t0 = np.where(hit, t0, 0.0)
     Zg = t0 * (yd * cam.sin + cam.cos)
     n = GROUND_MAP_N
-    rng = np.random.default_rng(np.random.SeedSequence([scene.seed, 0x6E0]))
-    fx_ = np.fft.fftfreq(n, GROUND_CELL_M)[:, None]
-    fz_ = np.fft.rfftfreq(n, GROUND_CELL_M)[None, :]
-    f = np.hypot(fx_, fz_)
-    amp = np.where(f > 0, (np.maximum(f, 1.0)) ** -1.5, 0.0)   # flat below 1 cycle/m
-    spec = amp * (rng.standard_normal(f.shape) + 1j * rng.standard_normal(f.shape))
-    hmap = np.fft.irfft2(spec, s=(n, n))
-    hmap *= GROUND_RMS_M / hmap.std()
-    hmap = np.clip(hmap, -3 * GROUND_RMS_M, 3 * GROUND_RMS_M).astype(np.float32)
+    hmap = _roughness_map(scene.seed)
     xd = ((np.arange(W) - cam.cx) / cam.fx).astype(np.float32)
     g = {"hit": hit[:, None], "t0": t0.astype(np.float32)[:, None], "xd": xd[None, :],
          "iz": ((np.floor(Zg / GROUND_CELL_M).astype(np.int64) % n) * n).astype(np.int32)[:, None],
-         "hmap": hmap.ravel()}
+         "hmap": hmap.ravel(), "Zg": Zg.astype(np.float32)[:, None]}
     scene._cache["ground"] = g
     return g
 
@@ -723,6 +789,8 @@ def _ground_keys(scene: DepthScene, xc: float) -> np.ndarray:
     ix &= n - 1
     ix += G["iz"]
     g = G["hmap"][ix]
+    if scene.relief is not None:
+        g = g + scene.relief.height(X, G["Zg"]).astype(np.float32)
     # plane at height g: z = (h - g) / den = t0 (1 - g / h)
     z = G["t0"] * (1 - g * np.float32(1 / cam.h))
     zmm = np.round(z * np.float32(1 / DEPTH_SCALE_M)).astype(np.uint32)
@@ -882,7 +950,8 @@ def write_depth_session(f: h5py.File, name: str, *, plot_order: Sequence[int], p
                         write_row_distance: bool = False,
                         write_plant_spacing: bool = False,
                         noise_sigma_1m_m: float = NOISE_SIGMA_1M_M,
-                        speed: "PassSpeed | None" = None) -> None:
+                        speed: "PassSpeed | None" = None,
+                        relief: "Relief | None" = None) -> None:
     """Renders and writes ``/sessions/<name>`` (modality ``depth``) with truth.
 
     Frames are rendered and written in chunks (memory does not grow with the
@@ -903,7 +972,8 @@ def write_depth_session(f: h5py.File, name: str, *, plot_order: Sequence[int], p
                         seed=seed, frames_per_plot=frames_per_plot, alley_frames=alley_frames,
                         frame_shape=frame_shape, back_height_m=back_height_m, gap_m=gap_m,
                         missing_plant_p=missing_plant_p, plant_spacing_m=plant_spacing_m,
-                        height_cv=height_cv, noise_sigma_1m_m=noise_sigma_1m_m, speed=speed)
+                        height_cv=height_cv, noise_sigma_1m_m=noise_sigma_1m_m, speed=speed,
+                        relief=relief)
     ds = create_session(f, name, modality="depth", date=date, n_frames=scene.n_frames,
                         frame_shape=scene.frame_shape, plot_index=scene.plot_index,
                         calibration=scene.calibration, timestamp_s=scene.timestamp_s,
@@ -1096,6 +1166,29 @@ def rig_frame_shape(seed: int) -> tuple[int, int]:
     return FRAME_SHAPES[int(rng.integers(len(FRAME_SHAPES)))]
 
 
+#: A random rig's ground relief (:func:`rig_relief`, drawn unless asked not to): the field's RMS
+#: height (m, uniform), its components' wavelengths (m, log-uniform) and their number.
+#: Beds, furrows, wheel ruts and a field's slow undulation lift the ground under a row
+#: a few centimetres off the ground the vehicle stands on, changing over metres.
+RELIEF_RMS_RANGE_M = (0.005, 0.04)
+RELIEF_WAVELENGTH_RANGE_M = (1.5, 15.0)
+RELIEF_COMPONENTS = 6
+
+
+def rig_relief(seed: int) -> Relief:
+    """The ground relief (:class:`Relief`) of random rig ``seed``, from a stream of its own
+    (the rig and its planting do not depend on it)."""
+    rng = np.random.default_rng(np.random.SeedSequence([int(seed), 0x416, 5]))
+    rms = float(rng.uniform(*RELIEF_RMS_RANGE_M))
+    lo, hi = RELIEF_WAVELENGTH_RANGE_M
+    lam = np.exp(rng.uniform(math.log(lo), math.log(hi), RELIEF_COMPONENTS))
+    return Relief(rms_m=round(rms, 4), wavelength_m=tuple(float(v) for v in lam),
+                  direction_rad=tuple(float(v) for v in rng.uniform(0, np.pi,
+                                                                    RELIEF_COMPONENTS)),
+                  phase=tuple(float(v) for v in rng.uniform(0, 2 * np.pi,
+                                                            RELIEF_COMPONENTS)))
+
+
 def calibration_error(seed: int) -> tuple[float, float]:
     """The calibration error of random rig ``seed``: ``(mast height m, pitch deg)`` that
     :func:`cropheight_jax.synth.field.make_random_depth_field` adds to the session's
@@ -1127,6 +1220,8 @@ class RandomSession:
     speed: PassSpeed | None = None
     #: the ranges it was drawn from (:data:`RANGES`)
     ranges: str = "generator"
+    #: the ground's relief under the rows (:func:`rig_relief`); None: flat (not drawn)
+    relief: Relief | None = None
 
     def describe(self, *, with_calibration_error: bool = False) -> dict:
         """The conditions as plain numbers (a random field's ``synthetic_rig``), with the
@@ -1143,6 +1238,8 @@ class RandomSession:
             d.update(self.speed.describe())
         if self.ranges != "generator":
             d["ranges"] = self.ranges
+        if self.relief is not None:
+            d.update(self.relief.describe(self.rig.row_distance_m, np.arange(0.0, 8.0, 0.01)))
         if with_calibration_error:
             dh, dp = calibration_error(self.seed)
             d["calibration_error"] = {"mast_height_m": dh, "camera_pitch_deg": dp,
@@ -1231,7 +1328,7 @@ def random_rig(rng: np.random.Generator, *, frame_shape=(480, 640),
 def random_session(seed: int, *, n_plots: int = 4, frame_shape=None,
                    tops: str = "in_view", roll: bool = True,
                    noise: bool = True, travel: float | None = None,
-                   ranges: str = "generator") -> RandomSession:
+                   ranges: str = "generator", relief: bool = True) -> RandomSession:
     """The conditions of a random depth session: a rig and a season, deterministic in ``seed``.
 
     One plot is short (:data:`SHORT_PLOT_M`) in front of rows
@@ -1257,6 +1354,8 @@ def random_session(seed: int, *, n_plots: int = 4, frame_shape=None,
     writes every session's ``plant_spacing_m`` (a trial's seeding is known). ``ranges``
     (:data:`RANGES`): ``"wide"`` draws the rig, the plant spacing and the CVs from the
     probe's wider ranges (:data:`WIDE_RIG_RANGES`; the same seed, the same other draws).
+    The ground under the rows is lifted by :func:`rig_relief` (a stream of its own;
+    ``relief=False``: the plane the calibration describes, the sessions before it).
     """
     _, spacing_r, cv_r = _ranges(ranges)       # the rig's: random_rig draws it
     if n_plots < 2:
@@ -1307,7 +1406,8 @@ def random_session(seed: int, *, n_plots: int = 4, frame_shape=None,
                          write_row_distance=bool(rng.random() < 0.5),
                          frame_shape=tuple(frame_shape), plant_spacing_m=spacing,
                          height_cv=cv, noise_sigma_1m_m=rig_noise(seed) if noise else None,
-                         speed=speed, ranges=ranges)
+                         speed=speed, ranges=ranges,
+                         relief=rig_relief(seed) if relief else None)
 
 
 def build_random_scene(rs: RandomSession, *, frames_per_plot: int = 30,
@@ -1323,4 +1423,4 @@ def build_random_scene(rs: RandomSession, *, frames_per_plot: int = 30,
                        gap_m=rs.gap_m, missing_plant_p=rs.missing_plant_p,
                        plant_spacing_m=rs.plant_spacing_m, height_cv=rs.height_cv,
                        noise_sigma_1m_m=NOISE_SIGMA_1M_M if rs.noise_sigma_1m_m is None
-                       else rs.noise_sigma_1m_m)
+                       else rs.noise_sigma_1m_m, relief=rs.relief)

@@ -126,7 +126,7 @@ def make_random_depth_field(path: str | os.PathLike, *, seeds, n_plots: int = 4,
                             compression: str = "lzf", tops: str = "in_view",
                             calibration_error: bool = False, roll: bool = True,
                             noise: bool = True, travel: float | None = None,
-                            ranges: str = "generator") -> str:
+                            ranges: str = "generator", relief: bool = True) -> str:
     """Writes a season file of random depth rigs (one session per seed) and returns its path.
 
     Session ``rig_<seed>`` is :func:`cropheight_jax.synth.depth.random_session` of that
@@ -148,7 +148,9 @@ def make_random_depth_field(path: str | os.PathLike, *, seeds, n_plots: int = 4,
     ``frames_per_plot`` counted at 5 cm per frame (plots keep their length). The rig's
     conditions are in the session's ``synthetic_rig`` attribute (JSON, with
     ``calibration_error`` when drawn). ``ranges``: the generator's or the probe's wider
-    ones (:data:`cropheight_jax.synth.depth.RANGES`). Written atomically.
+    ones (:data:`cropheight_jax.synth.depth.RANGES`). ``relief``: the ground under the
+    rows undulates (:func:`cropheight_jax.synth.depth.rig_relief`; False: flat). Written
+    atomically.
     """
     import json
 
@@ -164,7 +166,7 @@ def make_random_depth_field(path: str | os.PathLike, *, seeds, n_plots: int = 4,
         for j, s in enumerate(seeds):
             rs = sd.random_session(s, n_plots=n_plots, frame_shape=depth_shape,
                                    tops=tops, roll=roll, noise=noise, travel=travel,
-                                   ranges=ranges)
+                                   ranges=ranges, relief=relief)
             fpp, alley = sd.pass_frames(rs.speed, frames_per_plot, 4)
             name = f"rig_{s}"
             sd.write_depth_session(
@@ -178,7 +180,7 @@ def make_random_depth_field(path: str | os.PathLike, *, seeds, n_plots: int = 4,
                                           rs.height_cv]),
                 write_row_distance=rs.write_row_distance, write_plant_spacing=True,
                 noise_sigma_1m_m=sd.NOISE_SIGMA_1M_M if rs.noise_sigma_1m_m is None
-                else rs.noise_sigma_1m_m, speed=rs.speed)
+                else rs.noise_sigma_1m_m, speed=rs.speed, relief=rs.relief)
             a = f["sessions"][name].attrs
             if calibration_error:
                 dh, dp = sd.calibration_error(s)

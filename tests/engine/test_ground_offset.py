@@ -7,7 +7,10 @@ flag says so), and a pitch set 1.5 degrees too steep. The engine fits the ground
 frames sampled over each session (as ``calibrate.py --depth`` does) and flags every
 plot of the sessions whose calibration puts that ground more than
 ``qa.depth_ground_offset_m`` off at the measured row; ``depth.ground_plane`` "auto" or
-"fitted" measures the heights above that fitted ground instead.
+"fitted" measures the heights above that fitted ground instead. Those tests measure on
+the plane alone (``depth.local_ground`` off); with the local ground (default) the
+heights stand on the ground seen near the row, which a wrong mast height or pitch moves
+with the plants: the means come back and the flag, not needed, is not raised.
 """
 import h5py
 import numpy as np
@@ -21,6 +24,8 @@ from cropheight_jax.pipelines.depth_calibration import ground_offset_at
 from cropheight_jax.synth import depth as sd
 
 WRONG = {"true": {}, "mast_high": {"mast_height_m": 0.05}, "pitch_steep": {"camera_pitch_deg": 1.5}}
+#: The plane alone: the check and ``ground_plane`` as they act without the local ground.
+PLANE = DepthConfig(local_ground=False)
 
 
 @pytest.fixture(scope="module")
@@ -40,13 +45,13 @@ def field(tmp_path_factory):
 
 @pytest.fixture(scope="module")
 def run(field):
-    return process_season(str(field), str(field.parent / "out"), config=RunConfig(),
-                          progress=False)
+    return process_season(str(field), str(field.parent / "out"),
+                          config=RunConfig(depth=PLANE), progress=False)
 
 
 @pytest.fixture(scope="module")
 def run_auto(field):
-    cfg = RunConfig(depth=DepthConfig(ground_plane="auto"))
+    cfg = RunConfig(depth=DepthConfig(ground_plane="auto", local_ground=False))
     return process_season(str(field), str(field.parent / "out_auto"), config=cfg,
                           progress=False)
 
@@ -93,10 +98,11 @@ def test_auto_measures_a_wrong_calibration_on_the_fitted_ground(run, run_auto):
             assert m == plain[(session, plot, method)]
         else:   # back at the true calibration's, which the file's missed by 4-10 %: the
             # fitted ground's pitch, mast height and roll differ from the rig's by 0.06 deg,
-            # 3 mm and 0.02 deg here, which moves the registered means by <= 0.2 %, but
-            # method 1's peaks on the short plot by 2.0 % (its known sensitivity: a frame's
-            # peaks there are few, and a tiny change of the ground moves which ones count)
-            rel = 0.005 if method == "registered" else 0.025
+            # 3 mm and 0.02 deg here, which moves the registered means by <= 1.7 % (the
+            # plants stand on the rough ground the plane is fitted to), but method 1's
+            # peaks on the short plot by 2.0 % (its known sensitivity: a frame's peaks
+            # there are few, and a tiny change of the ground moves which ones count)
+            rel = 0.02 if method == "registered" else 0.025
             assert m == pytest.approx(truth, rel=rel), (session, plot, method)
     assert abs(plain[("mast_high", "P1", "registered")] / plain[("true", "P1", "registered")]
                - 1) > 0.05
@@ -115,7 +121,7 @@ def test_auto_measures_a_wrong_calibration_on_the_fitted_ground(run, run_auto):
 def test_fitted_always_replaces_the_calibration(field, run):
     """``ground_plane="fitted"`` measures every session above its fitted ground, the
     exact one too (within the fit's few millimetres), even with the check off."""
-    cfg = RunConfig(depth=DepthConfig(ground_plane="fitted"),
+    cfg = RunConfig(depth=DepthConfig(ground_plane="fitted", local_ground=False),
                     qa=QAConfig(depth_ground_offset_m=0.0, depth_roll_deg=0.0))
     res = process_season(str(field), str(field.parent / "out_fitted"), config=cfg,
                          progress=False)
@@ -125,6 +131,32 @@ def test_fitted_always_replaces_the_calibration(field, run):
     for (session, plot, method), m in _means(res).items():
         assert m == pytest.approx(plain[("true", plot, method)], abs=0.012)
     assert all("ground_offset" not in r["qa_flags"] for r in res.rows)     # check off
+
+
+def test_the_local_ground_takes_a_wrong_calibration_out(field, run):
+    """Default config: each frame's heights stand on the ground it sees near the row, so a
+    mast 5 cm high or a pitch 1.5 deg steep moves that ground and the plants alike; every
+    plot's mean comes back to the true calibration's and no plot is flagged
+    ``ground_offset`` (run.json's check still states the offsets). The mast's offset
+    cancels exactly; the pitch's moves the heights by ``-Z dtheta``, which the ground's line
+    in Z takes out at the row within 1 % for the registered means and 5 % for method 1's
+    few peaks on the short plot (-4.1 % here against the true calibration's, -8.2 % on the
+    plane alone)."""
+    res = process_season(str(field), str(field.parent / "out_local"), config=RunConfig(),
+                         progress=False)
+    local, plane = _means(res), _means(run)
+    for (session, plot, method), m in local.items():
+        truth = local[("true", plot, method)]
+        rel = 0.01 if method == "registered" else 0.05
+        assert m == pytest.approx(truth, rel=rel), (session, plot, method, m, truth)
+        if session == "mast_high":
+            assert m == pytest.approx(truth, abs=1e-4)
+    assert abs(plane[("mast_high", "P1", "registered")]
+               / plane[("true", "P1", "registered")] - 1) > 0.05        # on the plane alone
+    assert all("ground_offset" not in r["qa_flags"] for r in res.rows)
+    for n, s in res.run_json["sessions"].items():
+        assert s["ground_check"]["offset_at_row_m"] == pytest.approx(
+            run.run_json["sessions"][n]["ground_check"]["offset_at_row_m"], abs=1e-9)
 
 
 def test_the_check_can_be_turned_off(tmp_path):

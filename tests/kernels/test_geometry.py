@@ -17,6 +17,7 @@ Tolerances:
 | edge-aware mean of depth | float32 | NumPy loop, float64 | rtol 1e-5, atol 2e-5 m |
 | prominences | float32 | scipy.signal.peak_prominences | exact (differences of inputs) |
 | depth noise at 1 m (median of inverse-depth second differences) | float32 | NumPy float64 | rtol 1e-3 |
+| ground level (densest height bin, refined line fits in Z) | float32 | NumPy float64 | count exact, level atol 1e-5 m |
 """
 from __future__ import annotations
 
@@ -213,6 +214,60 @@ def test_z_histogram_matches_numpy(stride, rng):
     np.testing.assert_array_equal(got, ref)       # integer counts: exact
 
 
+def np_ground_level(Y, Z, mask, z_row, search_m, bin_m, refine_m, stride):
+    """float64 NumPy reference of geometry.ground_level."""
+    Y, Z = Y[::stride, ::stride].astype(np.float64), Z[::stride, ::stride].astype(np.float64)
+    mask = mask[::stride, ::stride]
+    nb = max(int(np.ceil(2 * search_m / bin_m)), 3)
+    lo = -0.5 * nb * np.float32(bin_m)
+    keep = mask & (Y >= lo) & (Y < -lo)
+    counts = np.bincount(np.clip(np.floor((Y[keep] - lo) / np.float32(bin_m)).astype(int),
+                                 0, nb - 1), minlength=nb)
+    i = int(np.argmax(np.convolve(counts, np.ones(3), mode="same")))  # first of the fullest
+    a, b, n = lo + (i + 0.5) * np.float32(bin_m), 0.0, 0
+    dz = Z - z_row
+    for _ in range(geometry.GROUND_LEVEL_PASSES):
+        near = keep & (np.abs(Y - a - b * dz) <= refine_m)
+        n = int(near.sum())
+        if n:
+            z, y = dz[near], Y[near]
+            b = np.mean((z - z.mean()) * (y - y.mean())) / (
+                np.var(z) + geometry.GROUND_SLOPE_RIDGE_M2)
+            a = y.mean() - b * z.mean()
+    return (float(a) if n else np.nan), n
+
+
+@pytest.mark.parametrize("stride", [1, 2])
+def test_ground_level_matches_numpy(stride, rng):
+    for _ in range(4):
+        g, slope, z_row = (float(rng.uniform(-0.08, 0.08)), float(rng.uniform(-0.1, 0.1)),
+                           float(rng.uniform(0.6, 1.6)))
+        Z = rng.uniform(z_row - 0.4, z_row + 0.2, (H, W)).astype(np.float32)
+        Y = (g + slope * (Z - z_row) + rng.normal(0, 0.004, (H, W))).astype(np.float32)
+        plant = rng.random((H, W)) < 0.45
+        Y[plant] = rng.uniform(-0.02, 1.5, plant.sum()).astype(np.float32)   # leaves, stalks
+        mask = rng.random((H, W)) < 0.9
+        kw = dict(search_m=0.15, bin_m=0.01, refine_m=0.02, stride=stride)
+        got, n = (np.asarray(v) for v in geometry.ground_level(Y, Z, mask, np.float32(z_row),
+                                                               **kw))
+        ref, nref = np_ground_level(Y, Z, mask, np.float32(z_row), kw["search_m"], kw["bin_m"],
+                                    kw["refine_m"], stride)
+        assert int(n) == nref                           # integer count: exact
+        np.testing.assert_allclose(float(got), ref, atol=1e-5)
+        assert abs(float(got) - g) < 0.004               # the ground under the row
+
+
+def test_ground_level_without_ground_pixels_is_nan(rng):
+    Y = rng.uniform(0.3, 1.5, (H, W)).astype(np.float32)     # plants only
+    Z = np.ones((H, W), np.float32)
+    kw = dict(search_m=0.15, bin_m=0.01, refine_m=0.02)
+    got, n = geometry.ground_level(Y, Z, np.ones((H, W), bool), np.float32(1.0), **kw)
+    assert np.isnan(float(got)) and float(n) == 0
+    got, n = geometry.ground_level(np.zeros((H, W), np.float32), Z, np.zeros((H, W), bool),
+                                   np.float32(1.0), **kw)
+    assert np.isnan(float(got)) and float(n) == 0
+
+
 def test_mode_near_matches_numpy(rng):
     for _ in range(5):
         counts = np.round(rng.random(60) * 30).astype(np.float32)
@@ -353,6 +408,16 @@ class TestDeproject(KernelChecks):
         c = _calib(rng)
         return (_depth(rng, c["depth_scale_m"]), np.float32(c["fx"]), np.float32(c["fy"]),
                 np.float32(c["cx"]), np.float32(c["cy"]), np.float32(c["depth_scale_m"]))
+
+
+class TestGroundLevel(KernelChecks):
+    kernel = staticmethod(functools.partial(geometry.ground_level, search_m=0.15, bin_m=0.01,
+                                            refine_m=0.02, stride=2))
+
+    def make_args(self, rng):
+        Y = rng.normal(0.02, 0.01, (H, W)).astype(np.float32)
+        Z = rng.uniform(0.8, 1.4, (H, W)).astype(np.float32)
+        return Y, Z, rng.random((H, W)) < 0.8, np.float32(rng.uniform(0.9, 1.3))
 
 
 class TestGridResampleAt(KernelChecks):

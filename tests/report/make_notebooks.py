@@ -343,7 +343,7 @@ grid = depth.metric_grid(cfg)
 contour = jit(geometry.grid_resample, "x0_m", "step_m", "size", "max_span")(
     ymax, x_at, 0.5 * z_at / calib.fx, x0_m=float(grid[0]), step_m=cfg.grid_step_m,
     size=cfg.grid_size, max_span=cfg.grid_max_span)
-pipe_contour, pipe_x, pipe_z, _, _ = jit(depth.frame_contour, "cfg")(d, calib, cfg=cfg)
+pipe_contour, pipe_x, pipe_z = jit(depth.frame_contour, "cfg")(d, calib, cfg=cfg)[:3]
 a, b = np.asarray(contour), np.asarray(pipe_contour)
 print(f"{np.isfinite(a).sum()} of {a.size} grid samples measured; same samples as "
       f"depth.frame_contour: {np.array_equal(np.isfinite(a), np.isfinite(b))}, largest "

@@ -357,6 +357,11 @@ def test_synth_command_draws_or_pins_the_random_rigs_frame_size(tmp_path, capsys
     with pytest.raises(SystemExit) as e:
         main(["synth", str(wide), *argv, "--rig-ranges", "narrow"])
     assert e.value.code == 2
+    flat = tmp_path / "flat.h5"
+    assert main(["synth", str(flat), *argv, "--depth-shape", "48", "64", "--rig-flat"]) == 0
+    with h5py.File(drawn, "r") as a, h5py.File(flat, "r") as b:
+        assert "relief_rms_m" in json.loads(a["sessions/rig_4"].attrs["synthetic_rig"])
+        assert "relief_rms_m" not in json.loads(b["sessions/rig_4"].attrs["synthetic_rig"])
     capsys.readouterr()
 
 
@@ -427,3 +432,43 @@ def test_pass_speed_is_drawn_apart_and_moves_the_camera():
     for bad in (0.0, -0.05, float("nan"), 2.0):
         with pytest.raises(ValueError, match="travel"):
             sd.random_session(5, travel=bad)
+
+
+def test_relief_is_drawn_apart_and_the_plants_stand_on_the_ground():
+    """Each random rig's relief comes from a stream of its own (the rig, its planting and
+    its noise are the flat session's), within RELIEF_RMS_RANGE_M; the ground the frames show
+    and every plant's base follow it, and the truth stays each plant's height above its
+    own base."""
+    reliefs = [sd.rig_relief(s) for s in range(1, 41)]
+    assert reliefs == [sd.rig_relief(s) for s in range(1, 41)]              # deterministic
+    rms = np.array([r.rms_m for r in reliefs])
+    lo, hi = sd.RELIEF_RMS_RANGE_M
+    assert np.all((rms >= lo - 1e-4) & (rms <= hi + 1e-4)) and np.ptp(rms) > 0.5 * (hi - lo)
+    lam = np.concatenate([r.wavelength_m for r in reliefs])
+    assert lam.min() >= sd.RELIEF_WAVELENGTH_RANGE_M[0] and lam.max() <= sd.RELIEF_WAVELENGTH_RANGE_M[1]
+    a, b = sd.random_session(7, roll=False), sd.random_session(7, roll=False, relief=False)
+    assert a.relief == sd.rig_relief(7) and b.relief is None
+    assert a.rig == b.rig and a.noise_sigma_1m_m == b.noise_sigma_1m_m
+    da = dict(a.describe())
+    assert da.pop("relief_rms_m") == a.relief.rms_m and da.pop("relief_row_rms_m") > 0
+    assert da == b.describe()
+    # the vehicle rides the ground under the camera: no relief there
+    x = np.linspace(0, 10, 50)
+    np.testing.assert_allclose(a.relief.height(x, 0.0), 0.0, atol=1e-12)
+    sa, sb = sd.build_random_scene(a), sd.build_random_scene(b)
+    np.testing.assert_array_equal(sa.truth["plant_height_m"], sb.truth["plant_height_m"])
+    P = sa.plants
+    np.testing.assert_allclose(P["base_y"], a.relief.height(P["x"], P["z"]), atol=1e-12)
+    np.testing.assert_array_equal(sb.plants["base_y"], 0.0)
+    # a noise-free frame (level camera: its z-buffer is its image): the ground pixels lie
+    # on the relief at their place, up to the roughness (clods under half a metre)
+    from cropheight_jax.pipelines import depth as PD
+    d = sd.render_depth_frames(sa, [5], noise=False)[0]
+    X, Y, Z, _, valid = (np.asarray(v) for v in PD.robot_planes(
+        d, PD.DepthCalib.from_attrs(sa.calibration), cfg=PD.DepthConfig()))
+    lab = sd._zbuffer(sa, 5) & np.uint32(0xFF)
+    g = valid & (lab == sd.LABEL_GROUND) & (Z > 0.3) & (Z < 2.5)
+    Xw = X[g] + sa.x_cam_m[5]
+    d = Y[g] - a.relief.height(Xw, Z[g])
+    assert abs(np.median(d)) < 0.002 and np.std(d) < 2 * sd.GROUND_RMS_M, (np.median(d),
+                                                                            np.std(d))

@@ -1,0 +1,122 @@
+"""The local ground: heights above the ground seen near the row, not the session's plane.
+
+| what | reference | tolerance |
+| --- | --- | --- |
+| ``local_ground``'s track (positions, window medians) | NumPy loop over the seeing frames, float64 | exact positions, 1e-12 m |
+| ``LocalGround.at`` | ``np.interp`` of the track, flat beyond its ends | 1e-12 m |
+| ``above_local_ground`` | inputs minus the track at each sample's position | float32 rounding (1e-6 m) |
+| plot means on ground lifted by a relief (2-5 cm at the row) | the plot's true plant heights (from their own bases) | 4 % with the local ground; without it the 0.5 m plot reads > 6 % (method 1) and > 10 % (method 2) low |
+"""
+import dataclasses
+
+import numpy as np
+import pytest
+
+from cropheight_jax.bench import accuracy as A
+from cropheight_jax.config.depth import DepthConfig
+from cropheight_jax.pipelines import depth_plots as DP
+from cropheight_jax.synth import depth as sd
+
+
+def _np_track(level, pixels, shift, cfg):
+    """Brute-force reference of local_ground's track."""
+    steps = np.asarray(shift, np.float64)[1:].copy()
+    fin = np.isfinite(steps)
+    moving = steps[fin][np.abs(steps[fin]) >= DP.STANDING_STEP_M]
+    med = float(np.median(moving if moving.size else steps[fin])) if fin.any() else 0.0
+    steps[~fin] = med
+    x = np.concatenate([[0.0], np.cumsum(steps)])
+    seen = [i for i in range(len(level)) if np.isfinite(level[i])
+            and pixels[i] >= cfg.local_ground_min_pixels]
+    xs = sorted((x[i], i) for i in seen)
+    out = []
+    for xi, _ in xs:
+        near = [level[j] for j in seen if abs(x[j] - xi) <= cfg.local_ground_window_m / 2 + 1e-9]
+        out.append(np.median(near))
+    return x, np.array([v for v, _ in xs]), np.array(out)
+
+
+def test_local_ground_matches_a_loop(rng):
+    cfg = DepthConfig()
+    for _ in range(5):
+        F = int(rng.integers(5, 60))
+        level = rng.normal(0.02, 0.02, F)
+        level[rng.random(F) < 0.2] = np.nan
+        pixels = rng.integers(0, 80, F).astype(np.float32)
+        shift = rng.uniform(0.01, 0.12, F)
+        shift[rng.random(F) < 0.15] = np.nan
+        lg = DP.local_ground(level, pixels, shift, cfg=cfg)
+        x, xs, ref = _np_track(level, pixels, shift, cfg)
+        np.testing.assert_allclose(lg.offset_m, x, rtol=0, atol=1e-12)
+        np.testing.assert_allclose(lg.x_m, xs, rtol=0, atol=1e-12)
+        np.testing.assert_allclose(lg.level_m, ref, rtol=0, atol=1e-12)
+        assert lg.frames_seen == xs.size
+        if xs.size:
+            q = rng.uniform(-0.5, 0.5, (F, 7))
+            q[0, 0] = np.nan
+            got = lg.at(q)
+            want = np.interp(x[:, None] + q, xs, ref)
+            assert np.isnan(got[0, 0])
+            np.testing.assert_allclose(got[1:], want[1:], rtol=0, atol=1e-12)
+
+
+def test_local_ground_off_or_unseen_leaves_the_plane():
+    level = np.array([0.03, 0.04, np.nan, 0.05])
+    shift = np.full(4, 0.05)
+    off = DP.local_ground(level, np.full(4, 100.0), shift,
+                          cfg=dataclasses.replace(DepthConfig(), local_ground=False))
+    assert off.x_m.size == 0 and off.frames_seen == 3
+    np.testing.assert_array_equal(off.at(np.zeros((4, 2))), 0.0)
+    few = DP.local_ground(level, np.full(4, 3.0), shift, cfg=DepthConfig())   # < min pixels
+    assert few.x_m.size == 0 and few.frames_seen == 0
+    c = np.ones((4, 3), np.float32)
+    c2, ph2, _ = DP.above_local_ground(c, np.zeros(3, np.float32), c, np.zeros((4, 3)), level,
+                                       np.full(4, 3.0), shift, cfg=DepthConfig())
+    np.testing.assert_array_equal(c2, c)
+    np.testing.assert_array_equal(ph2, c)
+
+
+def test_above_local_ground_subtracts_the_track_at_each_sample(rng):
+    F, K = 12, 9
+    level = np.linspace(0.0, 0.055, F)          # the ground rises 5.5 cm over the run
+    shift = np.full(F, 0.05)
+    contour = rng.uniform(0.3, 1.2, (F, K)).astype(np.float32)
+    cx = np.linspace(-0.2, 0.2, K).astype(np.float32)
+    ph = contour[:, :3].copy()
+    px = np.broadcast_to(cx[:3], (F, 3)).copy()
+    px[2, 1] = np.nan
+    ph[2, 1] = np.nan
+    cfg = dataclasses.replace(DepthConfig(), local_ground_window_m=0.01)    # no smoothing
+    c2, ph2, lg = DP.above_local_ground(contour, cx, ph, px, level, np.full(F, 500.0), shift,
+                                        cfg=cfg)
+    pos = 0.05 * np.arange(F)[:, None] + cx[None, :]
+    want = contour - np.interp(pos, pos[:, 4], level)
+    np.testing.assert_allclose(c2, want, rtol=0, atol=1e-6)
+    np.testing.assert_allclose(ph2[~np.isnan(ph)], want[:, :3][~np.isnan(ph)], rtol=0,
+                               atol=1e-6)
+    assert np.isnan(ph2[2, 1]) and lg.frames_seen == F
+
+
+@pytest.mark.slow
+def test_plots_on_ground_lifted_by_a_relief():
+    """The ground under the row stands 2-5 cm off the plane the vehicle rides on
+    (:class:`synth.depth.Relief`); the calibration's plane alone reads the 0.5 m plot 7.5 %
+    (method 1) and 12 % (method 2) low, the local ground measures every plot within 4 %."""
+    rig = sd.Rig(mast_height_m=2.6, camera_pitch_deg=50.0, row_distance_m=1.2,
+                 row_spacing_m=0.75, hfov_deg=90.0)
+    relief = sd.Relief(rms_m=0.05, wavelength_m=(8.0,), direction_rad=(1.0,), phase=(0.0,))
+    sc = sd.build_scene(plot_order=[0, 1, 2], plot_height_m=[0.4, 1.2, 0.5], setup=rig, seed=3,
+                        frames_per_plot=20, alley_frames=3, relief=relief,
+                        back_height_m=np.array([[1.6, 0.5, 1.5], [1.6, 0.5, 1.5]]))
+    lift = [float(np.mean(relief.height(sc.truth["plant_x_m"][sc.truth["plant_plot_index"] == p],
+                                        rig.row_distance_m))) for p in range(3)]
+    assert min(lift) < -0.04 and max(lift) < -0.02, lift      # the scene is what it says
+    depth = sd.render_depth_frames(sc)
+    for on in (True, False):
+        cfg = dataclasses.replace(DepthConfig(), local_ground=on)
+        _, res, _ = A.run_depth_session(depth, sc.plot_index, sc.calibration, cfg)
+        e1, e2, _ = A.plot_errors(res, sc.plot_index, sc.truth, cfg, signed=True)
+        if on:
+            assert np.all(np.abs(e1) < 0.04) and np.all(np.abs(e2) < 0.04), (e1, e2)
+        else:
+            assert e1[2] < -0.06 and e2[2] < -0.10, (e1, e2)
