@@ -134,9 +134,14 @@ class DepthConfig:
     """Heights above the ground seen near the row (each frame's ``ground_level_m``,
     smoothed along the plot over ``local_ground_window_m``;
     ``pipelines.depth_plots.local_ground``) instead of above the session's ground plane
-    alone. See docs/depth_method.md ("Local ground")."""
+    alone. See docs/depth_method.md ("The ground under the row")."""
     local_ground_window_m: float = 0.3
     """Length of row (m, > 0) the local ground is the median over (frames by their travel)."""
+    local_ground_deadband_m: float = 0.0
+    """The local ground is moved this much (m, >= 0) towards the plane (levels within it
+    count as the plane), for ground the level cannot tell from the plane (the crests of
+    the clods an oblique camera sees read a few mm high). Default 0: docs/depth_method.md
+    ("The ground under the row")."""
     local_ground_min_pixels: int = 10
     """A frame sees the ground when its level took at least this many pixels (>= 1; the
     step counts every ``pipelines.depth.GROUND_STRIDE``-th row and column)."""
@@ -365,6 +370,7 @@ class DepthConfig:
         need(self.ground_half_width_m > 0, "ground_half_width_m must be > 0")
         need(isinstance(self.local_ground, bool), "local_ground must be true or false")
         need(self.local_ground_window_m > 0, "local_ground_window_m must be > 0")
+        need(self.local_ground_deadband_m >= 0, "local_ground_deadband_m must be >= 0")
         need(self.local_ground_min_pixels >= 1, "local_ground_min_pixels must be >= 1")
         need(0 < self.mode_min_frac <= 1, "mode_min_frac must be in (0, 1]")
         need(0 <= self.mode_min_prominence <= 1, "mode_min_prominence must be in [0, 1]")
@@ -432,7 +438,8 @@ PLOT_STAGE_FIELDS: tuple[str, ...] = (
     "registered_estimator", "registered_mean", "hidden_plants", "hidden_min_frac",
     "reg_peak_frac", "cluster_radius_frac", "cluster_min_support", "gap_low_z",
     "leaf_off_line_m", "leaf_off_line_frac", "leaf_off_line_sides", "leaf_as",
-    "local_ground", "local_ground_window_m", "local_ground_min_pixels")
+    "local_ground", "local_ground_window_m", "local_ground_min_pixels",
+    "local_ground_deadband_m")
 
 
 @functools.lru_cache(maxsize=64)

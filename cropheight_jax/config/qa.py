@@ -64,9 +64,10 @@ class QAConfig:
         return max(self.depth_ground_offset_m, k)
     depth_min_ground_seen: float = 0.5
     """ground_offset: not raised for a plot whose heights stand on the ground seen near the
-    row (``depth.local_ground``) in at least this fraction of its frames (> 1: always
-    checked): a mast height or pitch off the rig's moves that ground and the plants at
-    the row by the same height, which the local ground takes out."""
+    row (``depth.local_ground``) in at least this fraction of the frames the step looked
+    for it on (every ``pipelines.depth.GROUND_EVERY``-th; > 1: always checked): a mast
+    height or pitch off the rig's moves that ground and the plants at the row by the same
+    height, which the local ground takes out."""
     depth_roll_deg: float = 2.0
     """camera_roll: the ground fitted to the session's frames gives the camera a roll about
     its optical axis farther than this (degrees) from the calibration's (its

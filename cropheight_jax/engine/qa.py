@@ -63,7 +63,8 @@ FLAGS: dict[str, QAFlag] = {f.name: f for f in (
            "sampled frames, at the measured row, above max(qa.depth_ground_offset_m, "
            "qa.depth_ground_offset_noise x the session's depth noise at 1 m) or below its "
            "negative; not raised for a plot whose heights stand on the ground seen near the "
-           "row (depth.local_ground) in at least qa.depth_min_ground_seen of its frames"),
+           "row (depth.local_ground) in at least qa.depth_min_ground_seen of the frames "
+           "looked at for it"),
     QAFlag("camera_roll", "depth",
            "the camera is turned about its optical axis by more than the calibration says "
            "(a leaning mast; the file has no or a wrong camera_roll_deg): the ground tilts "

@@ -385,6 +385,9 @@ class DepthRunner:
         row = self.row.prior(batch.start, B) if self.row is not None \
             else self.pipe.no_row_prior(B, cfg=self.cfg)
         noise = np.float32(self.noise_1m)
+        # the ground is measured on every GROUND_EVERY-th frame of the session, counted from
+        # its first frame whatever the batches, units (Dask) or start (api.run_frames)
+        state = state._replace(valid_frames=np.int32(batch.start))
         arrays, calib = (batch.frames, batch.valid, batch.plot_index, row.z_m), self.calib
         if self.sharding is not None:  # frames split over the devices, state/calib replicated
             state, arrays, calib = self.sharding.place_step(state, arrays, calib)

@@ -132,8 +132,11 @@ def local_ground(level_m, pixels, shift_m, *, cfg: DepthConfig) -> LocalGround:
     its front-row band around its camera) took at least ``cfg.local_ground_min_pixels``
     pixels. Frames are placed along the run by their chained shifts (missing ones the
     run's median step); the local ground at a seeing frame is the median level of the
-    seeing frames within half ``cfg.local_ground_window_m`` of it (a frame that took
-    leaves for the ground stands out), and :meth:`LocalGround.at` interpolates it.
+    seeing frames within half ``cfg.local_ground_window_m`` of it, moved
+    ``cfg.local_ground_deadband_m`` towards the plane, and :meth:`LocalGround.at`
+    interpolates it (the step looks every ``GROUND_EVERY`` frames: from about 5 cm of
+    travel per frame on, the window holds one level; docs/depth_method.md, "The ground
+    under the row").
     Heights above the local ground are the heights above the plane minus it.
 
     Args:
@@ -141,7 +144,8 @@ def local_ground(level_m, pixels, shift_m, *, cfg: DepthConfig) -> LocalGround:
       pixels: (F,) the pixels each level took (NaN: the step did not look).
       shift_m: (F,) the run's shifts (``shift_m[0]`` ignored).
       cfg: ``local_ground`` (False: no frame counts as seeing the ground, the plane
-        stays), ``local_ground_window_m``, ``local_ground_min_pixels``.
+        stays), ``local_ground_window_m``, ``local_ground_min_pixels``,
+        ``local_ground_deadband_m`` (the track moved that much towards the plane).
 
     Returns:
       :class:`LocalGround` (``frames_seen`` counts the seeing frames either way).
@@ -162,6 +166,8 @@ def local_ground(level_m, pixels, shift_m, *, cfg: DepthConfig) -> LocalGround:
         d = np.abs(xs[a:a + LOCAL_GROUND_CHUNK, None] - xs[None, :])
         med[a:a + LOCAL_GROUND_CHUNK] = np.nanmedian(
             np.where(d <= half + 1e-9, ls[None, :], np.nan), axis=1)
+    db = cfg.local_ground_deadband_m
+    med = np.sign(med) * np.maximum(np.abs(med) - db, 0.0)
     return LocalGround(offset, xs, med, n_seen, n_looked)
 
 

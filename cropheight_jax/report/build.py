@@ -542,7 +542,7 @@ def registered_panels(d: D.ReportData, s: D.SessionInfo, runs) -> list[dict]:
       ``plot_id, plant_count, title, x, contour, plant_x, plant_h, truth_x,
       truth_h, xlim`` (truth positions in the run's registered frame).
     """
-    from cropheight_jax.pipelines.depth import register_plot
+    from cropheight_jax.pipelines.depth import above_local_ground, register_plot
     cfg = d.config.depth
     truth_h, truth_x = s.truth.get("plant_height_m"), s.truth.get("plant_x_m")
     truth_p, cam_x = s.truth.get("plant_plot_index"), s.truth.get("camera_x_m")
@@ -556,8 +556,15 @@ def registered_panels(d: D.ReportData, s: D.SessionInfo, runs) -> list[dict]:
     for p in sorted(longest)[:MAX_REGISTERED_PLOTS]:
         a, b = longest[p]
         arr = D.read_frame_results(d.frames_path, s.name, ("contour_m", "contour_x_m", "shift_m",
-                                                            "contour_z_m"), start=a, stop=b)
-        r = register_plot(arr["contour_m"], arr["contour_x_m"], arr["shift_m"], cfg=cfg,
+                                                            "contour_z_m", "ground_level_m",
+                                                            "ground_pixels"), start=a, stop=b)
+        contour = arr["contour_m"]
+        if "ground_level_m" in arr and "ground_pixels" in arr:    # as the engine measured it
+            contour, _, _ = above_local_ground(
+                contour, arr["contour_x_m"], np.zeros((len(contour), 0), np.float32),
+                np.zeros((len(contour), 0), np.float32), arr["ground_level_m"],
+                arr["ground_pixels"], arr["shift_m"], cfg=cfg)
+        r = register_plot(contour, arr["contour_x_m"], arr["shift_m"], cfg=cfg,
                           contour_z_m=arr.get("contour_z_m"))
         pid = d.plot_ids[p] if p < len(d.plot_ids) else str(p)
         tx = th = None

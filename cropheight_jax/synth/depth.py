@@ -97,7 +97,8 @@ HOLES_PER_FRAME = 2.5
 HOLE_RADIUS_PX = (2.0, 9.0)
 #: Largest depth the sensor reports (m); farther returns are 0.
 MAX_RANGE_M = 10.0
-#: Ground roughness: RMS height (m) of a periodic random heightmap of GROUND_MAP_N^2 cells.
+#: Ground roughness: RMS height (m) of the periodic random field of GROUND_MAP_N^2 cells whose
+#: short components are the roughness (below; the roughness itself is about 4.5 mm RMS).
 GROUND_RMS_M = 0.006
 #: The roughness keeps the components of that field shorter than this (m): clods, which no
 #: plant's base follows; the ground's shape over longer stretches is its relief.
@@ -1355,7 +1356,8 @@ def random_session(seed: int, *, n_plots: int = 4, frame_shape=None,
     (:data:`RANGES`): ``"wide"`` draws the rig, the plant spacing and the CVs from the
     probe's wider ranges (:data:`WIDE_RIG_RANGES`; the same seed, the same other draws).
     The ground under the rows is lifted by :func:`rig_relief` (a stream of its own;
-    ``relief=False``: the plane the calibration describes, the sessions before it).
+    ``relief=False``: the plane the calibration describes, as the sessions before it, with
+    only their roughness's components under 0.5 m).
     """
     _, spacing_r, cv_r = _ranges(ranges)       # the rig's: random_rig draws it
     if n_plots < 2:

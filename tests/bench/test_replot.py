@@ -26,7 +26,7 @@ OTHER = {"plant_spacing_m": 0.11, "frames_mean": "samples", "frames_plot_outlier
          "cluster_radius_frac": 0.3, "cluster_min_support": 0.3, "gap_low_z": 2.0,
          "leaf_off_line_m": 0.1, "leaf_off_line_frac": 0.5, "leaf_off_line_sides": 1,
          "leaf_as": "hidden", "local_ground": False, "local_ground_window_m": 1.0,
-         "local_ground_min_pixels": 5}
+         "local_ground_min_pixels": 5, "local_ground_deadband_m": 0.004}
 
 
 @pytest.fixture(scope="module")

@@ -77,6 +77,22 @@ def test_iter_steps_covers_the_range_in_order(tmp_path):
             np.testing.assert_array_equal(v, joined[k])
 
 
+def test_depth_ground_frames_follow_the_session_not_the_batches(tmp_path):
+    """The depth step measures the ground on every GROUND_EVERY-th frame of the session:
+    the same frames from any start and batch size (a Dask unit's, run_frames')."""
+    from cropheight_jax.pipelines.depth import GROUND_EVERY
+    path = ch.make_synthetic_field(tmp_path / "f.h5", modality="depth", n_plots=1,
+                                   frames_per_plot=14, depth_setups=("A",), depth_shape=(60, 80))
+    with ch.open_season(path) as season:
+        prepared = ch.prepare_session(next(iter(season.sessions.values())))
+        full = ch.run_frames(prepared, batch_size=4)["ground_pixels"]
+        looked = np.flatnonzero(np.isfinite(full))
+        assert looked.size and np.all(looked % GROUND_EVERY == 0)
+        for start, b in ((3, 6), (5, 4), (2, 3)):
+            got = ch.run_frames(prepared, start=start, batch_size=b)["ground_pixels"]
+            np.testing.assert_array_equal(got, full[start:])
+
+
 def test_notebook_api_prepares_once_and_equals_the_season_run(tmp_path, monkeypatch):
     """run_plots of a prepared session: the same rows as the season run (bit for bit),
     with the hue band estimated once (the old session_rows estimated it twice)."""

@@ -2,7 +2,7 @@
 
 | what | reference | tolerance |
 | --- | --- | --- |
-| ``local_ground``'s track (positions, window medians) | NumPy loop over the seeing frames, float64 | exact positions, 1e-12 m |
+| ``local_ground``'s track (positions, window medians moved by the dead band towards the plane) | NumPy loop over the seeing frames, float64 | exact positions, 1e-12 m |
 | ``LocalGround.at`` | ``np.interp`` of the track, flat beyond its ends | 1e-12 m |
 | ``above_local_ground`` | inputs minus the track at each sample's position | float32 rounding (1e-6 m) |
 | plot means on ground lifted by a relief (2-5 cm at the row) | the plot's true plant heights (from their own bases) | 4 % with the local ground; without it the 0.5 m plot reads > 6 % (method 1) and > 10 % (method 2) low |
@@ -31,8 +31,9 @@ def _np_track(level, pixels, shift, cfg):
     xs = sorted((x[i], i) for i in seen)
     out = []
     for xi, _ in xs:
-        near = [level[j] for j in seen if abs(x[j] - xi) <= cfg.local_ground_window_m / 2 + 1e-9]
-        out.append(np.median(near))
+        r = cfg.local_ground_window_m / 2 + 1e-9
+        m = np.median([level[j] for j in seen if abs(x[j] - xi) <= r])
+        out.append(np.sign(m) * max(abs(m) - cfg.local_ground_deadband_m, 0.0))
     return x, np.array([v for v, _ in xs]), np.array(out)
 
 
@@ -58,6 +59,21 @@ def test_local_ground_matches_a_loop(rng):
             want = np.interp(x[:, None] + q, xs, ref)
             assert np.isnan(got[0, 0])
             np.testing.assert_allclose(got[1:], want[1:], rtol=0, atol=1e-12)
+
+
+def test_a_slow_pass_outvotes_a_frame_that_took_a_leaf_for_the_ground():
+    """At 1 cm per frame the 0.3 m window holds 8 levels: one leaf at 8 cm is outvoted
+    (from about 5 cm per frame on the window holds one level, kept as it is)."""
+    level = np.full(80, np.nan)
+    level[::4] = 0.01
+    level[40] = 0.08
+    pixels = np.where(np.isfinite(level), 100.0, np.nan)
+    cfg = DepthConfig()
+    lg = DP.local_ground(level, pixels, np.full(80, 0.01), cfg=cfg)
+    np.testing.assert_allclose(lg.level_m, 0.01 - cfg.local_ground_deadband_m)
+    assert lg.frames_seen == lg.frames_looked == 20
+    fast = DP.local_ground(level, pixels, np.full(80, 0.05), cfg=cfg)
+    assert fast.level_m.max() == pytest.approx(0.08 - cfg.local_ground_deadband_m)
 
 
 def test_local_ground_off_or_unseen_leaves_the_plane():
@@ -86,7 +102,8 @@ def test_above_local_ground_subtracts_the_track_at_each_sample(rng):
     px = np.broadcast_to(cx[:3], (F, 3)).copy()
     px[2, 1] = np.nan
     ph[2, 1] = np.nan
-    cfg = dataclasses.replace(DepthConfig(), local_ground_window_m=0.01)    # no smoothing
+    cfg = dataclasses.replace(DepthConfig(), local_ground_window_m=0.01,    # no smoothing
+                              local_ground_deadband_m=0.0)
     c2, ph2, lg = DP.above_local_ground(contour, cx, ph, px, level, np.full(F, 500.0), shift,
                                         cfg=cfg)
     pos = 0.05 * np.arange(F)[:, None] + cx[None, :]
