@@ -97,12 +97,12 @@ def test_auto_measures_a_wrong_calibration_on_the_fitted_ground(run, run_auto):
         if session == "true":
             assert m == plain[(session, plot, method)]
         else:   # back at the true calibration's, which the file's missed by 4-10 %: the
-            # fitted ground's pitch, mast height and roll differ from the rig's by 0.06 deg,
-            # 3 mm and 0.02 deg here, which moves the registered means by <= 1.7 % (the
-            # plants stand on the rough ground the plane is fitted to), but method 1's
-            # peaks on the short plot by 2.0 % (its known sensitivity: a frame's peaks
-            # there are few, and a tiny change of the ground moves which ones count)
-            rel = 0.02 if method == "registered" else 0.025
+            # fitted ground differs from the rig's by a few mm and hundredths of a degree,
+            # which moves the means by <= 0.7 % here (0.2 % before the ground's roughness lost
+            # its long components, whose plane the fit had followed); method 1's few peaks on
+            # the short plot can move more (2.0 % then: a tiny change of the ground moves
+            # which ones count)
+            rel = 0.01 if method == "registered" else 0.025
             assert m == pytest.approx(truth, rel=rel), (session, plot, method)
     assert abs(plain[("mast_high", "P1", "registered")] / plain[("true", "P1", "registered")]
                - 1) > 0.05
@@ -140,7 +140,7 @@ def test_the_local_ground_takes_a_wrong_calibration_out(field, run):
     ``ground_offset`` (run.json's check still states the offsets). The mast's offset
     cancels exactly; the pitch's moves the heights by ``-Z dtheta``, which the ground's line
     in Z takes out at the row within 1 % for the registered means and 5 % for method 1's
-    few peaks on the short plot (-4.1 % here against the true calibration's, -8.2 % on the
+    few peaks on the short plot (-4.1 % here against the true calibration's, -9.2 % on the
     plane alone)."""
     res = process_season(str(field), str(field.parent / "out_local"), config=RunConfig(),
                          progress=False)
