@@ -91,6 +91,13 @@ class QAConfig:
     """low_plants: a registered plant lower than this fraction of the plot's median plant
     height (at least 3 plants; 0: no check). Chosen on tuning seeds 900-963, where no plot
     has one (dropping such plants changed no tuning plot, tenth round)."""
+    depth_max_noise_frac: float = 0.04
+    """noisy_depth: the height noise of one smoothed pixel at the measured row
+    (:func:`cropheight_jax.pipelines.depth_plots.row_height_noise`) above this fraction of
+    the plot's mean height (0: no check). Chosen on the wide probe's tuning seeds
+    7001-7032 (seventeenth round): the plots above 4 % read +5 to +14 % (both methods),
+    below it the signed means stay within 2 %; no plot of the generator's tuning seeds
+    900-931 reaches 3 %."""
     depth_max_gap_frac: float = 0.13
     """row_gaps: more than this fraction of a plot's registered contour, between its first
     and last plant, lower than 0.3 of its median plant height (empty row). Chosen on the
@@ -123,7 +130,8 @@ class QAConfig:
         if self.min_frames < 0:
             raise ValueError("min_frames must be >= 0")
         for k in ("min_valid_frac", "depth_row_off_frac", "depth_min_coverage",
-                  "depth_max_gap_frac", "depth_low_plant_frac", "depth_max_gap_cover"):
+                  "depth_max_gap_frac", "depth_low_plant_frac", "depth_max_gap_cover",
+                  "depth_max_noise_frac"):
             if not 0.0 <= getattr(self, k) <= 1.0:
                 raise ValueError(f"{k} must be in [0, 1]")
         for k in ("depth_row_moved_m", "depth_camera_margin_m", "depth_disagree_frac",

@@ -550,6 +550,10 @@ class DepthRunner:
             ref = self.row.at(fidx) if self.row is not None else np.full(zf.shape, z_ref)
             g = gaps.get(p, [0, 0, 0.0, 0.0])
             z_med = float(np.nanmedian(ref)) if np.isfinite(ref).any() else np.nan
+            means = [m for m in (m1, m2) if m is not None]
+            h_noise = self.pipe.row_height_noise(
+                self.calibration, z_med, float(np.mean(means)) if means else np.nan,
+                noise_used, smooth_radius=self.plot_cfg.depth_smooth_radius)
             ev = self.pipe.PlotEvidence(
                 frames=int(fidx.size),
                 frames_with_contour=int(sum(int(q[3].sum()) for q in fq)),
@@ -565,7 +569,8 @@ class DepthRunner:
                 ground_offset_m=float(self.ground[2]), roll_error_deg=self.roll_error_deg,
                 drift_residual=np.concatenate(drift.get(p, [np.zeros(0)])),
                 gap_cover=g[2] / g[3] if g[3] > 0 else 0.0, noise_1m_m=noise_used,
-                ground_seen_frac=self._ground_seen_frac(ground.get(p)))
+                ground_seen_frac=self._ground_seen_frac(ground.get(p)),
+                height_noise_m=h_noise)
             flags = self.pipe.plot_qa(ev, qa=self.qa)
             out.append(PlotSamples(p, "frames", pk, None, m1, qa_flags=flags))
             out.append(PlotSamples(p, "registered", pl, counts.get(p, 0), m2, qa_flags=flags))

@@ -508,33 +508,56 @@ def depth_noise_1m(depth: jnp.ndarray, depth_scale_m, *, lag: int = 2,
 
 
 def _edge_aware_pass(zq: jnp.ndarray, k_tol, radius: int, axis: int) -> jnp.ndarray:
-    """One 1-D edge-aware mean pass along ``axis`` (shifted slices of a NaN-padded copy).
+    """One 1-D edge-aware mean pass along ``axis`` (shifted slices).
 
-    ``zq`` holds NaN at unmeasured pixels (and the padding is NaN), so a single
-    comparison ``|z_k - z| <= tol`` rejects unmeasured neighbours, the border and
-    depth edges alike (every comparison with NaN is False). The centre always
-    passes and is added without a test. The taps are summed in the order
-    ``-radius .. radius`` (the value does not depend on the formulation).
+    ``zq`` holds NaN at unmeasured pixels, and the border's missing taps are NaN too, so
+    a single comparison ``|z_k - z| <= tol`` rejects unmeasured neighbours, the border and
+    depth edges alike (every comparison with NaN is False). The centre always passes and
+    is added without a test. The taps are summed in the order ``-radius .. radius`` (the
+    value does not depend on the formulation). The interior centres take their taps as
+    plain slices of ``zq``; only the ``radius`` centres at each end read a NaN-padded
+    strip (padding the whole plane made XLA write it out once per pass).
 
     Returns:
       (H, W) float32 mean of the accepted taps at measured pixels (NaN elsewhere).
     """
-    n = zq.shape[axis]
+    n, r = zq.shape[axis], radius
     tol = k_tol * zq * zq
-    pad = [(0, 0), (0, 0)]
-    pad[axis] = (radius, radius)
-    zp = jnp.pad(zq, pad, constant_values=jnp.nan)
-    s = c = None
-    for k in range(2 * radius + 1):
+    if n <= 2 * r:           # no interior: every centre reads the padded plane
+        pad = [(0, 0)] * zq.ndim
+        pad[axis] = (r, r)
+        zp = jnp.pad(zq, pad, constant_values=jnp.nan)
+        return _edge_aware_taps(zq, [_static_slice(zp, k, n, axis) for k in range(2 * r + 1)],
+                                tol, r)
+    inner = _edge_aware_taps(_static_slice(zq, r, n - 2 * r, axis),
+                             [_static_slice(zq, k, n - 2 * r, axis) for k in range(2 * r + 1)],
+                             _static_slice(tol, r, n - 2 * r, axis), r)
+    pad = [(0, 0)] * zq.ndim
+    pad[axis] = (r, r)
+    head = jnp.pad(_static_slice(zq, 0, 2 * r, axis), pad, constant_values=jnp.nan)
+    tail = jnp.pad(_static_slice(zq, n - 2 * r, 2 * r, axis), pad, constant_values=jnp.nan)
+    first = _edge_aware_taps(_static_slice(zq, 0, r, axis),
+                             [_static_slice(head, k, r, axis) for k in range(2 * r + 1)],
+                             _static_slice(tol, 0, r, axis), r)
+    last = _edge_aware_taps(_static_slice(zq, n - r, r, axis),
+                            [_static_slice(tail, r + k, r, axis) for k in range(2 * r + 1)],
+                            _static_slice(tol, n - r, r, axis), r)
+    return jnp.concatenate([first, inner, last], axis=axis)
+
+
+def _edge_aware_taps(zc: jnp.ndarray, taps, tol: jnp.ndarray, radius: int) -> jnp.ndarray:
+    """The accepted taps' mean at centres ``zc``, ``taps[k]`` the neighbour at offset
+    ``k - radius`` of each (``taps[radius]`` is the centre, added without a test)."""
+    s, c = None, None
+    for k, zk in enumerate(taps):
         if k == radius:
-            ts, tc = zq, jnp.ones_like(zq)
+            t = zc
         else:
-            zk = _static_slice(zp, k, n, axis)
-            ok = jnp.abs(zk - zq) <= tol
-            ts, tc = jnp.where(ok, zk, 0.0), ok.astype(zq.dtype)
-        s = ts if s is None else s + ts
-        c = tc if c is None else c + tc
-    return s / c
+            ok = jnp.abs(zk - zc) <= tol
+            t = jnp.where(ok, zk, 0.0)
+            c = ok.astype(jnp.int32) if c is None else c + ok.astype(jnp.int32)
+        s = t if s is None else s + t
+    return s / (1.0 + c.astype(zc.dtype))
 
 
 def _static_slice(x: jnp.ndarray, start: int, length: int, axis: int) -> jnp.ndarray:

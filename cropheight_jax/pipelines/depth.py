@@ -365,12 +365,15 @@ def frame_contour(depth: jnp.ndarray, calib: DepthCalib, *, cfg: DepthConfig,
     """
     X, Y, Z, z, _, zf, mask = frame_planes(depth, calib, cfg=cfg, z_prior=z_prior,
                                            spacing_m=spacing_m, noise_1m=noise_1m)
+    # Strided before the branch: a cond's operands are materialised whether it is taken
+    # or not, and the full planes would otherwise be written out on every frame.
+    sub = tuple(a[::GROUND_STRIDE, ::GROUND_STRIDE] for a in (X, Y, Z, mask))
     if with_ground is True:
-        ground, npx = ground_level(X, Y, Z, mask, zf, cfg=cfg)
+        ground, npx = ground_level(*sub, zf, cfg=cfg)
     else:
         nan = jnp.float32(jnp.nan)
         ground, npx = jax.lax.cond(jnp.asarray(with_ground, bool),
-                                   lambda: ground_level(X, Y, Z, mask, zf, cfg=cfg),
+                                   lambda: ground_level(*sub, zf, cfg=cfg),
                                    lambda: (nan, nan))
     if cfg.grid == "metric":
         ymax, xat, zat, Zat = geometry.column_max(Y, mask, X, z, Z)
@@ -402,8 +405,7 @@ def ground_level(X: jnp.ndarray, Y: jnp.ndarray, Z: jnp.ndarray, mask: jnp.ndarr
     (:func:`cropheight_jax.kernels.geometry.ground_level` within ``cfg.ground_search_m``)."""
     near = mask & (jnp.abs(X) <= cfg.ground_half_width_m)
     return geometry.ground_level(Y, Z, near, z_row, search_m=cfg.ground_search_m,
-                                 bin_m=GROUND_BIN_M, refine_m=GROUND_REFINE_M,
-                                 stride=GROUND_STRIDE)
+                                 bin_m=GROUND_BIN_M, refine_m=GROUND_REFINE_M)
 
 
 def _coverage(column_top: jnp.ndarray) -> jnp.ndarray:
@@ -630,7 +632,8 @@ _PLOT_NAMES = frozenset({
     "FramesPlot", "PlotEvidence", "RegisteredPlot", "censored_mean", "frames_estimator",
     "frames_plot", "frames_plot_mean", "hidden_plant_positions", "leaf_tops", "local_ground",
     "above_local_ground", "plot_qa",
-    "register_plot", "registered_plot_mean", "RunOffsets", "run_offsets", "view_bottom_height",
+    "register_plot", "registered_plot_mean", "row_height_noise", "RunOffsets", "run_offsets",
+    "view_bottom_height",
     "view_top_height"})
 
 

@@ -1141,6 +1141,8 @@ class PlotEvidence(NamedTuple):
       ground_seen_frac: the fraction of the plot's frames whose heights stand on the
         ground they saw near the row (:func:`local_ground`; NaN: on the session's plane
         alone, ``local_ground`` off or frames of an older run).
+      height_noise_m: the height noise of one smoothed pixel at the measured row and the
+        plot's height (:func:`row_height_noise`; NaN: unknown).
     """
     frames: int
     frames_with_contour: int
@@ -1160,6 +1162,38 @@ class PlotEvidence(NamedTuple):
     gap_cover: float = 0.0
     noise_1m_m: float = math.nan
     ground_seen_frac: float = math.nan
+    height_noise_m: float = math.nan
+
+
+def row_height_noise(calibration, z_row_m: float, height_m: float, noise_1m_m: float, *,
+                     smooth_radius: int) -> float:
+    """Standard deviation (m) of one smoothed pixel's height at the measured row.
+
+    A stereo depth ``z`` along the optical axis carries noise ``noise_1m_m z^2``; a pixel's
+    point moves along its ray with its depth, so its height above the plane moves by
+    ``(mast - h) noise_1m_m z`` for a point at height ``h`` (``z = (mast - h) sin(pitch) +
+    z_row cos(pitch)``, the principal point's column, roll neglected). The step's
+    edge-aware mean averages up to ``(2 r + 1)^2`` pixels, dividing it by ``2 r + 1``. The
+    per-column maximum of such heights reads high by about one to two of it (the
+    ``noisy_depth`` flag).
+
+    Args:
+      calibration: the session's depth attributes (``camera_pitch_deg``, ``mast_height_m``).
+      z_row_m: horizontal distance of the measured row (m).
+      height_m: the plot's height (m).
+      noise_1m_m: the session's depth noise at 1 m (m).
+      smooth_radius: ``DepthConfig.depth_smooth_radius`` (0: no smoothing).
+
+    Returns:
+      The standard deviation (m); NaN when an input is unknown or the point is not below
+      the camera.
+    """
+    drop = float(calibration["mast_height_m"]) - float(height_m)
+    pitch = math.radians(float(calibration["camera_pitch_deg"]))
+    z = drop * math.sin(pitch) + float(z_row_m) * math.cos(pitch)
+    if not (math.isfinite(z) and math.isfinite(noise_1m_m) and drop > 0 and z > 0):
+        return math.nan
+    return drop * float(noise_1m_m) * z / (2 * max(int(smooth_radius), 0) + 1)
 
 
 def view_bottom_height(calibration, z_row_m: float, *, rows: int) -> float:
@@ -1270,6 +1304,10 @@ def plot_qa(ev: PlotEvidence, *, qa) -> tuple[str, ...]:
     if (qa.depth_low_plant_frac > 0 and h.size >= 3
             and h.min() < qa.depth_low_plant_frac * np.median(h)):
         flags.append("low_plants")
+    means = [m for m in (a, b) if math.isfinite(m)]
+    if (qa.depth_max_noise_frac > 0 and means
+            and ev.height_noise_m > qa.depth_max_noise_frac * float(np.mean(means))):
+        flags.append("noisy_depth")            # NaN compares False
     if h.size < qa.depth_min_plants:
         flags.append("few_plants")
     if ev.gap_samples and ev.low_samples > qa.depth_max_gap_frac * ev.gap_samples:

@@ -140,6 +140,13 @@ QA = QAConfig()
      dict(view_bottom_m=QA.depth_view_bottom_m - 0.01)),
     ("few_plants", dict(heights_m=np.ones(QA.depth_min_plants - 1)),
      dict(heights_m=np.ones(QA.depth_min_plants))),
+    # noisy_depth: the height noise against the mean of the two methods' means (1.0 and 1.2)
+    ("noisy_depth", dict(height_noise_m=1.1 * QA.depth_max_noise_frac + 0.001,
+                         mean_frames_m=1.2),
+     dict(height_noise_m=1.1 * QA.depth_max_noise_frac - 0.001, mean_frames_m=1.2)),
+    ("noisy_depth", dict(height_noise_m=QA.depth_max_noise_frac + 0.001,
+                         mean_registered_m=math.nan),                 # the one mean found
+     dict(height_noise_m=math.nan)),
     ("large_gaps", dict(gap_cover=QA.depth_max_gap_cover + 0.01),
      dict(gap_cover=QA.depth_max_gap_cover - 0.01)),
     ("low_plants", dict(heights_m=np.r_[np.ones(19), QA.depth_low_plant_frac - 0.01]),
@@ -323,3 +330,37 @@ def test_the_step_smooths_with_the_session_noise(rng):
     # a wider tolerance averages more neighbours: the plane's depth is smoother
     assert np.std(np.diff(zw, axis=1)[ok[:, 1:] & ok[:, :-1]]) < \
         np.std(np.diff(z0, axis=1)[ok[:, 1:] & ok[:, :-1]])
+
+
+@pytest.mark.parametrize("mast,pitch,z_row,h,noise,radius", [
+    (3.2, 45.0, 1.2, 0.6, 0.0025, 2), (3.99, 49.5, 1.16, 0.35, 0.0097, 2),
+    (2.0, 70.0, 0.5, 1.2, 0.004, 0), (4.4, 36.6, 1.85, 0.3, 0.007, 3)])
+def test_row_height_noise_against_the_projection(mast, pitch, z_row, h, noise, radius):
+    """The height of the point (X = 0, Y = h, Z = z_row) re-projected through the step's
+    own kernels from a depth one noise sigma (noise z^2) deeper moves by the function's
+    sigma times the smoothing's 2 r + 1 (float64 NumPy projection, then
+    geometry.camera_xy / to_robot_frame in float32)."""
+    import jax.numpy as jnp
+
+    from cropheight_jax.kernels import geometry as G
+    p = math.radians(pitch)
+    v = np.array([0.0, h - mast, z_row])                      # camera -> point, robot frame
+    axis, up = np.array([0.0, -math.sin(p), math.cos(p)]), np.array([0.0, math.cos(p), math.sin(p)])
+    z = float(v @ axis)
+    fy = fx = 500.0
+    cy = 240.0 + fy * float(v @ up) / z                       # the point on image row 240
+    Y = []
+    for dz in (0.0, noise * z * z):
+        zz = jnp.full((241, 1), z + dz, jnp.float32)
+        x, y = G.camera_xy(zz, fx, fy, 0.0, cy)
+        Y.append(float(G.to_robot_frame(x, y, zz, pitch, mast)[1][240, 0]))
+    assert Y[0] == pytest.approx(h, abs=2e-5)
+    sigma = D.row_height_noise({"mast_height_m": mast, "camera_pitch_deg": pitch}, z_row, h,
+                               noise, smooth_radius=radius)
+    assert sigma * (2 * radius + 1) == pytest.approx(Y[0] - Y[1], rel=2e-3)
+
+
+def test_row_height_noise_unknowns():
+    cal = {"mast_height_m": 3.0, "camera_pitch_deg": 50.0}
+    for args in [(math.nan, 0.5, 0.003), (1.0, 0.5, math.nan), (1.0, 3.2, 0.003)]:
+        assert math.isnan(D.row_height_noise(cal, *args, smooth_radius=2))
