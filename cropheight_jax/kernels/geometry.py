@@ -214,8 +214,14 @@ def z_histogram(Y: jnp.ndarray, Z: jnp.ndarray, valid: jnp.ndarray, *, bin_m: fl
         Y, Z, valid = Y[::stride, ::stride], Z[::stride, ::stride], valid[::stride, ::stride]
     keep = valid & (Y > ground_m) & (Z >= 0) & (Z < nb * bin_m)
     b = jnp.clip(jnp.floor(Z / bin_m).astype(jnp.int32), 0, nb - 1)
-    b = jnp.where(keep, b, nb).reshape(-1)
-    return jnp.zeros((nb,), _F32).at[b].add(1.0, mode="drop")
+    return _bin_counts(jnp.where(keep, b, nb).reshape(-1), nb)
+
+
+def _bin_counts(b: jnp.ndarray, nb: int) -> jnp.ndarray:
+    """(nb,) float32 counts of the int32 bin indices ``b`` in ``[0, nb]`` (``nb``: not
+    counted): an integer scatter into one spare bin, cheaper on XLA's CPU backend than a
+    float scatter that drops out-of-range indices (exact either way)."""
+    return jnp.zeros((nb + 1,), jnp.int32).at[b].add(1, mode="promise_in_bounds")[:nb].astype(_F32)
 
 
 #: Refinements of :func:`ground_level`'s fit, each to the pixels within ``refine_m`` of the
@@ -259,8 +265,7 @@ def ground_level(Y: jnp.ndarray, Z: jnp.ndarray, mask: jnp.ndarray, z_row, *, se
     lo = -0.5 * nb * bin_m
     keep = mask & (Y >= lo) & (Y < -lo)
     b = jnp.clip(jnp.floor((Y - lo) / bin_m).astype(jnp.int32), 0, nb - 1)
-    counts = jnp.zeros((nb,), _F32).at[jnp.where(keep, b, nb).reshape(-1)].add(
-        1.0, mode="drop")
+    counts = _bin_counts(jnp.where(keep, b, nb).reshape(-1), nb)
     pad = jnp.pad(counts, 1)
     i = jnp.argmax(pad[:-2] + pad[1:-1] + pad[2:])
     level = lo + (i.astype(_F32) + 0.5) * bin_m

@@ -402,7 +402,9 @@ def ground_level(X: jnp.ndarray, Y: jnp.ndarray, Z: jnp.ndarray, mask: jnp.ndarr
     """() height (m) above the session's plane of the ground under the row at ``z_row``
     that a frame sees in its front-row band ``mask`` within ``cfg.ground_half_width_m`` of
     its camera along X, and () the pixels it took
-    (:func:`cropheight_jax.kernels.geometry.ground_level` within ``cfg.ground_search_m``)."""
+    (:func:`cropheight_jax.kernels.geometry.ground_level` within ``cfg.ground_search_m``).
+    The planes are the frame's every ``GROUND_STRIDE``-th row and column (the caller
+    strides them)."""
     near = mask & (jnp.abs(X) <= cfg.ground_half_width_m)
     return geometry.ground_level(Y, Z, near, z_row, search_m=cfg.ground_search_m,
                                  bin_m=GROUND_BIN_M, refine_m=GROUND_REFINE_M)
