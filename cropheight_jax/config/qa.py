@@ -96,7 +96,7 @@ class QAConfig:
     (:func:`cropheight_jax.pipelines.depth_plots.row_height_noise`) above this fraction of
     the plot's mean height (0: no check). Chosen on the wide probe's tuning seeds
     7001-7032 (seventeenth round): the plots above 4 % read +5 to +14 % (both methods),
-    below it the signed means stay within 2 %; no plot of the generator's tuning seeds
+    below it the signed means stay within 3 %; no plot of the generator's tuning seeds
     900-931 reaches 3 %."""
     depth_max_gap_frac: float = 0.13
     """row_gaps: more than this fraction of a plot's registered contour, between its first

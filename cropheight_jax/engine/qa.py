@@ -96,8 +96,9 @@ FLAGS: dict[str, QAFlag] = {f.name: f for f in (
            "large part of the plot's height: a column's maximum over noisy pixels reads "
            "high, and both methods read the plot high by about one to two times it",
            "sigma of one smoothed pixel's height at the measured row's distance and the "
-           "plot's height (the session's depth noise at 1 m x depth^2, along the ray, over "
-           "2 depth_smooth_radius + 1) > qa.depth_max_noise_frac of the plot's mean"),
+           "plot's height (the step's depth noise at 1 m x depth^2, along the ray, over "
+           "2 depth_smooth_radius + 1: a lower bound) > qa.depth_max_noise_frac of the "
+           "plot's mean"),
     QAFlag("few_plants", "depth",
            "few plants were resolved on the plot: its mean carries large sampling error",
            "fewer than qa.depth_min_plants plants seen by the method"),

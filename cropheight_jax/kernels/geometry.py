@@ -562,6 +562,8 @@ def _edge_aware_taps(zc: jnp.ndarray, taps, tol: jnp.ndarray, radius: int) -> jn
             t = jnp.where(ok, zk, 0.0)
             c = ok.astype(jnp.int32) if c is None else c + ok.astype(jnp.int32)
         s = t if s is None else s + t
+    if c is None:            # radius 0: the centre alone
+        return s
     return s / (1.0 + c.astype(zc.dtype))
 
 

@@ -1172,8 +1172,9 @@ def row_height_noise(calibration, z_row_m: float, height_m: float, noise_1m_m: f
     A stereo depth ``z`` along the optical axis carries noise ``noise_1m_m z^2``; a pixel's
     point moves along its ray with its depth, so its height above the plane moves by
     ``(mast - h) noise_1m_m z`` for a point at height ``h`` (``z = (mast - h) sin(pitch) +
-    z_row cos(pitch)``, the principal point's column, roll neglected). The step's
-    edge-aware mean averages up to ``(2 r + 1)^2`` pixels, dividing it by ``2 r + 1``. The
+    z_row cos(pitch)``, any pixel, roll neglected). The step's edge-aware mean averages up
+    to ``(2 r + 1)^2`` pixels, dividing it by ``2 r + 1`` at best (fewer taps pass at a
+    plant's edges, and a sensor's noise is correlated between neighbours). The
     per-column maximum of such heights reads high by about one to two of it (the
     ``noisy_depth`` flag).
 

@@ -602,6 +602,21 @@ def test_edge_aware_mean_matches_previous_formulation(radius, rng):
     assert np.isfinite(got).all()
 
 
+@pytest.mark.parametrize("radius", [1, 2, 3])
+@pytest.mark.parametrize("h,w", [(1, 1), (2, 5), (4, 4), (5, 7), (7, 13)])
+def test_edge_aware_mean_small_planes(radius, h, w, rng):
+    """Planes no longer than 2-4 radii along an axis (no interior, or border strips that
+    overlap): the padding-free interior and the padded end strips agree with the oracle."""
+    z = rng.uniform(1.0, 1.05, (h, w)).astype(np.float32)
+    valid = rng.random((h, w)) < 0.8
+    z = np.where(valid, z, 0.0).astype(np.float32)
+    noise = np.float32(0.004)
+    got = np.asarray(geometry.edge_aware_mean(z, valid, noise, radius=radius, k_sigma=3.0))
+    ref = np.asarray(_edge_aware_mean_previous(z, valid, noise, radius, 3.0))
+    np.testing.assert_allclose(got, ref, rtol=2e-7, atol=0)
+    np.testing.assert_array_equal(got[~valid], z[~valid])
+
+
 class TestEdgeAwareMean(KernelChecks):
     kernel = staticmethod(functools.partial(geometry.edge_aware_mean, radius=2, k_sigma=3.0))
 
