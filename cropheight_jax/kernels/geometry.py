@@ -528,17 +528,15 @@ def _edge_aware_pass(zq: jnp.ndarray, k_tol, radius: int, axis: int) -> jnp.ndar
     """
     n, r = zq.shape[axis], radius
     tol = k_tol * zq * zq
+    pad = [(0, 0)] * zq.ndim
+    pad[axis] = (r, r)
     if n <= 2 * r:           # no interior: every centre reads the padded plane
-        pad = [(0, 0)] * zq.ndim
-        pad[axis] = (r, r)
         zp = jnp.pad(zq, pad, constant_values=jnp.nan)
         return _edge_aware_taps(zq, [_static_slice(zp, k, n, axis) for k in range(2 * r + 1)],
                                 tol, r)
     inner = _edge_aware_taps(_static_slice(zq, r, n - 2 * r, axis),
                              [_static_slice(zq, k, n - 2 * r, axis) for k in range(2 * r + 1)],
                              _static_slice(tol, r, n - 2 * r, axis), r)
-    pad = [(0, 0)] * zq.ndim
-    pad[axis] = (r, r)
     head = jnp.pad(_static_slice(zq, 0, 2 * r, axis), pad, constant_values=jnp.nan)
     tail = jnp.pad(_static_slice(zq, n - 2 * r, 2 * r, axis), pad, constant_values=jnp.nan)
     first = _edge_aware_taps(_static_slice(zq, 0, r, axis),
