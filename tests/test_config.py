@@ -36,6 +36,7 @@ def test_override_changes_field(tmp_path):
     ("[engin]\nbatch_size = 3\n", "[engin]"),
     ("[engine]\nbatch_size = 'x'\n", "engine.batch_size"),
     ("[engine]\nbatch_size = 0\n", "batch_size"),
+    ("[depth]\nrow_min_rise_m = -0.01\n", "row_min_rise_m"),
     ("[engine\n", "not valid TOML"),
 ])
 def test_bad_config_names_problem(tmp_path, text, needle):

@@ -161,6 +161,12 @@ class DepthConfig:
     of its height is the measured row, in [0, 1]; the rows behind it (the row spacing)
     keep ``mode_min_prominence``. Lower: a short row before tall rows at a narrow spacing
     is a weak mode on their flank (docs/depth_method.md, "Which row is measured")."""
+    row_min_rise_m: float = 0.03
+    """The session's row (``front_row = "session"``) is a mode of which at least half the
+    pixels stand this much (m, >= 0; 0: no test) above ``ground_clearance_m``: soil that
+    a field's relief, a bed or a ridge lifts over the clearance makes a broad plateau of
+    pixels just above it, whose noise has modes nearer than the row; where every mode is
+    such, the nearest is taken (docs/depth_method.md, "Which row is measured")."""
     mode_stride: int = 4
     """Pixel sub-sampling step of the Z histogram (>= 1; 4 = 1/16 of the pixels)."""
     max_range_m: float = 6.0
@@ -366,6 +372,7 @@ class DepthConfig:
         need(self.leaf_off_line_frac >= 0, "leaf_off_line_frac must be >= 0")
         need(self.leaf_as in ("gap", "hidden"), "leaf_as must be 'gap' or 'hidden'")
         need(self.ground_clearance_m >= 0, "ground_clearance_m must be >= 0")
+        need(self.row_min_rise_m >= 0, "row_min_rise_m must be >= 0")
         need(self.ground_search_m > 0, "ground_search_m must be > 0")
         need(self.ground_half_width_m > 0, "ground_half_width_m must be > 0")
         need(isinstance(self.local_ground, bool), "local_ground must be true or false")

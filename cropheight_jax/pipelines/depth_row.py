@@ -12,7 +12,8 @@ spread over it, then followed slowly:
 2. the session's row: the nearest mode of the pooled histogram (the rule of
    :func:`~cropheight_jax.kernels.geometry.nearest_mode`, with the lower
    ``DepthConfig.row_min_prominence``: a short row in front of a tall one at a narrow
-   spacing is a weak mode on the tall row's flank), or, when the
+   spacing is a weak mode on the tall row's flank), passing over the modes of soil
+   that relief lifts over the clearance (``DepthConfig.row_min_rise_m``), or, when the
    session carries the rig's nominal ``row_distance_m``, the mode nearest to it
    within half a row spacing (the prior itself when there is none);
 3. the row spacing the band is scaled by: the distance to the next prominent
@@ -110,14 +111,26 @@ def frame_histograms(depth, calib: P.DepthCalib, noise_1m=jnp.nan, *,
     """(S, nb) float32 row histograms of S depth frames (uint16 (S, H, W)), with the
     session's depth noise at 1 m ``noise_1m`` (m; NaN: the config's); jitted, keyed on
     :func:`~cropheight_jax.config.depth.step_config` of ``cfg``."""
-    return _frame_histograms(depth, calib, noise_1m, cfg=step_config(cfg))
+    return _frame_histograms(depth, calib, noise_1m, cfg=step_config(cfg))[:, 0]
+
+
+def frame_rise_histograms(depth, calib: P.DepthCalib, noise_1m=jnp.nan, *,
+                          cfg: DepthConfig) -> tuple[jnp.ndarray, jnp.ndarray]:
+    """:func:`frame_histograms` and, from the same pixels, the (S, nb) histograms of those
+    higher than ``cfg.ground_clearance_m + cfg.row_min_rise_m`` (the pixels that rise
+    clear of the clearance; :func:`estimate_session_row`'s ``rise_hists``)."""
+    h = _frame_histograms(depth, calib, noise_1m, cfg=step_config(cfg))
+    return h[:, 0], h[:, 1]
 
 
 @functools.partial(jax.jit, static_argnames=("cfg",))
 def _frame_histograms(depth, calib, noise_1m, *, cfg):
     def one(d):
         _, Y, Z, _, valid = P.robot_planes(d, calib, cfg=cfg, noise_1m=noise_1m)
-        return P.row_histogram(Y, Z, valid, cfg=cfg)
+        rise = geometry.z_histogram(Y, Z, valid, bin_m=cfg.mode_bin_m, z_max_m=cfg.max_range_m,
+                                    ground_m=cfg.ground_clearance_m + cfg.row_min_rise_m,
+                                    stride=cfg.mode_stride)
+        return jnp.stack([P.row_histogram(Y, Z, valid, cfg=cfg), rise])
     return jax.lax.map(one, jnp.asarray(depth))
 
 
@@ -192,8 +205,23 @@ def _centroid(h: np.ndarray, i: int, *, cfg: DepthConfig) -> float:
     return float(np.sum(w * (k + 0.5) * cfg.mode_bin_m) / max(np.sum(w), 1e-12))
 
 
+def _soil_modes(pooled: np.ndarray, pooled_rise: np.ndarray, modes: np.ndarray, *,
+                cfg: DepthConfig) -> np.ndarray:
+    """(M,) bool: the ``modes`` (bins of ``pooled``) that are soil rather than a row: of
+    their pixels (within ``cfg.mode_smooth_bins`` bins), fewer than half rise
+    ``cfg.row_min_rise_m`` above the clearance (``pooled_rise``: the pooled histogram of
+    those that do). Ground that the field's relief, a bed or a ridge lifts over the
+    clearance makes a broad low plateau of pixels just over it, whose noise has modes of
+    its own; a crop row's pixels reach up to its plants' tops."""
+    k = np.arange(pooled.size)
+    win = np.abs(k[None, :] - np.asarray(modes)[:, None]) <= cfg.mode_smooth_bins
+    allp = (win * pooled[None, :]).sum(axis=1)
+    high = (win * pooled_rise[None, :]).sum(axis=1)
+    return high < 0.5 * allp
+
+
 def estimate_session_row(hists, frames, *, cfg: DepthConfig,
-                         prior_m: float | None = None) -> SessionRow:
+                         prior_m: float | None = None, rise_hists=None) -> SessionRow:
     """The session's measured row from the row histograms of sampled frames.
 
     Args:
@@ -201,6 +229,11 @@ def estimate_session_row(hists, frames, *, cfg: DepthConfig,
       frames: (S,) their frame indices, ascending.
       cfg: the method's config.
       prior_m: the session's nominal ``row_distance_m`` (None: none).
+      rise_hists: (S, nb) the same frames' histograms of the pixels higher than
+        ``cfg.ground_clearance_m + cfg.row_min_rise_m`` (:func:`frame_rise_histograms`):
+        a mode of which fewer than half the pixels rise that high is soil, not a row
+        (:func:`_soil_modes`), and is passed over unless every mode is; None: no such
+        test.
 
     Returns:
       :class:`SessionRow` (module docstring, steps 1-4).
@@ -217,6 +250,13 @@ def estimate_session_row(hists, frames, *, cfg: DepthConfig,
                              track_m=np.full(frames.size, float(prior_m)))
     pooled = (h[use] / tot[use]).mean(axis=0)
     modes = _modes(pooled, cfg=cfg, min_prominence=cfg.row_min_prominence)
+    if rise_hists is not None and cfg.row_min_rise_m > 0 and modes.size:
+        rise = np.asarray(rise_hists, np.float64)
+        if rise.shape != h.shape:
+            raise ValueError(f"rise_hists must be {h.shape}, got {rise.shape}")
+        soil = _soil_modes(pooled, (rise[use] / tot[use]).mean(axis=0), modes, cfg=cfg)
+        if not soil.all():
+            modes = modes[~soil]
     zs = np.array([_centroid(pooled, int(i), cfg=cfg) for i in modes])
     if prior_m is not None:
         near = np.flatnonzero(np.abs(zs - prior_m) <= 0.5 * cfg.row_spacing_m)
@@ -284,5 +324,6 @@ def session_row(read: Callable[[np.ndarray], np.ndarray], n_frames: int, calib: 
     idx = _even_sample(n_frames, cfg.row_sample_frames, frames)
     if idx.size == 0:
         return estimate_session_row(np.zeros((0, 1)), idx, cfg=cfg, prior_m=prior_m)
-    hists = np.asarray(frame_histograms(read(idx), calib, np.float32(noise_1m), cfg=cfg))
-    return estimate_session_row(hists, idx, cfg=cfg, prior_m=prior_m)
+    hists, rise = frame_rise_histograms(read(idx), calib, np.float32(noise_1m), cfg=cfg)
+    return estimate_session_row(np.asarray(hists), idx, cfg=cfg, prior_m=prior_m,
+                                rise_hists=np.asarray(rise))

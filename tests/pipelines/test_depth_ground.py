@@ -6,6 +6,7 @@
 | ``LocalGround.at`` | ``np.interp`` of the track, flat beyond its ends | 1e-12 m |
 | ``above_local_ground`` | inputs minus the track at each sample's position | float32 rounding (1e-6 m) |
 | plot means on ground lifted by a relief (2-5 cm at the row) | the plot's true plant heights (from their own bases) | 4 % with the local ground; without it the 0.5 m plot reads > 6 % (method 1) and > 10 % (method 2) low |
+| the row behind a mound over the clearance | the rig's row distance; the plots' true heights | row 0.1 m; plots 6 % (without the rise test the row is the mound's) |
 """
 import dataclasses
 
@@ -14,7 +15,9 @@ import pytest
 
 from cropheight_jax.bench import accuracy as A
 from cropheight_jax.config.depth import DepthConfig
+from cropheight_jax.pipelines import depth as P
 from cropheight_jax.pipelines import depth_plots as DP
+from cropheight_jax.pipelines import depth_row as R
 from cropheight_jax.synth import depth as sd
 
 
@@ -137,3 +140,35 @@ def test_plots_on_ground_lifted_by_a_relief():
             assert np.all(np.abs(e1) < 0.04) and np.all(np.abs(e2) < 0.04), (e1, e2)
         else:
             assert e1[2] < -0.06 and e2[2] < -0.10, (e1, e2)
+
+
+def test_row_behind_a_mound_that_rises_over_the_clearance():
+    """A steep, high rig (4.1 m mast, 77 deg, row 2.15 m away near the top of its view)
+    before a mound that lifts the soil 7-12 cm over the plane between 0.7 and 1.6 m: the
+    soil over the 0.1 m clearance is a broad plateau nearer than the row, and without the
+    session row's rise test (``row_min_rise_m`` = 0) the row is taken there and every plot
+    reads about 95 % low. With it the row is found and every plot is within 6 % (the same
+    rig on flat ground reads its 1 m plots within 4 %)."""
+    rig = sd.Rig(mast_height_m=4.1, camera_pitch_deg=77.0, row_distance_m=2.15,
+                 row_spacing_m=0.8, hfov_deg=77.0)
+    lam, crest = 2.0, 1.15           # one wave in Z: a crest at 1.15 m, a trough at the row
+    phase = 2 * np.pi * (1 - crest / lam)
+    amp = 0.13 / (1 - np.cos(phase))
+    relief = sd.Relief(rms_m=amp / np.sqrt(2), wavelength_m=(lam,),
+                       direction_rad=(np.pi / 2,), phase=(phase,))
+    lift = relief.height(0.0, np.array([0.7, 1.15, 1.6, 2.15]))
+    assert lift[:3].min() > 0.06 and lift[1] > 0.12 and abs(lift[3]) < 0.01, lift
+    sc = sd.build_scene(plot_order=[0, 1, 2], plot_height_m=[0.7, 0.5, 0.8], setup=rig, seed=5,
+                        frames_per_plot=20, alley_frames=3, relief=relief,
+                        frame_shape=(360, 640),
+                        back_height_m=np.array([[0.9, 1.4, 0.6], [0.9, 1.4, 0.6]]))
+    depth = sd.render_depth_frames(sc)
+    cal = P.DepthCalib.from_attrs(sc.calibration)
+    off = dataclasses.replace(DepthConfig(), row_min_rise_m=0.0)
+    assert R.session_row(lambda i: depth[i], depth.shape[0], cal, cfg=off).z_m < 1.7
+    cfg = DepthConfig()
+    assert abs(R.session_row(lambda i: depth[i], depth.shape[0], cal, cfg=cfg).z_m
+               - rig.row_distance_m) < 0.1
+    _, res, _ = A.run_depth_session(depth, sc.plot_index, sc.calibration, cfg)
+    e1, e2, _ = A.plot_errors(res, sc.plot_index, sc.truth, cfg, signed=True)
+    assert np.all(np.abs(e1) < 0.06) and np.all(np.abs(e2) < 0.06), (e1, e2)

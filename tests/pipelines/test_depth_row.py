@@ -67,6 +67,36 @@ def test_weak_front_row_on_the_flank_of_a_close_tall_one(rng):
         assert R._modes(pooled, cfg=CFG, min_prominence=p).size == n
 
 
+def test_soil_lifted_over_the_clearance_is_no_row(rng):
+    """A mound before the row lifts the soil just over the clearance over a metre of Z: a
+    broad low plateau whose noise has modes nearer than the row. Of its pixels few rise
+    ``row_min_rise_m`` higher (``rise_hists``), of the row's most: the row is taken;
+    without the rise histograms (or at ``row_min_rise_m`` = 0) the nearest plateau mode."""
+    n = 40
+    soil = _hists(rng, (), (), n=n)                     # the uniform background alone
+    plateau = np.zeros((n, NB), np.float32)
+    for f in range(n):
+        z = rng.uniform(0.7, 1.75, 900)
+        plateau[f] = np.bincount((z / CFG.mode_bin_m).astype(int), minlength=NB)
+    row = _hists(rng, (2.1,), (3000,), n=n, sigma=(0.1,)) - soil
+    h = soil + plateau + row
+    rise = 0.1 * plateau + 0.9 * row                    # the soil's pixels stay low
+    got = R.estimate_session_row(h, np.arange(n), cfg=CFG, rise_hists=rise)
+    assert got.source == "histogram" and abs(got.z_m - 2.1) < 0.05
+    for old in (R.estimate_session_row(h, np.arange(n), cfg=CFG),
+                R.estimate_session_row(h, np.arange(n), rise_hists=rise,
+                                       cfg=dataclasses.replace(CFG, row_min_rise_m=0.0))):
+        assert old.z_m < 1.8                            # a mode of the plateau
+    # every mode soil: the nearest is kept (no row is lost to the test)
+    low = R.estimate_session_row(h, np.arange(n), cfg=CFG, rise_hists=0.1 * h)
+    assert low.z_m == R.estimate_session_row(h, np.arange(n), cfg=CFG).z_m
+    # with a prior, the soil's mode near it is passed over too
+    pr = R.estimate_session_row(h, np.arange(n), cfg=CFG, rise_hists=rise, prior_m=1.8)
+    assert pr.source == "prior+histogram" and abs(pr.z_m - 2.1) < 0.05
+    with pytest.raises(ValueError, match="rise_hists"):
+        R.estimate_session_row(h, np.arange(n), cfg=CFG, rise_hists=rise[:3])
+
+
 def test_prior_picks_its_mode_or_stands_alone(rng):
     h = _hists(rng, (0.8, 1.5), (2000, 2000))
     row = R.estimate_session_row(h, np.arange(40), cfg=CFG, prior_m=1.45)
