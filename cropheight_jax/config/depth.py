@@ -162,11 +162,12 @@ class DepthConfig:
     keep ``mode_min_prominence``. Lower: a short row before tall rows at a narrow spacing
     is a weak mode on their flank (docs/depth_method.md, "Which row is measured")."""
     row_min_rise_m: float = 0.03
-    """The session's row (``front_row = "session"``) is a mode of which at least half the
-    pixels stand this much (m, >= 0; 0: no test) above ``ground_clearance_m``: soil that
-    a field's relief, a bed or a ridge lifts over the clearance makes a broad plateau of
-    pixels just above it, whose noise has modes nearer than the row; where every mode is
-    such, the nearest is taken (docs/depth_method.md, "Which row is measured")."""
+    """The session's row (``front_row = "session"``) is no mode of which fewer than half the
+    pixels stand this much (m, >= 0; 0: no test) above ``ground_clearance_m`` and whose
+    other pixels are spread along Z (``pipelines.depth_row.SOIL_MAX_CONCENTRATION``): soil
+    that a field's relief, a bed or a ridge lifts over the clearance makes a broad plateau
+    of pixels just above it, whose noise has modes nearer than the row; where every mode
+    is such, the nearest is taken (docs/depth_method.md, "Which row is measured")."""
     mode_stride: int = 4
     """Pixel sub-sampling step of the Z histogram (>= 1; 4 = 1/16 of the pixels)."""
     max_range_m: float = 6.0

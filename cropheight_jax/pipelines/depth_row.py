@@ -12,10 +12,10 @@ spread over it, then followed slowly:
 2. the session's row: the nearest mode of the pooled histogram (the rule of
    :func:`~cropheight_jax.kernels.geometry.nearest_mode`, with the lower
    ``DepthConfig.row_min_prominence``: a short row in front of a tall one at a narrow
-   spacing is a weak mode on the tall row's flank), passing over the modes of soil
-   that relief lifts over the clearance (``DepthConfig.row_min_rise_m``), or, when the
-   session carries the rig's nominal ``row_distance_m``, the mode nearest to it
-   within half a row spacing (the prior itself when there is none);
+   spacing is a weak mode on the tall row's flank), or, when the session carries the
+   rig's nominal ``row_distance_m``, the mode nearest to it within half a row spacing
+   (the prior itself when there is none); either way passing over the modes of soil
+   that relief lifts over the clearance (``DepthConfig.row_min_rise_m``);
 3. the row spacing the band is scaled by: the distance to the next prominent
    mode (``DepthConfig.mode_min_prominence``) when it is closer than
    ``DepthConfig.row_spacing_m``;
@@ -205,19 +205,41 @@ def _centroid(h: np.ndarray, i: int, *, cfg: DepthConfig) -> float:
     return float(np.sum(w * (k + 0.5) * cfg.mode_bin_m) / max(np.sum(w), 1e-12))
 
 
+#: Soil over the clearance is spread along Z (:func:`_soil_modes`): of the pixels just over
+#: the clearance within ``SOIL_SPREAD_M[1]`` m of a soil mode, fewer than
+#: :data:`SOIL_MAX_CONCENTRATION` lie within ``SOIL_SPREAD_M[0]`` m of it; a row's, even
+#: one of plants too short to rise over it, gather round the row.
+SOIL_SPREAD_M = (0.15, 0.6)
+SOIL_MAX_CONCENTRATION = 0.6
+
+
 def _soil_modes(pooled: np.ndarray, pooled_rise: np.ndarray, modes: np.ndarray, *,
                 cfg: DepthConfig) -> np.ndarray:
-    """(M,) bool: the ``modes`` (bins of ``pooled``) that are soil rather than a row: of
-    their pixels (within ``cfg.mode_smooth_bins`` bins), fewer than half rise
-    ``cfg.row_min_rise_m`` above the clearance (``pooled_rise``: the pooled histogram of
-    those that do). Ground that the field's relief, a bed or a ridge lifts over the
-    clearance makes a broad low plateau of pixels just over it, whose noise has modes of
-    its own; a crop row's pixels reach up to its plants' tops."""
+    """(M,) bool: the ``modes`` (bins of ``pooled``) that are soil rather than a row.
+
+    Soil that the field's relief, a bed or a ridge lifts over the clearance makes a broad
+    low plateau of pixels just over it, whose noise has modes of its own; a crop row's
+    pixels reach up to its plants' tops, and those of a row too short for that
+    (0.14-0.22 m) gather round it. So a mode is soil when both hold: of its share of the
+    pooled histogram (within ``cfg.mode_smooth_bins`` bins; each frame weighs the same)
+    less than half rises ``cfg.row_min_rise_m`` above the clearance (``pooled_rise``: the
+    pooled histogram of the pixels that do), and of the pixels that do not rise, within
+    ``SOIL_SPREAD_M[1]`` of it, fewer than :data:`SOIL_MAX_CONCENTRATION` lie within
+    ``SOIL_SPREAD_M[0]`` of it (the low pixels, ``pooled - pooled_rise`` clipped at 0, are
+    any within those distances: a short row just behind a plateau is diluted by its soil;
+    the windows stop at the histogram's ends). Non-finite bins count as none."""
+    modes = np.asarray(modes, np.int64)
     k = np.arange(pooled.size)
-    win = np.abs(k[None, :] - np.asarray(modes)[:, None]) <= cfg.mode_smooth_bins
-    allp = (win * pooled[None, :]).sum(axis=1)
-    high = (win * pooled_rise[None, :]).sum(axis=1)
-    return high < 0.5 * allp
+    win = np.abs(k[None, :] - modes[:, None]) <= cfg.mode_smooth_bins
+    pooled = np.where(np.isfinite(pooled), pooled, 0.0)
+    pooled_rise = np.where(np.isfinite(pooled_rise), pooled_rise, 0.0)
+    allp = np.where(win, pooled[None, :], 0.0).sum(axis=1)
+    high = np.where(win, pooled_rise[None, :], 0.0).sum(axis=1)
+    low = np.maximum(pooled - pooled_rise, 0.0)
+    d = np.abs((k[None, :] - modes[:, None]) * cfg.mode_bin_m)                # (M, nb) m
+    near = (np.where(d <= SOIL_SPREAD_M[0] + 1e-9, low[None, :], 0.0)).sum(axis=1)
+    wide = (np.where(d <= SOIL_SPREAD_M[1] + 1e-9, low[None, :], 0.0)).sum(axis=1)
+    return (high < 0.5 * allp) & (near < SOIL_MAX_CONCENTRATION * wide)
 
 
 def estimate_session_row(hists, frames, *, cfg: DepthConfig,
@@ -231,15 +253,18 @@ def estimate_session_row(hists, frames, *, cfg: DepthConfig,
       prior_m: the session's nominal ``row_distance_m`` (None: none).
       rise_hists: (S, nb) the same frames' histograms of the pixels higher than
         ``cfg.ground_clearance_m + cfg.row_min_rise_m`` (:func:`frame_rise_histograms`):
-        a mode of which fewer than half the pixels rise that high is soil, not a row
-        (:func:`_soil_modes`), and is passed over unless every mode is; None: no such
-        test.
+        a mode of which fewer than half the pixels rise that high, and whose low pixels
+        are spread along Z, is soil, not a row (:func:`_soil_modes`), and is passed over
+        unless every mode is; None: no such test. Raises ValueError when its shape is
+        not ``hists``' (whatever ``row_min_rise_m``).
 
     Returns:
       :class:`SessionRow` (module docstring, steps 1-4).
     """
     h = np.asarray(hists, np.float64)
     frames = np.asarray(frames, np.int64).reshape(-1)
+    if rise_hists is not None and np.shape(rise_hists) != h.shape:
+        raise ValueError(f"rise_hists must be {h.shape}, got {np.shape(rise_hists)}")
     tot = h.sum(axis=1, keepdims=True)
     use = tot[:, 0] > 0
     none = SessionRow(math.nan, cfg.row_spacing_m, "none", frames, np.full(frames.size, np.nan))
@@ -252,8 +277,6 @@ def estimate_session_row(hists, frames, *, cfg: DepthConfig,
     modes = _modes(pooled, cfg=cfg, min_prominence=cfg.row_min_prominence)
     if rise_hists is not None and cfg.row_min_rise_m > 0 and modes.size:
         rise = np.asarray(rise_hists, np.float64)
-        if rise.shape != h.shape:
-            raise ValueError(f"rise_hists must be {h.shape}, got {rise.shape}")
         soil = _soil_modes(pooled, (rise[use] / tot[use]).mean(axis=0), modes, cfg=cfg)
         if not soil.all():
             modes = modes[~soil]

@@ -7,6 +7,7 @@
 | ``above_local_ground`` | inputs minus the track at each sample's position | float32 rounding (1e-6 m) |
 | plot means on ground lifted by a relief (2-5 cm at the row) | the plot's true plant heights (from their own bases) | 4 % with the local ground; without it the 0.5 m plot reads > 6 % (method 1) and > 10 % (method 2) low |
 | the row behind a mound over the clearance | the rig's row distance; the plots' true heights | row 0.1 m; plots 6 % (without the rise test the row is the mound's) |
+| a row of 0.15 m plants (few pixels rise over the clearance) | the set-up's row distance | one bin |
 """
 import dataclasses
 
@@ -144,7 +145,7 @@ def test_plots_on_ground_lifted_by_a_relief():
 
 def test_row_behind_a_mound_that_rises_over_the_clearance():
     """A steep, high rig (4.1 m mast, 77 deg, row 2.15 m away near the top of its view)
-    before a mound that lifts the soil 7-12 cm over the plane between 0.7 and 1.6 m: the
+    before a mound that lifts the soil 7-13 cm over the plane between 0.7 and 1.6 m: the
     soil over the 0.1 m clearance is a broad plateau nearer than the row, and without the
     session row's rise test (``row_min_rise_m`` = 0) the row is taken there and every plot
     reads about 95 % low. With it the row is found and every plot is within 6 % (the same
@@ -172,3 +173,29 @@ def test_row_behind_a_mound_that_rises_over_the_clearance():
     _, res, _ = A.run_depth_session(depth, sc.plot_index, sc.calibration, cfg)
     e1, e2, _ = A.plot_errors(res, sc.plot_index, sc.truth, cfg, signed=True)
     assert np.all(np.abs(e1) < 0.06) and np.all(np.abs(e2) < 0.06), (e1, e2)
+
+
+@pytest.mark.parametrize("setup", ["A", "B"])
+def test_a_row_too_short_to_rise_over_the_clearance_is_no_soil(setup):
+    """Plants of 0.15 m stand 5 cm over the 0.1 m clearance: few of their pixels rise
+    ``row_min_rise_m`` higher, as soil's would, but they gather round the row, so the row
+    is kept (a review found the rise test alone took the row behind and read these plots
+    10-14 times too high)."""
+    sc = sd.build_scene(plot_order=[0, 1, 2], plot_height_m=[0.15, 0.15, 0.15], setup=setup,
+                        seed=11, frames_per_plot=8, alley_frames=2, frame_shape=(360, 640))
+    depth = sd.render_depth_frames(sc)
+    cal = P.DepthCalib.from_attrs(sc.calibration)
+    cfg = DepthConfig()
+    idx = R._even_sample(depth.shape[0], cfg.row_sample_frames)
+    hists, rise = R.frame_rise_histograms(depth[idx], cal, cfg=cfg)
+    hists, rise = np.asarray(hists), np.asarray(rise)
+    tot = hists.sum(1, keepdims=True)
+    pooled = (hists / tot).mean(0)
+    modes = R._modes(pooled, cfg=cfg, min_prominence=cfg.row_min_prominence)
+    k = np.arange(pooled.size)
+    front = modes[0]
+    win = np.abs(k - front) <= cfg.mode_smooth_bins
+    assert ((rise / tot).mean(0)[win].sum() < 0.5 * pooled[win].sum())   # few pixels rise
+    row = R.estimate_session_row(hists, idx, cfg=cfg, rise_hists=rise)
+    assert abs(row.z_m - sd.SETUPS[setup]["row_distance_m"]) < 0.05, row.z_m
+

@@ -4,6 +4,7 @@
 | --- | --- | --- |
 | session row from pooled histograms | the row the histograms were drawn around | one bin (0.05 m) |
 | a weak front row on a close tall row's flank | the front row (row_min_prominence), the old rule the row behind | one bin |
+| soil over the clearance (rise_hists) | the row behind the plateau; a short row before a tall one kept; the old rule the plateau | one bin |
 | row with a prior | the mode nearest the prior within half a spacing; the prior without one | exact source, one bin |
 | row spacing | distance to the next row's mode, only when closer than the config's | one bin |
 | followed row | a drift drawn into the histograms, clipped to row_track_m | 2 bins |
@@ -71,7 +72,9 @@ def test_soil_lifted_over_the_clearance_is_no_row(rng):
     """A mound before the row lifts the soil just over the clearance over a metre of Z: a
     broad low plateau whose noise has modes nearer than the row. Of its pixels few rise
     ``row_min_rise_m`` higher (``rise_hists``), of the row's most: the row is taken;
-    without the rise histograms (or at ``row_min_rise_m`` = 0) the nearest plateau mode."""
+    without the rise histograms (or at ``row_min_rise_m`` = 0) the nearest plateau mode.
+    A row of plants too short to rise that high is a compact mode with nothing in front
+    of it: kept."""
     n = 40
     soil = _hists(rng, (), (), n=n)                     # the uniform background alone
     plateau = np.zeros((n, NB), np.float32)
@@ -87,14 +90,24 @@ def test_soil_lifted_over_the_clearance_is_no_row(rng):
                 R.estimate_session_row(h, np.arange(n), rise_hists=rise,
                                        cfg=dataclasses.replace(CFG, row_min_rise_m=0.0))):
         assert old.z_m < 1.8                            # a mode of the plateau
-    # every mode soil: the nearest is kept (no row is lost to the test)
-    low = R.estimate_session_row(h, np.arange(n), cfg=CFG, rise_hists=0.1 * h)
-    assert low.z_m == R.estimate_session_row(h, np.arange(n), cfg=CFG).z_m
     # with a prior, the soil's mode near it is passed over too
     pr = R.estimate_session_row(h, np.arange(n), cfg=CFG, rise_hists=rise, prior_m=1.8)
     assert pr.source == "prior+histogram" and abs(pr.z_m - 2.1) < 0.05
+    # every mode soil (the plateau alone): the nearest is kept, no row is lost to the test
+    only = soil + plateau
+    assert R.estimate_session_row(only, np.arange(n), cfg=CFG, rise_hists=0.1 * plateau).z_m \
+        == R.estimate_session_row(only, np.arange(n), cfg=CFG).z_m
+    # short plants (few pixels rise) before a tall row: nothing in front, so a row
+    short = _hists(rng, (0.9,), (600,), n=n, sigma=(0.05,)) - soil
+    tall = _hists(rng, (1.6,), (3000,), n=n, sigma=(0.1,)) - soil
+    got = R.estimate_session_row(soil + short + tall, np.arange(n), cfg=CFG,
+                                 rise_hists=0.1 * short + tall)
+    assert abs(got.z_m - 0.9) < 0.05
     with pytest.raises(ValueError, match="rise_hists"):
         R.estimate_session_row(h, np.arange(n), cfg=CFG, rise_hists=rise[:3])
+    with pytest.raises(ValueError, match="rise_hists"):      # checked whether or not used
+        R.estimate_session_row(h, np.arange(n), rise_hists=rise[:3],
+                               cfg=dataclasses.replace(CFG, row_min_rise_m=0.0))
 
 
 def test_prior_picks_its_mode_or_stands_alone(rng):
