@@ -212,12 +212,17 @@ FRESH_SEEDS = tuple(range(101, 117))
 RIG_PLOTS = 4
 #: A plot whose mean is more than this far off (either method) must carry a QA flag.
 WRONG_FRAC = 0.10
+#: A plot within this of the truth in both methods (the issue's worst-plot target) is good:
+#: a flag on it is a false alarm on a good plot (``good_flagged``), which the false
+#: alarms (flagged, not :data:`WRONG_FRAC` off) count together with plots 5-10 % off.
+GOOD_FRAC = 0.05
 
 
 def _field_matches(path: str, seeds, *, n_plots: int, tops: str,
                    calibration_error: bool = False, roll: bool = True,
                    noise: bool = True, frame_shape=None, travel=None,
-                   ranges: str = "generator", relief: bool = True) -> bool:
+                   ranges: str = "generator", relief: bool = True,
+                   edge_fattening: bool = False) -> bool:
     """Whether the random-rig field at ``path`` holds exactly the sessions the generator
     draws now for ``seeds`` (a field left by another version of the generator does not)."""
     import json
@@ -236,7 +241,7 @@ def _field_matches(path: str, seeds, *, n_plots: int, tops: str,
     want = {f"rig_{s}": json.loads(json.dumps(
         sd.random_session(s, n_plots=n_plots, tops=tops, roll=roll, noise=noise,
                           frame_shape=frame_shape, travel=travel, ranges=ranges,
-                          relief=relief).describe(
+                          relief=relief, edge_fattening=edge_fattening).describe(
             with_calibration_error=calibration_error))) for s in seeds}
     return got == want
 
@@ -369,7 +374,8 @@ def _rig_results(plot_rows, rigs: dict, floors: dict | None, *,
         e2 = 100 * (d["registered_m"] / t - 1) if np.isfinite(d["registered_m"]) else np.inf
         ec = 100 * (d["count"] / d["truth_count"] - 1) if d.get("truth_count") else np.inf
         d.update(method1_pct=e1, method2_pct=e2, count_pct=ec,
-                 wrong=bool(max(abs(e1), abs(e2)) > 100 * WRONG_FRAC))
+                 wrong=bool(max(abs(e1), abs(e2)) > 100 * WRONG_FRAC),
+                 good=bool(max(abs(e1), abs(e2)) <= 100 * GOOD_FRAC))
         if floors is not None:
             d["method2_floor_pct"] = floors.get((d["session"], d["plot_id"]), float("nan"))
         plots.append(d)
@@ -392,7 +398,9 @@ def _rig_results(plot_rows, rigs: dict, floors: dict | None, *,
     summary.update(plots=len(plots), wrong=len(wrong),
                    wrong_flagged=sum(bool(p["qa_flags"]) for p in wrong),
                    flagged=sum(bool(p["qa_flags"]) for p in plots),
-                   false_alarms=sum(bool(p["qa_flags"]) and not p["wrong"] for p in plots))
+                   false_alarms=sum(bool(p["qa_flags"]) and not p["wrong"] for p in plots),
+                   good=sum(p["good"] for p in plots),
+                   good_flagged=sum(bool(p["qa_flags"]) and p["good"] for p in plots))
     if floors is not None:
         fl = [abs(p["method2_floor_pct"]) for p in plots if np.isfinite(p["method2_floor_pct"])]
         summary["method2_floor_pct_mean"] = float(np.mean(fl)) if fl else float("nan")
@@ -410,6 +418,7 @@ def random_rig_accuracy(config, *, seeds: Sequence[int] = REPORT_SEEDS,
                         roll: bool = True, noise: bool = True, frame_shape=None,
                         travel: float | None = None, replot: bool = False,
                         ranges: str = "generator", relief: bool = True,
+                        edge_fattening: bool = False,
                         progress: Callable[[dict], None] | None = None) -> dict:
     """The engine's accuracy and QA flags on random rigs (one session per seed).
 
@@ -455,6 +464,10 @@ def random_rig_accuracy(config, *, seeds: Sequence[int] = REPORT_SEEDS,
         (:func:`cropheight_jax.synth.depth.rig_relief`, a few cm over metres, the
         vehicle riding the ground under the camera; default); False: the flat ground the
         calibration describes (the rigs before it).
+      edge_fattening: the rigs' sensors fatten edges
+        (:func:`cropheight_jax.synth.depth.rig_edge_fattening`, 0-3 px, a nearer surface's
+        depth spread over a farther one, as window-based stereo matching does); default
+        False: they do not (the engine's parameters were chosen without it).
       replot: run only the per-plot stage again, on the engine's finished run of the
         same rigs in ``workdir`` (:func:`replot_random_rigs`: ``config`` may differ from
         that run's in ``[qa]`` and the per-plot ``[depth]`` fields only); ValueError
@@ -468,7 +481,9 @@ def random_rig_accuracy(config, *, seeds: Sequence[int] = REPORT_SEEDS,
       the truth, the count, its errors (signed, %) and its ``qa_flags``. The summary
       has the means over all plots, the worst plot, and the QA check: plots more than
       :data:`WRONG_FRAC` off in either method (``wrong``), how many of them carry a
-      flag, and the flagged plots that were not wrong (``false_alarms``).
+      flag, the flagged plots that were not wrong (``false_alarms``), and the plots
+      within :data:`GOOD_FRAC` in both methods (``good``) and how many of them carry a
+      flag (``good_flagged``); a plot's ``wrong`` and ``good`` say which it is.
     """
     import json
     import os
@@ -504,6 +519,8 @@ def random_rig_accuracy(config, *, seeds: Sequence[int] = REPORT_SEEDS,
             tag += f"_{ranges}"
         if not relief:
             tag += "_flat"
+        if edge_fattening:
+            tag += "_fat"
         if len(tag) > 80:
             import hashlib
             tag = "rigs_" + hashlib.sha256(tag.encode()).hexdigest()[:16]
@@ -513,20 +530,22 @@ def random_rig_accuracy(config, *, seeds: Sequence[int] = REPORT_SEEDS,
             if tmp or not os.path.exists(os.path.join(out, "run.json")) or not _field_matches(
                     field, seeds, n_plots=n_plots, tops=tops,
                     calibration_error=calibration_error, roll=roll, noise=noise,
-                    frame_shape=frame_shape, travel=travel, ranges=ranges, relief=relief):
+                    frame_shape=frame_shape, travel=travel, ranges=ranges, relief=relief,
+                    edge_fattening=edge_fattening):
                 raise ValueError(f"{out}: no finished run of these rigs to run the per-plot "
                                  "stage on again; run them once without replot")
             return replot_random_rigs(config, field, out, floor=floor, progress=progress)
         if not _field_matches(field, seeds, n_plots=n_plots, tops=tops,
                               calibration_error=calibration_error, roll=roll, noise=noise,
                               frame_shape=frame_shape, travel=travel, ranges=ranges,
-                              relief=relief):
+                              relief=relief, edge_fattening=edge_fattening):
             shutil.rmtree(out, ignore_errors=True)       # results of another field
             make_random_depth_field(field, seeds=seeds, n_plots=n_plots,
                                     frames_per_plot=frames_per_plot, tops=tops,
                                     calibration_error=calibration_error, roll=roll,
                                     noise=noise, depth_shape=frame_shape, travel=travel,
-                                    ranges=ranges, relief=relief)
+                                    ranges=ranges, relief=relief,
+                                    edge_fattening=edge_fattening)
         res = process_season(field, out, config=config, progress=False)
         floors = random_rig_floor(field, out, config) if floor else {}
         with h5py.File(field, "r") as f:

@@ -87,6 +87,11 @@ def cmd_accuracy(argv: Sequence[str], prog: str = "cropheight accuracy") -> int:
                    "calibration describes (default: it undulates, synth.depth.rig_relief: "
                    "an RMS of 0.5-4 cm over wavelengths of 1.5-15 m, the vehicle riding the "
                    "ground under the camera)")
+    p.add_argument("--rig-edge-fattening", action="store_true",
+                   help="the random rigs' sensors fatten edges: a nearer surface's depth "
+                   "spreads 0-3 px over a farther one (drawn per rig, "
+                   "synth.depth.rig_edge_fattening), as window-based stereo matching does; "
+                   "default: no fattening, the sensor model the parameters were chosen on")
     p.add_argument("--floor", action="store_true",
                    help="also give method 2's floor on the random rigs: its plot means had it "
                    "measured every plant it saw exactly (true heights; the plants hidden "
@@ -163,7 +168,8 @@ def cmd_accuracy(argv: Sequence[str], prog: str = "cropheight accuracy") -> int:
                           f"noise {1e3 * r.get('noise_sigma_1m_m', NOMINAL_NOISE):.1f} mm "
                           f"frames {r['frame_shape'][1]}x{r['frame_shape'][0]} "
                           f"travel {100 * r.get('travel_m', 0.05):.1f} cm"
-                          f"{' stop' if r.get('stop_frames') else ''} "
+                          f"{' stop' if r.get('stop_frames') else ''}"
+                          f"{' fat %d px' % r['edge_fattening_px'] if 'edge_fattening_px' in r else ''} "
                           f"{r['stage']:5s}: method 1 {r['method1_pct']:5.2f} %  method 2 "
                           f"{r['method2_pct']:5.2f} %  count {r['count_pct']:5.2f} %  worst plot "
                           f"{r['worst_plot_pct']:5.1f} %  flagged {r['flagged']}", flush=True)
@@ -177,7 +183,8 @@ def cmd_accuracy(argv: Sequence[str], prog: str = "cropheight accuracy") -> int:
                     noise=not args.rig_nominal_noise,
                     frame_shape=tuple(args.rig_frame_size) if args.rig_frame_size else None,
                     travel=args.rig_travel, replot=args.replot, ranges=args.rig_ranges,
-                    relief=not args.rig_flat, progress=show_rig)
+                    relief=not args.rig_flat, edge_fattening=args.rig_edge_fattening,
+                    progress=show_rig)
             except ValueError as e:
                 if not args.replot:
                     raise
@@ -189,8 +196,9 @@ def cmd_accuracy(argv: Sequence[str], prog: str = "cropheight accuracy") -> int:
                   f"%, count {r['count_pct_mean']:.2f} %; worst plot {r['worst_plot_pct']:.1f} %; "
                   f"QA: {r['wrong']} plots > {100 * accuracy.WRONG_FRAC:.0f} % off, "
                   f"{r['wrong_flagged']} of them flagged; {r['flagged']} flagged, "
-                  f"{r['false_alarms']} false alarms; unflagged plots: method 1 "
-                  f"{u['method1_pct_mean']:.2f} %, method 2 {u['method2_pct_mean']:.2f} %, "
+                  f"{r['false_alarms']} false alarms ({r['good_flagged']} of the {r['good']} "
+                  f"plots within {100 * accuracy.GOOD_FRAC:.0f} % flagged); unflagged plots: "
+                  f"method 1 {u['method1_pct_mean']:.2f} %, method 2 {u['method2_pct_mean']:.2f} %, "
                   f"count {u['count_pct_mean']:.2f} %")
             if args.floor:
                 print(f"FLOOR method 2 with every plant it saw measured exactly: "

@@ -44,6 +44,10 @@ def cmd_synth(argv: Sequence[str], prog: str = "cropheight synth") -> int:
     p.add_argument("--rig-flat", action="store_true",
                    help="with --random-rigs: the ground under the rows flat (default: it "
                    "undulates, synth.depth.rig_relief)")
+    p.add_argument("--rig-edge-fattening", action="store_true",
+                   help="with --random-rigs: the sensors fatten edges, a nearer surface's "
+                   "depth spread 0-3 px over a farther one (synth.depth.rig_edge_fattening; "
+                   "default: none)")
     p.add_argument("--geo", action="store_true",
                    help="also write a field map (OUT_map.geojson) and GNSS tracks "
                    "(OUT_<session>.nmea/.csv), frame times in UTC (needs [gis])")
@@ -67,7 +71,8 @@ def cmd_synth(argv: Sequence[str], prog: str = "cropheight synth") -> int:
                                     depth_shape=tuple(args.depth_shape)
                                     if args.depth_shape else None,
                                     compression=args.compression, travel=args.rig_travel,
-                                    ranges=args.rig_ranges, relief=not args.rig_flat)
+                                    ranges=args.rig_ranges, relief=not args.rig_flat,
+                                    edge_fattening=args.rig_edge_fattening)
             print(args.out)
             return EXIT_OK
         make_synthetic_field(args.out, modality=args.modality, n_plots=args.plots or 7,

@@ -314,6 +314,8 @@ class DepthScene:
     noise_sigma_1m_m: float = NOISE_SIGMA_1M_M
     #: the ground's relief under the rows (None: the plane ``Y = 0`` and its roughness)
     relief: "Relief | None" = None
+    #: the stereo matcher's edge fattening (px of the frame; 0: none, :func:`fatten_edges`)
+    edge_fattening_px: int = 0
     _tiles: OrderedDict = field(default_factory=OrderedDict, repr=False)
     _cache: dict = field(default_factory=dict, repr=False)
 
@@ -371,7 +373,8 @@ def build_scene(*, plot_order: Sequence[int], plot_height_m, setup: "str | Rig",
                 height_cv: "float | Sequence[float]" = PLANT_HEIGHT_CV,
                 noise_sigma_1m_m: float = NOISE_SIGMA_1M_M,
                 speed: "PassSpeed | None" = None,
-                relief: "Relief | None" = None) -> DepthScene:
+                relief: "Relief | None" = None,
+                edge_fattening_px: int = 0) -> DepthScene:
     """Lays out the plots, plants and camera path of a depth session.
 
     Args:
@@ -402,12 +405,19 @@ def build_scene(*, plot_order: Sequence[int], plot_height_m, setup: "str | Rig",
       relief: the ground's relief under the rows (:class:`Relief`: the ground and every
         plant's base lifted by it; the plants' heights, the truth, from their base);
         default None: the plane ``Y = 0``.
+      edge_fattening_px: how far (px of the frame, an int in [0, 8]) the sensor's stereo
+        matcher spreads a nearer surface's depth over a farther one across an edge
+        (:func:`fatten_edges`); default 0: none, the sensor model before 2026-12-25.
 
     Returns:
       A :class:`DepthScene`.
     """
     if not (np.isfinite(noise_sigma_1m_m) and noise_sigma_1m_m > 0):
         raise ValueError(f"noise_sigma_1m_m must be > 0, got {noise_sigma_1m_m!r}")
+    if (isinstance(edge_fattening_px, bool) or not isinstance(edge_fattening_px, (int, np.integer))
+            or not 0 <= edge_fattening_px <= EDGE_FATTENING_MAX_PX):
+        raise ValueError(f"edge_fattening_px must be an int in [0, {EDGE_FATTENING_MAX_PX}], "
+                         f"got {edge_fattening_px!r}")
     rig = Rig.from_setup(setup)
     order, heights = _check_args(plot_order, plot_height_m, rig, frames_per_plot,
                                  alley_frames, frame_shape, back_height_m, height_cv,
@@ -523,7 +533,8 @@ def build_scene(*, plot_order: Sequence[int], plot_height_m, setup: "str | Rig",
                       plot_index=plot_index, timestamp_s=timestamp, row_z_m=row_z,
                       plot_x_m=plot_x, segment_mean_m=seg_mean, plants=plants, leaves=leaves,
                       truth=truth, seed=int(seed), cam=cam, roll_index=roll_index,
-                      noise_sigma_1m_m=float(noise_sigma_1m_m), relief=relief)
+                      noise_sigma_1m_m=float(noise_sigma_1m_m), relief=relief,
+                      edge_fattening_px=int(edge_fattening_px))
 
 
 def _make_leaves(plants: Mapping[str, np.ndarray], rng: np.random.Generator) -> dict:
@@ -839,11 +850,56 @@ def _zbuffer(scene: DepthScene, i: int) -> np.ndarray:
     return buf[:-1].reshape(H, W)
 
 
+#: Largest stereo edge fattening (px) a scene accepts.
+EDGE_FATTENING_MAX_PX = 8
+
+
+def fatten_edges(keys: np.ndarray, k: int) -> np.ndarray:
+    """A stereo matcher's edge fattening of a z-buffer: a pixel within ``k`` px (a square
+    window) of a surface nearer than its own by more than a discontinuity
+    (``EDGE_JUMP_ABS_M + EDGE_JUMP_REL * z``) takes that nearer depth (its window
+    matched the nearer, textured surface), so a foreground object grows by ``k`` px on
+    every side (a known artefact of window-based stereo matching: Scharstein & Szeliski
+    2002, "foreground fattening"; what the sensor in the field does is not measured here).
+
+    Args:
+      keys: (H, W) uint32 z-buffer keys (depth in mm << 8 | label; :data:`_NO_HIT` for
+        no surface within range, left as it is).
+      k: the window's half-width (px, >= 0).
+
+    Returns:
+      (H, W) uint32 keys; a fattened pixel keeps its own label.
+    """
+    if k <= 0:
+        return keys
+    big = np.int64(1) << 40
+    z = np.where(keys != _NO_HIT, (keys >> np.uint32(8)).astype(np.int64), big)
+    m = z.copy()
+    for ax in (0, 1):                       # a square window's minimum is separable
+        src = m.copy()
+        n = src.shape[ax]
+        for d in range(1, k + 1):
+            if d >= n:
+                break
+            lo = [slice(None)] * 2
+            hi = [slice(None)] * 2
+            lo[ax], hi[ax] = slice(0, n - d), slice(d, n)
+            np.minimum(m[tuple(lo)], src[tuple(hi)], out=m[tuple(lo)])
+            np.minimum(m[tuple(hi)], src[tuple(lo)], out=m[tuple(hi)])
+    jump = (keys != _NO_HIT) & ((z - m).astype(np.float64) * DEPTH_SCALE_M > (
+        EDGE_JUMP_ABS_M + EDGE_JUMP_REL * m.astype(np.float64) * DEPTH_SCALE_M))
+    lab = keys & np.uint32(0xFF)
+    out = np.where(jump, (m.astype(np.uint32) << np.uint32(8)) | lab, keys)
+    return out.astype(keys.dtype)
+
+
 def _sensor(scene: DepthScene, keys: np.ndarray, i: int) -> np.ndarray:
     """Noisy, dropout-ridden uint16 depth of frame i from its z-buffer keys."""
     cam = scene.cam
     H, W = keys.shape
     rng = np.random.default_rng(np.random.SeedSequence([scene.seed, 0xF7A, int(i)]))
+    if scene.edge_fattening_px:
+        keys = fatten_edges(keys, scene.edge_fattening_px)
     valid = keys != _NO_HIT
     z = np.where(valid, (keys >> np.uint32(8)).astype(np.float32) * np.float32(DEPTH_SCALE_M),
                  np.float32(1e3))
@@ -952,7 +1008,8 @@ def write_depth_session(f: h5py.File, name: str, *, plot_order: Sequence[int], p
                         write_plant_spacing: bool = False,
                         noise_sigma_1m_m: float = NOISE_SIGMA_1M_M,
                         speed: "PassSpeed | None" = None,
-                        relief: "Relief | None" = None) -> None:
+                        relief: "Relief | None" = None,
+                        edge_fattening_px: int = 0) -> None:
     """Renders and writes ``/sessions/<name>`` (modality ``depth``) with truth.
 
     Frames are rendered and written in chunks (memory does not grow with the
@@ -974,7 +1031,7 @@ def write_depth_session(f: h5py.File, name: str, *, plot_order: Sequence[int], p
                         frame_shape=frame_shape, back_height_m=back_height_m, gap_m=gap_m,
                         missing_plant_p=missing_plant_p, plant_spacing_m=plant_spacing_m,
                         height_cv=height_cv, noise_sigma_1m_m=noise_sigma_1m_m, speed=speed,
-                        relief=relief)
+                        relief=relief, edge_fattening_px=edge_fattening_px)
     ds = create_session(f, name, modality="depth", date=date, n_frames=scene.n_frames,
                         frame_shape=scene.frame_shape, plot_index=scene.plot_index,
                         calibration=scene.calibration, timestamp_s=scene.timestamp_s,
@@ -1060,6 +1117,19 @@ def rig_roll(seed: int) -> float:
     of its own (the rig's other draws and its planting do not depend on it)."""
     rng = np.random.default_rng(np.random.SeedSequence([int(seed), 0x416, 3]))
     return round(float(rng.uniform(-RIG_ROLL_DEG, RIG_ROLL_DEG)), 2)
+
+
+#: A random rig's stereo edge fattening, when drawn (:func:`rig_edge_fattening`): 0 to this
+#: many px of its frame, uniform (half a matching window of up to 7x7 px).
+EDGE_FATTENING_RANGE_PX = 3
+
+
+def rig_edge_fattening(seed: int) -> int:
+    """The stereo edge fattening (px, 0..:data:`EDGE_FATTENING_RANGE_PX`; :func:`fatten_edges`)
+    of random rig ``seed``, from a stream of its own (the rig's other draws and its
+    planting do not depend on it)."""
+    rng = np.random.default_rng(np.random.SeedSequence([int(seed), 0x416, 8]))
+    return int(rng.integers(0, EDGE_FATTENING_RANGE_PX + 1))
 
 
 def rig_noise(seed: int) -> float:
@@ -1223,6 +1293,8 @@ class RandomSession:
     ranges: str = "generator"
     #: the ground's relief under the rows (:func:`rig_relief`); None: flat (not drawn)
     relief: Relief | None = None
+    #: the sensor's stereo edge fattening (px, :func:`rig_edge_fattening`); None: none (not drawn)
+    edge_fattening_px: int | None = None
 
     def describe(self, *, with_calibration_error: bool = False) -> dict:
         """The conditions as plain numbers (a random field's ``synthetic_rig``), with the
@@ -1241,6 +1313,8 @@ class RandomSession:
             d["ranges"] = self.ranges
         if self.relief is not None:
             d.update(self.relief.describe(self.rig.row_distance_m, np.arange(0.0, 8.0, 0.01)))
+        if self.edge_fattening_px is not None:
+            d["edge_fattening_px"] = self.edge_fattening_px
         if with_calibration_error:
             dh, dp = calibration_error(self.seed)
             d["calibration_error"] = {"mast_height_m": dh, "camera_pitch_deg": dp,
@@ -1329,7 +1403,8 @@ def random_rig(rng: np.random.Generator, *, frame_shape=(480, 640),
 def random_session(seed: int, *, n_plots: int = 4, frame_shape=None,
                    tops: str = "in_view", roll: bool = True,
                    noise: bool = True, travel: float | None = None,
-                   ranges: str = "generator", relief: bool = True) -> RandomSession:
+                   ranges: str = "generator", relief: bool = True,
+                   edge_fattening: bool = False) -> RandomSession:
     """The conditions of a random depth session: a rig and a season, deterministic in ``seed``.
 
     One plot is short (:data:`SHORT_PLOT_M`) in front of rows
@@ -1357,7 +1432,9 @@ def random_session(seed: int, *, n_plots: int = 4, frame_shape=None,
     probe's wider ranges (:data:`WIDE_RIG_RANGES`; the same seed, the same other draws).
     The ground under the rows is lifted by :func:`rig_relief` (a stream of its own;
     ``relief=False``: the plane the calibration describes, as the sessions before it, with
-    only their roughness's components under 0.5 m).
+    only their roughness's components under 0.5 m). ``edge_fattening=True`` draws the
+    sensor's stereo edge fattening (:func:`rig_edge_fattening`, a stream of its own; off by
+    default: the engine's parameters were chosen without it).
     """
     _, spacing_r, cv_r = _ranges(ranges)       # the rig's: random_rig draws it
     if n_plots < 2:
@@ -1409,7 +1486,8 @@ def random_session(seed: int, *, n_plots: int = 4, frame_shape=None,
                          frame_shape=tuple(frame_shape), plant_spacing_m=spacing,
                          height_cv=cv, noise_sigma_1m_m=rig_noise(seed) if noise else None,
                          speed=speed, ranges=ranges,
-                         relief=rig_relief(seed) if relief else None)
+                         relief=rig_relief(seed) if relief else None,
+                         edge_fattening_px=rig_edge_fattening(seed) if edge_fattening else None)
 
 
 def build_random_scene(rs: RandomSession, *, frames_per_plot: int = 30,
@@ -1425,4 +1503,5 @@ def build_random_scene(rs: RandomSession, *, frames_per_plot: int = 30,
                        gap_m=rs.gap_m, missing_plant_p=rs.missing_plant_p,
                        plant_spacing_m=rs.plant_spacing_m, height_cv=rs.height_cv,
                        noise_sigma_1m_m=NOISE_SIGMA_1M_M if rs.noise_sigma_1m_m is None
-                       else rs.noise_sigma_1m_m, relief=rs.relief)
+                       else rs.noise_sigma_1m_m, relief=rs.relief,
+                       edge_fattening_px=rs.edge_fattening_px or 0)

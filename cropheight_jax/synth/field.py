@@ -126,7 +126,8 @@ def make_random_depth_field(path: str | os.PathLike, *, seeds, n_plots: int = 4,
                             compression: str = "lzf", tops: str = "in_view",
                             calibration_error: bool = False, roll: bool = True,
                             noise: bool = True, travel: float | None = None,
-                            ranges: str = "generator", relief: bool = True) -> str:
+                            ranges: str = "generator", relief: bool = True,
+                            edge_fattening: bool = False) -> str:
     """Writes a season file of random depth rigs (one session per seed) and returns its path.
 
     Session ``rig_<seed>`` is :func:`cropheight_jax.synth.depth.random_session` of that
@@ -149,8 +150,9 @@ def make_random_depth_field(path: str | os.PathLike, *, seeds, n_plots: int = 4,
     conditions are in the session's ``synthetic_rig`` attribute (JSON, with
     ``calibration_error`` when drawn). ``ranges``: the generator's or the probe's wider
     ones (:data:`cropheight_jax.synth.depth.RANGES`). ``relief``: the ground under the
-    rows undulates (:func:`cropheight_jax.synth.depth.rig_relief`; False: flat). Written
-    atomically.
+    rows undulates (:func:`cropheight_jax.synth.depth.rig_relief`; False: flat).
+    ``edge_fattening``: the sensors fatten edges (:func:`cropheight_jax.synth.depth.
+    rig_edge_fattening`; False, the default: they do not). Written atomically.
     """
     import json
 
@@ -166,7 +168,8 @@ def make_random_depth_field(path: str | os.PathLike, *, seeds, n_plots: int = 4,
         for j, s in enumerate(seeds):
             rs = sd.random_session(s, n_plots=n_plots, frame_shape=depth_shape,
                                    tops=tops, roll=roll, noise=noise, travel=travel,
-                                   ranges=ranges, relief=relief)
+                                   ranges=ranges, relief=relief,
+                                   edge_fattening=edge_fattening)
             fpp, alley = sd.pass_frames(rs.speed, frames_per_plot, 4)
             name = f"rig_{s}"
             sd.write_depth_session(
@@ -180,7 +183,8 @@ def make_random_depth_field(path: str | os.PathLike, *, seeds, n_plots: int = 4,
                                           rs.height_cv]),
                 write_row_distance=rs.write_row_distance, write_plant_spacing=True,
                 noise_sigma_1m_m=sd.NOISE_SIGMA_1M_M if rs.noise_sigma_1m_m is None
-                else rs.noise_sigma_1m_m, speed=rs.speed, relief=rs.relief)
+                else rs.noise_sigma_1m_m, speed=rs.speed, relief=rs.relief,
+                edge_fattening_px=rs.edge_fattening_px or 0)
             a = f["sessions"][name].attrs
             if calibration_error:
                 dh, dp = sd.calibration_error(s)

@@ -70,6 +70,8 @@ def test_random_rigs_through_the_engine(tmp_path, capsys):
             assert p["qa_flags"]
     s = rr["summary"]
     assert s["wrong_flagged"] <= s["wrong"] and s["false_alarms"] <= s["flagged"]
+    assert s["good_flagged"] <= min(s["good"], s["false_alarms"])
+    assert s["good"] == sum(p["good"] for p in rr["plots"])
     assert printed[-1].startswith("RIGS 1 random rigs, 2 plots")
     fields = list(wd.glob("*.h5"))
     assert len(fields) == 1
@@ -98,6 +100,29 @@ def test_random_rigs_through_the_engine(tmp_path, capsys):
     assert len(list(wd.glob("*.h5"))) == 2
     g = {"ground_offset" in p["qa_flags"] for p in ce["plots"]}
     assert len(g) == 1
+
+
+def test_rig_summary_counts_wrong_good_and_flagged_plots():
+    """The QA counts on hand-made plot rows: > 10 % off in either method is wrong, within
+    5 % in both is good; a flag on a plot that is neither is a false alarm, not a good
+    plot's."""
+    truth = 1.0
+    # (frames, registered, flags): wrong+flagged, wrong unflagged, 5-10 % flagged,
+    # good flagged, good unflagged, a method without a result (wrong, flagged)
+    cases = [(1.12, 1.0, "row_gaps"), (0.95, 0.88, ""), (1.07, 1.0, "noisy_depth"),
+             (1.0, 1.04, "few_plants"), (0.96, 1.02, ""), (math.nan, 1.0, "few_frames")]
+    rows = []
+    for i, (m1, m2, flags) in enumerate(cases):
+        for method, m in (("frames", m1), ("registered", m2)):
+            rows.append({"session": "rig_1", "plot_id": f"P{i}", "truth_mean_m": truth,
+                         "qa_flags": flags, "method": method, "mean_m": m,
+                         "plant_count": 10, "truth_plant_count": 10})
+    rr = accuracy._rig_results(rows, {"rig_1": {"seed": 1}}, None)
+    s = rr["summary"]
+    assert [p["wrong"] for p in rr["plots"]] == [True, True, False, False, False, True]
+    assert [p["good"] for p in rr["plots"]] == [False, False, False, True, True, False]
+    assert (s["plots"], s["wrong"], s["wrong_flagged"], s["flagged"]) == (6, 3, 2, 4)
+    assert (s["false_alarms"], s["good"], s["good_flagged"]) == (2, 2, 1)
 
 
 @pytest.mark.parametrize("bad, msg", [
@@ -171,6 +196,25 @@ def test_rig_nominal_noise_reaches_the_generator(monkeypatch, tmp_path):
                                     frames_per_plot=2, depth_shape=(48, 64), noise=False)
     kw = dict(n_plots=2, tops="in_view", frame_shape=(48, 64))
     assert accuracy._field_matches(field, [5], noise=False, **kw)
+    assert not accuracy._field_matches(field, [5], **kw)
+
+
+def test_rig_edge_fattening_reaches_the_generator(monkeypatch, tmp_path):
+    """``--rig-edge-fattening`` asks the random rigs for a drawn stereo edge fattening
+    (default: none); a field of one kind is not reused for the other."""
+    seen = _record(monkeypatch, "edge_fattening")
+    base = ["accuracy", "--setups", "--rig-seeds", "5", "--plots", "2"]
+    for extra, want in (([], False), (["--rig-edge-fattening"], True)):
+        with pytest.raises(SystemExit):
+            main(base + extra)
+        assert seen[-1] is want
+    monkeypatch.undo()
+    from cropheight_jax.synth.field import make_random_depth_field
+    field = make_random_depth_field(tmp_path / "f.h5", seeds=[5], n_plots=2,
+                                    frames_per_plot=2, depth_shape=(48, 64),
+                                    edge_fattening=True)
+    kw = dict(n_plots=2, tops="in_view", frame_shape=(48, 64))
+    assert accuracy._field_matches(field, [5], edge_fattening=True, **kw)
     assert not accuracy._field_matches(field, [5], **kw)
 
 

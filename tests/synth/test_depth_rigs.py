@@ -362,6 +362,13 @@ def test_synth_command_draws_or_pins_the_random_rigs_frame_size(tmp_path, capsys
     with h5py.File(drawn, "r") as a, h5py.File(flat, "r") as b:
         assert "relief_rms_m" in json.loads(a["sessions/rig_4"].attrs["synthetic_rig"])
         assert "relief_rms_m" not in json.loads(b["sessions/rig_4"].attrs["synthetic_rig"])
+    fat = tmp_path / "fat.h5"
+    assert main(["synth", str(fat), *argv, "--depth-shape", "48", "64",
+                 "--rig-edge-fattening"]) == 0
+    with h5py.File(drawn, "r") as a, h5py.File(fat, "r") as b:
+        assert "edge_fattening_px" not in json.loads(a["sessions/rig_4"].attrs["synthetic_rig"])
+        got = json.loads(b["sessions/rig_4"].attrs["synthetic_rig"])
+        assert got["edge_fattening_px"] == sd.rig_edge_fattening(4)
     capsys.readouterr()
 
 
@@ -472,3 +479,63 @@ def test_relief_is_drawn_apart_and_the_plants_stand_on_the_ground():
     d = Y[g] - a.relief.height(Xw, Z[g])
     assert abs(np.median(d)) < 0.002 and np.std(d) < 2 * sd.GROUND_RMS_M, (np.median(d),
                                                                             np.std(d))
+
+
+def _np_fatten(keys, k):
+    """SciPy reference of synth.depth.fatten_edges."""
+    from scipy.ndimage import minimum_filter
+    hit = keys != sd._NO_HIT
+    z = np.where(hit, (keys >> np.uint32(8)).astype(np.float64), np.inf)
+    m = minimum_filter(z, size=2 * k + 1, mode="nearest")
+    jump = hit & ((z - m) * sd.DEPTH_SCALE_M
+                  > sd.EDGE_JUMP_ABS_M + sd.EDGE_JUMP_REL * m * sd.DEPTH_SCALE_M)
+    mm = np.where(jump, m, 0).astype(np.uint32)
+    return np.where(jump, (mm << np.uint32(8)) | (keys & np.uint32(0xFF)), keys)
+
+
+@pytest.mark.parametrize("k", [1, 2, 3, 5])
+def test_edge_fattening_matches_scipy(k):
+    """fatten_edges against a SciPy minimum filter on fresh random z-buffers (exact): a
+    pixel within k px of a surface nearer by more than a discontinuity takes its depth
+    and keeps its label; pixels without a surface stay so; k = 0 is the identity."""
+    rng = np.random.default_rng(1000 + k)
+    for _ in range(3):
+        H, W = rng.integers(5, 40, 2)
+        z = rng.choice([800, 1500, 1520, 3000], size=(H, W)) + rng.integers(0, 20, (H, W))
+        keys = ((z.astype(np.uint32) << np.uint32(8)) | rng.integers(0, 30, (H, W)).astype(
+            np.uint32)).astype(np.uint32)
+        keys[rng.random((H, W)) < 0.1] = sd._NO_HIT
+        got = sd.fatten_edges(keys, k)
+        assert got.dtype == keys.dtype
+        np.testing.assert_array_equal(got, _np_fatten(keys, k))
+        np.testing.assert_array_equal(sd.fatten_edges(keys, 0), keys)
+
+
+def test_edge_fattening_is_drawn_apart_only_when_asked():
+    """The random rigs' edge fattening comes from a stream of its own, 0-3 px, only with
+    edge_fattening=True (the default rigs' conditions and frames are those before it);
+    a fattened frame's nearer surfaces cover more pixels; bad values are refused."""
+    ks = [sd.rig_edge_fattening(s) for s in range(1, 61)]
+    assert ks == [sd.rig_edge_fattening(s) for s in range(1, 61)]
+    assert set(ks) == set(range(sd.EDGE_FATTENING_RANGE_PX + 1))
+    a, b = sd.random_session(7, edge_fattening=True), sd.random_session(7)
+    assert b.edge_fattening_px is None and "edge_fattening_px" not in b.describe()
+    da = dict(a.describe())
+    assert da.pop("edge_fattening_px") == sd.rig_edge_fattening(7) and da == b.describe()
+    rs = dataclasses.replace(b, relief=None)
+    plain = sd.build_random_scene(rs, frames_per_plot=2, alley_frames=0)
+    fat = sd.build_random_scene(dataclasses.replace(rs, edge_fattening_px=3),
+                                frames_per_plot=2, alley_frames=0)
+    assert plain.edge_fattening_px == 0 and fat.edge_fattening_px == 3
+    d0 = sd.render_depth_frames(plain, [1])
+    d1 = sd.render_depth_frames(fat, [1])
+    near0 = (d0 > 0) & (d0 < np.percentile(d0[d0 > 0], 20))
+    near1 = (d1 > 0) & (d1 < np.percentile(d0[d0 > 0], 20))
+    assert near1.sum() > 1.05 * near0.sum()          # the nearer surfaces grew
+    with pytest.raises(ValueError, match="edge_fattening_px"):
+        sd.build_scene(plot_order=[0], plot_height_m=[1.0], setup="A", seed=0,
+                       frames_per_plot=2, edge_fattening_px=-1)
+    for bad in (1.5, True, sd.EDGE_FATTENING_MAX_PX + 1):
+        with pytest.raises(ValueError, match="edge_fattening_px"):
+            sd.build_scene(plot_order=[0], plot_height_m=[1.0], setup="A", seed=0,
+                           frames_per_plot=2, edge_fattening_px=bad)
