@@ -404,8 +404,9 @@ def _rig_results(plot_rows, rigs: dict, floors: dict | None, *,
     if floors is not None:
         fl = [abs(p["method2_floor_pct"]) for p in plots if np.isfinite(p["method2_floor_pct"])]
         summary["method2_floor_pct_mean"] = float(np.mean(fl)) if fl else float("nan")
-    good = [p for p in plots if not p["qa_flags"]]
-    summary["unflagged"] = {k + "_mean": float(np.mean([abs(p[k]) for p in good])) if good
+    unflagged = [p for p in plots if not p["qa_flags"]]
+    summary["unflagged"] = {k + "_mean": float(np.mean([abs(p[k]) for p in unflagged]))
+                            if unflagged
                             else float("nan") for k in ("method1_pct", "method2_pct",
                                                          "count_pct")}
     return {"rigs": rows, "plots": plots, "summary": summary}

@@ -158,6 +158,10 @@ def cmd_accuracy(argv: Sequence[str], prog: str = "cropheight accuracy") -> int:
         if rig_seeds and args.rigs != 0:
             from cropheight_jax.synth.depth import NOISE_SIGMA_1M_M as NOMINAL_NOISE
 
+            def fat(r):
+                k = r.get("edge_fattening_px")
+                return "" if k is None else f" fat {k} px"
+
             def show_rig(r):
                 if not args.quiet:
                     print(f"rig {r['seed']:4d}: mast {r['mast_height_m']:.2f} m pitch "
@@ -169,7 +173,7 @@ def cmd_accuracy(argv: Sequence[str], prog: str = "cropheight accuracy") -> int:
                           f"frames {r['frame_shape'][1]}x{r['frame_shape'][0]} "
                           f"travel {100 * r.get('travel_m', 0.05):.1f} cm"
                           f"{' stop' if r.get('stop_frames') else ''}"
-                          f"{' fat %d px' % r['edge_fattening_px'] if 'edge_fattening_px' in r else ''} "
+                          f"{fat(r)} "
                           f"{r['stage']:5s}: method 1 {r['method1_pct']:5.2f} %  method 2 "
                           f"{r['method2_pct']:5.2f} %  count {r['count_pct']:5.2f} %  worst plot "
                           f"{r['worst_plot_pct']:5.1f} %  flagged {r['flagged']}", flush=True)
@@ -198,7 +202,8 @@ def cmd_accuracy(argv: Sequence[str], prog: str = "cropheight accuracy") -> int:
                   f"{r['wrong_flagged']} of them flagged; {r['flagged']} flagged, "
                   f"{r['false_alarms']} false alarms ({r['good_flagged']} of the {r['good']} "
                   f"plots within {100 * accuracy.GOOD_FRAC:.0f} % flagged); unflagged plots: "
-                  f"method 1 {u['method1_pct_mean']:.2f} %, method 2 {u['method2_pct_mean']:.2f} %, "
+                  f"method 1 {u['method1_pct_mean']:.2f} %, "
+                  f"method 2 {u['method2_pct_mean']:.2f} %, "
                   f"count {u['count_pct_mean']:.2f} %")
             if args.floor:
                 print(f"FLOOR method 2 with every plant it saw measured exactly: "

@@ -87,6 +87,8 @@ STEREO_BASELINE_M = 0.05
 #: Depth jump (m) counted as a discontinuity: ``EDGE_JUMP_ABS_M + EDGE_JUMP_REL * z``.
 EDGE_JUMP_ABS_M = 0.03
 EDGE_JUMP_REL = 0.03
+#: Largest stereo edge fattening (px) a scene accepts (:func:`fatten_edges`).
+EDGE_FATTENING_MAX_PX = 8
 #: Dropout probabilities: far / near side of a discontinuity, stalk pixels, any pixel.
 EDGE_FAR_DROP_P = 0.7
 EDGE_NEAR_DROP_P = 0.2
@@ -405,7 +407,8 @@ def build_scene(*, plot_order: Sequence[int], plot_height_m, setup: "str | Rig",
       relief: the ground's relief under the rows (:class:`Relief`: the ground and every
         plant's base lifted by it; the plants' heights, the truth, from their base);
         default None: the plane ``Y = 0``.
-      edge_fattening_px: how far (px of the frame, an int in [0, 8]) the sensor's stereo
+      edge_fattening_px: how far (px of the frame, an int in [0,
+        :data:`EDGE_FATTENING_MAX_PX`]) the sensor's stereo
         matcher spreads a nearer surface's depth over a farther one across an edge
         (:func:`fatten_edges`); default 0: none, the sensor model before 2026-12-25.
 
@@ -850,47 +853,39 @@ def _zbuffer(scene: DepthScene, i: int) -> np.ndarray:
     return buf[:-1].reshape(H, W)
 
 
-#: Largest stereo edge fattening (px) a scene accepts.
-EDGE_FATTENING_MAX_PX = 8
-
-
 def fatten_edges(keys: np.ndarray, k: int) -> np.ndarray:
     """A stereo matcher's edge fattening of a z-buffer: a pixel within ``k`` px (a square
     window) of a surface nearer than its own by more than a discontinuity
-    (``EDGE_JUMP_ABS_M + EDGE_JUMP_REL * z``) takes that nearer depth (its window
-    matched the nearer, textured surface), so a foreground object grows by ``k`` px on
-    every side (a known artefact of window-based stereo matching: Scharstein & Szeliski
-    2002, "foreground fattening"; what the sensor in the field does is not measured here).
+    (``EDGE_JUMP_ABS_M + EDGE_JUMP_REL * z``, ``z`` the nearer depth) takes that nearer
+    surface, its depth and its label (its window matched the nearer, textured surface), so
+    a foreground object grows by ``k`` px on every side (a known artefact of window-based
+    stereo matching: Scharstein & Szeliski 2002, "foreground fattening"; what the sensor in
+    the field does is not measured here).
 
     Args:
       keys: (H, W) uint32 z-buffer keys (depth in mm << 8 | label; :data:`_NO_HIT` for
         no surface within range, left as it is).
-      k: the window's half-width (px, >= 0).
+      k: the window's half-width (px of the frame, >= 0).
 
     Returns:
-      (H, W) uint32 keys; a fattened pixel keeps its own label.
+      (H, W) uint32 keys.
     """
     if k <= 0:
         return keys
-    big = np.int64(1) << 40
-    z = np.where(keys != _NO_HIT, (keys >> np.uint32(8)).astype(np.int64), big)
-    m = z.copy()
+    m = keys.copy()                         # the nearest key: _NO_HIT is the largest
     for ax in (0, 1):                       # a square window's minimum is separable
         src = m.copy()
         n = src.shape[ax]
-        for d in range(1, k + 1):
-            if d >= n:
-                break
+        for d in range(1, min(k, n - 1) + 1):
             lo = [slice(None)] * 2
             hi = [slice(None)] * 2
             lo[ax], hi[ax] = slice(0, n - d), slice(d, n)
             np.minimum(m[tuple(lo)], src[tuple(hi)], out=m[tuple(lo)])
             np.minimum(m[tuple(hi)], src[tuple(lo)], out=m[tuple(hi)])
-    jump = (keys != _NO_HIT) & ((z - m).astype(np.float64) * DEPTH_SCALE_M > (
-        EDGE_JUMP_ABS_M + EDGE_JUMP_REL * m.astype(np.float64) * DEPTH_SCALE_M))
-    lab = keys & np.uint32(0xFF)
-    out = np.where(jump, (m.astype(np.uint32) << np.uint32(8)) | lab, keys)
-    return out.astype(keys.dtype)
+    z = (keys >> np.uint32(8)).astype(np.float64) * DEPTH_SCALE_M
+    zn = (m >> np.uint32(8)).astype(np.float64) * DEPTH_SCALE_M
+    jump = (keys != _NO_HIT) & (z - zn > EDGE_JUMP_ABS_M + EDGE_JUMP_REL * zn)
+    return np.where(jump, m, keys).astype(keys.dtype)
 
 
 def _sensor(scene: DepthScene, keys: np.ndarray, i: int) -> np.ndarray:

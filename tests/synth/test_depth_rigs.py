@@ -482,25 +482,33 @@ def test_relief_is_drawn_apart_and_the_plants_stand_on_the_ground():
 
 
 def _np_fatten(keys, k):
-    """SciPy reference of synth.depth.fatten_edges."""
-    from scipy.ndimage import minimum_filter
-    hit = keys != sd._NO_HIT
-    z = np.where(hit, (keys >> np.uint32(8)).astype(np.float64), np.inf)
-    m = minimum_filter(z, size=2 * k + 1, mode="nearest")
-    jump = hit & ((z - m) * sd.DEPTH_SCALE_M
-                  > sd.EDGE_JUMP_ABS_M + sd.EDGE_JUMP_REL * m * sd.DEPTH_SCALE_M)
-    mm = np.where(jump, m, 0).astype(np.uint32)
-    return np.where(jump, (mm << np.uint32(8)) | (keys & np.uint32(0xFF)), keys)
+    """Per-pixel reference of synth.depth.fatten_edges: the nearest surface in the
+    (2k+1)^2 window (the smallest key: depth, then label), taken where it is nearer than
+    the pixel's own by more than a discontinuity."""
+    H, W = keys.shape
+    out = keys.copy()
+    for r in range(H):
+        for c in range(W):
+            if keys[r, c] == sd._NO_HIT:
+                continue
+            win = keys[max(r - k, 0):r + k + 1, max(c - k, 0):c + k + 1]
+            best = int(win.min())
+            z, zn = int(keys[r, c]) >> 8, best >> 8
+            gap_m, zn_m = (z - zn) * sd.DEPTH_SCALE_M, zn * sd.DEPTH_SCALE_M
+            if gap_m > sd.EDGE_JUMP_ABS_M + sd.EDGE_JUMP_REL * zn_m:
+                out[r, c] = best
+    return out
 
 
-@pytest.mark.parametrize("k", [1, 2, 3, 5])
-def test_edge_fattening_matches_scipy(k):
-    """fatten_edges against a SciPy minimum filter on fresh random z-buffers (exact): a
-    pixel within k px of a surface nearer by more than a discontinuity takes its depth
-    and keeps its label; pixels without a surface stay so; k = 0 is the identity."""
+@pytest.mark.parametrize("k", [1, 2, 3, 5, 12])
+def test_edge_fattening_matches_a_per_pixel_reference(k):
+    """fatten_edges against a per-pixel loop on fresh random z-buffers (exact, windows cut
+    at the borders, k up to beyond the frame): a pixel within k px of a surface nearer by
+    more than a discontinuity takes that surface's key; pixels without a surface stay so;
+    k = 0 is the identity."""
     rng = np.random.default_rng(1000 + k)
     for _ in range(3):
-        H, W = rng.integers(5, 40, 2)
+        H, W = rng.integers(3, 30, 2)
         z = rng.choice([800, 1500, 1520, 3000], size=(H, W)) + rng.integers(0, 20, (H, W))
         keys = ((z.astype(np.uint32) << np.uint32(8)) | rng.integers(0, 30, (H, W)).astype(
             np.uint32)).astype(np.uint32)
@@ -509,6 +517,24 @@ def test_edge_fattening_matches_scipy(k):
         assert got.dtype == keys.dtype
         np.testing.assert_array_equal(got, _np_fatten(keys, k))
         np.testing.assert_array_equal(sd.fatten_edges(keys, 0), keys)
+
+
+def test_edge_fattening_grows_a_near_surface_by_k_pixels():
+    """A hand-made z-buffer: a near pixel (1 m) over a far ground (3 m) grows into a
+    (2k+1)^2 square carrying its own label; a 20 mm step, under the discontinuity (6 cm at
+    1 m), is not fattened; pixels without a surface stay without."""
+    def key(mm, lab):
+        return np.uint32((mm << 8) | lab)
+    keys = np.full((15, 15), key(3000, 1), np.uint32)
+    keys[7, 7] = key(1000, 9)
+    keys[0, :] = key(2980, 2)                      # 2 cm nearer than the ground
+    keys[14, 14] = sd._NO_HIT
+    for k in (1, 2, 3):
+        out = sd.fatten_edges(keys, k)
+        near = out == key(1000, 9)
+        assert near.sum() == (2 * k + 1) ** 2 and near[7 - k:8 + k, 7 - k:8 + k].all()
+        assert np.array_equal(out[0], keys[0]) and (out[1:6, :] != key(2980, 2)).all()
+        assert out[14, 14] == sd._NO_HIT
 
 
 def test_edge_fattening_is_drawn_apart_only_when_asked():
