@@ -405,10 +405,9 @@ def _rig_results(plot_rows, rigs: dict, floors: dict | None, *,
         fl = [abs(p["method2_floor_pct"]) for p in plots if np.isfinite(p["method2_floor_pct"])]
         summary["method2_floor_pct_mean"] = float(np.mean(fl)) if fl else float("nan")
     unflagged = [p for p in plots if not p["qa_flags"]]
-    summary["unflagged"] = {k + "_mean": float(np.mean([abs(p[k]) for p in unflagged]))
-                            if unflagged
-                            else float("nan") for k in ("method1_pct", "method2_pct",
-                                                         "count_pct")}
+    summary["unflagged"] = {
+        k + "_mean": float(np.mean([abs(p[k]) for p in unflagged])) if unflagged else float("nan")
+        for k in ("method1_pct", "method2_pct", "count_pct")}
     return {"rigs": rows, "plots": plots, "summary": summary}
 
 
