@@ -224,7 +224,8 @@ def _field_matches(path: str, seeds, *, n_plots: int, tops: str,
                    ranges: str = "generator", relief: bool = True,
                    edge_fattening: bool = False) -> bool:
     """Whether the random-rig field at ``path`` holds exactly the sessions the generator
-    draws now for ``seeds`` (a field left by another version of the generator does not)."""
+    draws now for ``seeds`` (a field left by another version of the generator does not:
+    also not one whose fattened sessions lack their ``edge_fattening_px`` attribute)."""
     import json
     import os
 
@@ -236,7 +237,11 @@ def _field_matches(path: str, seeds, *, n_plots: int, tops: str,
     try:
         with h5py.File(path, "r") as f:
             got = {n: json.loads(g.attrs["synthetic_rig"]) for n, g in f["sessions"].items()}
-    except (OSError, KeyError, ValueError):
+            fat = {n: int(g.attrs["edge_fattening_px"]) if "edge_fattening_px" in g.attrs
+                   else None for n, g in f["sessions"].items()}
+    except (OSError, KeyError, ValueError, TypeError):
+        return False
+    if any(fat[n] != r.get("edge_fattening_px") for n, r in got.items()):
         return False
     want = {f"rig_{s}": json.loads(json.dumps(
         sd.random_session(s, n_plots=n_plots, tops=tops, roll=roll, noise=noise,
@@ -466,8 +471,9 @@ def random_rig_accuracy(config, *, seeds: Sequence[int] = REPORT_SEEDS,
         calibration describes (the rigs before it).
       edge_fattening: the rigs' sensors fatten edges
         (:func:`cropheight_jax.synth.depth.rig_edge_fattening`, 0-3 px, a nearer surface's
-        depth spread over a farther one, as window-based stereo matching does); default
-        False: they do not (the engine's parameters were chosen without it).
+        depth spread over a farther one, as window-based stereo matching does; each
+        session's ``edge_fattening_px`` attribute says how far, and the engine drops those
+        rims); default False: they do not (the engine's parameters were chosen without it).
       replot: run only the per-plot stage again, on the engine's finished run of the
         same rigs in ``workdir`` (:func:`replot_random_rigs`: ``config`` may differ from
         that run's in ``[qa]`` and the per-plot ``[depth]`` fields only); ValueError

@@ -35,6 +35,7 @@ frames/s expected); ``--memory`` runs scripts/bench_memory.py.
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import json
 import math
 import os
@@ -353,6 +354,8 @@ def reference_depth(path: str, session: str, *, cfg, limit: int | None = None) -
         ds = g["depth"]
         n = ds.shape[0] if limit is None else min(limit, ds.shape[0])
         calib = {k: float(g.attrs[k]) for k in CALIBRATION_ATTRS["depth"]}
+        if "edge_fattening_px" in g.attrs:      # the session's sensor, as the engine reads it
+            cfg = dataclasses.replace(cfg, edge_fattening_px=int(g.attrs["edge_fattening_px"]))
         pidx = g["plot_index"][:n].astype(np.int32)
         noise = math.nan
         if cfg.depth_noise != "config":

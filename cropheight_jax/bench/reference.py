@@ -57,6 +57,7 @@ are metres, NaN = missing.
 """
 from __future__ import annotations
 
+import functools
 import math
 import warnings
 from collections import deque
@@ -415,6 +416,22 @@ class DepthReference:
             cnt += ok
         return np.where(valid, s / np.maximum(cnt, F32(1)), z)
 
+    def _fattened_rim(self, depth):
+        """The pixels within ``edge_fattening_px`` of a farther one (an unmeasured pixel
+        as its farthest measured 3 x 3 neighbour): SciPy's maximum filter."""
+        from scipy import ndimage
+
+        from cropheight_jax.kernels import geometry
+        k = self.cfg.edge_fattening_px
+        measured = depth > 0
+        d = depth.astype(np.float64)
+        mx = functools.partial(ndimage.maximum_filter, mode="constant", cval=0.0)
+        far = mx(np.where(measured, d, mx(d, size=3)), size=2 * k + 1)
+        z = d * float(self.c["depth_scale_m"])
+        jump = (geometry.RIM_JUMP_ABS_M + geometry.RIM_JUMP_REL * z
+                + geometry.RIM_JUMP_NOISE_K * float(self.noise_1m) * z * z)
+        return measured & ((far - d) * float(self.c["depth_scale_m"]) > jump)
+
     def _counts(self, Y, Z, valid):
         cfg = self.cfg
         nb = max(int(round(cfg.max_range_m / cfg.mode_bin_m)), 3)
@@ -481,6 +498,8 @@ class DepthReference:
         ``z_prior``: the session's followed row at this frame (``front_row="session"``;
         NaN: the frame's nearest mode); ``spacing_m``: the band's row spacing."""
         cfg, c = self.cfg, self.c
+        if cfg.edge_fattening_px > 0:
+            depth = np.where(self._fattened_rim(depth), np.uint16(0), depth)
         valid = depth > 0
         z = depth.astype(F32) * c["depth_scale_m"]
         if cfg.depth_smooth_radius > 0:

@@ -90,8 +90,10 @@ def cmd_accuracy(argv: Sequence[str], prog: str = "cropheight accuracy") -> int:
     p.add_argument("--rig-edge-fattening", action="store_true",
                    help="the random rigs' sensors fatten edges: a nearer surface's depth "
                    "spreads 0-3 px over a farther one (drawn per rig, "
-                   "synth.depth.rig_edge_fattening), as window-based stereo matching does; "
-                   "default: no fattening, the sensor model the parameters were chosen on")
+                   "synth.depth.rig_edge_fattening), as window-based stereo matching does, "
+                   "and each session's edge_fattening_px attribute says how far (the engine "
+                   "drops those rims); default: no fattening, the sensor model the "
+                   "parameters were chosen on")
     p.add_argument("--floor", action="store_true",
                    help="also give method 2's floor on the random rigs: its plot means had it "
                    "measured every plant it saw exactly (true heights; the plants hidden "

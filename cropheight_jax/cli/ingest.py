@@ -17,7 +17,8 @@ from cropheight_jax.cli.reporting import run_reporting_errors
 from cropheight_jax.errors import ConfigError
 from cropheight_jax.io.ingest import (REALSENSE_EXTRA, DepthPngSource, FrameSource, PlotAssignment,
                                       RealSenseBagSource, SideImagesSource, SideVideoSource,
-                                      _finite, _shape_str, check_date, check_plant_spacing,
+                                      _finite, _shape_str, check_date, check_edge_fattening,
+                                      check_plant_spacing,
                                       check_roll, check_row_distance, check_session_name, ingest_session,
                                       read_calibration_json, read_plots_csv, side_calibration)
 
@@ -68,6 +69,12 @@ def build_ingest_parser(prog: str = "cropheight ingest") -> argparse.ArgumentPar
                      "row, metres, finite and > 0; written as the session attribute "
                      "plant_spacing_m, which the depth method's plant count and hidden plants "
                      "use instead of its configured spacing; left out when not given")
+    dep.add_argument("--edge-fattening-px", metavar="K",
+                     help="optional: the depth sensor's edge fattening, pixels in [0, 16] (a "
+                     "window-based stereo matcher grows a surface by about half its window "
+                     "into a farther one behind it); written as the session attribute "
+                     "edge_fattening_px, and the depth method drops those rims; left out "
+                     "when not given (none)")
     pl = p.add_argument_group("plots (exactly one)")
     pl.add_argument("--plots-csv", metavar="FILE",
                     help="CSV: plot_id, genotype (optional) and frame_start, frame_end "
@@ -149,7 +156,8 @@ def source_from_args(args) -> FrameSource:
     is_side = kind in ("side_video", "side_images")
     wrong = ([("--pitch-deg", args.pitch_deg), ("--mast-height-m", args.mast_height_m),
               ("--intrinsics", args.intrinsics), ("--row-distance-m", args.row_distance_m),
-              ("--plant-spacing-m", args.plant_spacing_m), ("--roll-deg", args.roll_deg)]
+              ("--plant-spacing-m", args.plant_spacing_m), ("--roll-deg", args.roll_deg),
+              ("--edge-fattening-px", args.edge_fattening_px)]
              if is_side else
              [("--calibration", args.calibration), ("--mm-per-px", args.mm_per_px),
               ("--ground-row-px", args.ground_row_px)])
@@ -183,14 +191,17 @@ def source_from_args(args) -> FrameSource:
     spacing = (None if args.plant_spacing_m is None
                else check_plant_spacing(args.plant_spacing_m))
     roll = None if args.roll_deg is None else check_roll(args.roll_deg)
+    fat = None if args.edge_fattening_px is None else check_edge_fattening(args.edge_fattening_px)
     if kind == "depth_png":
         return DepthPngSource(args.depth_png, pitch_deg=args.pitch_deg,
                               mast_height_m=args.mast_height_m, intrinsics=args.intrinsics,
                               every=args.every, timestamps=args.timestamps,
-                              row_distance_m=row, plant_spacing_m=spacing, roll_deg=roll)
+                              row_distance_m=row, plant_spacing_m=spacing, roll_deg=roll,
+                              edge_fattening_px=fat)
     return RealSenseBagSource(args.realsense_bag, pitch_deg=args.pitch_deg,
                               mast_height_m=args.mast_height_m, every=args.every,
-                              row_distance_m=row, plant_spacing_m=spacing, roll_deg=roll)
+                              row_distance_m=row, plant_spacing_m=spacing, roll_deg=roll,
+                              edge_fattening_px=fat)
 
 
 def plots_from_args(args) -> PlotAssignment:

@@ -46,8 +46,8 @@ def cmd_synth(argv: Sequence[str], prog: str = "cropheight synth") -> int:
                    "undulates, synth.depth.rig_relief)")
     p.add_argument("--rig-edge-fattening", action="store_true",
                    help="with --random-rigs: the sensors fatten edges, a nearer surface's "
-                   "depth spread 0-3 px over a farther one (synth.depth.rig_edge_fattening; "
-                   "default: none)")
+                   "depth spread 0-3 px over a farther one (synth.depth.rig_edge_fattening), "
+                   "written as each session's edge_fattening_px attribute; default: none)")
     p.add_argument("--geo", action="store_true",
                    help="also write a field map (OUT_map.geojson) and GNSS tracks "
                    "(OUT_<session>.nmea/.csv), frame times in UTC (needs [gis])")

@@ -28,6 +28,9 @@ FramesMean = Literal["censored", "samples"]
 GroundPlane = Literal["calibration", "fitted", "auto"]
 DepthNoise = Literal["auto", "estimate", "config"]
 
+#: Largest edge fattening (px) a config or a session's ``edge_fattening_px`` may give.
+EDGE_FATTENING_MAX_PX = 16
+
 
 def _odd_samples(length_m: float, step_m: float) -> int:
     """The odd number of samples nearest to ``length_m / step_m`` (at least 1)."""
@@ -87,6 +90,15 @@ class DepthConfig:
     depth_smooth_radius: int = 2
     """Half-length (pixels, >= 0) of the separable edge-aware mean applied to depth before
     the contour (2 = 5 + 5 taps). 0 = off (the paper)."""
+    edge_fattening_px: int = 0
+    """The depth sensor's edge fattening (px of the frame, 0 to
+    :data:`EDGE_FATTENING_MAX_PX`): a window-based stereo
+    matcher grows every surface in front of a farther one by about this many pixels, so
+    plants read taller by as many pixels. The step drops the pixels within this many
+    pixels of a farther surface (``kernels.geometry.fattened_rim``) before anything else.
+    0 = none (the default: a sensor whose depth is not fattened, or unknown). A depth
+    session's ``edge_fattening_px`` attribute, where the file has one, replaces it for that
+    session."""
     depth_smooth_k_sigma: float = 3.0
     """The edge-aware mean only averages neighbours within this many depth-noise sigma of
     the centre's depth (> 0)."""
@@ -360,6 +372,10 @@ class DepthConfig:
                      "cluster_radius_frac"):
             need(getattr(self, name) > 0, f"{name} must be > 0, got {getattr(self, name)!r}")
         need(self.depth_smooth_radius >= 0, "depth_smooth_radius must be >= 0")
+        need(isinstance(self.edge_fattening_px, int) and not isinstance(self.edge_fattening_px, bool)
+             and 0 <= self.edge_fattening_px <= EDGE_FATTENING_MAX_PX,
+             f"edge_fattening_px must be an integer in [0, {EDGE_FATTENING_MAX_PX}], "
+             f"got {self.edge_fattening_px!r}")
         need(self.row_line_half_m >= 0, "row_line_half_m must be >= 0")
         for name in ("depth_smooth_k_sigma", "stereo_baseline_m", "disparity_noise_px"):
             need(getattr(self, name) > 0, f"{name} must be > 0, got {getattr(self, name)!r}")

@@ -188,7 +188,11 @@ class DepthRunner:
         from cropheight_jax.pipelines import depth
         self.pipe = depth
         self.session = session
-        self.cfg = config.depth
+        #: the step's config: the session's edge_fattening_px attribute, where it has one,
+        #: replaces the config's
+        fat = session.edge_fattening_px
+        self.cfg = config.depth if fat is None else dataclasses.replace(
+            config.depth, edge_fattening_px=int(fat))
         #: the per-plot estimators' config: the session's plant_spacing_m attribute, where
         #: it has one, replaces the config's (the jitted per-frame step does not use it)
         spacing = session.plant_spacing_m
@@ -362,6 +366,10 @@ class DepthRunner:
             "used": round(used, 6), "mode": self.cfg.depth_noise,
             "estimated": round(self.noise_1m, 6) if math.isfinite(self.noise_1m) else None}
         d["frames_estimator"] = self.pipe.frames_estimator(self.plot_cfg)
+        d["edge_fattening_px"] = {
+            "value": self.cfg.edge_fattening_px,
+            "source": "config" if self.session.edge_fattening_px is None
+            else "session attribute"}
         d["plant_spacing_m"] = {
             "value": self.plot_cfg.plant_spacing_m,
             "source": "config" if self.session.plant_spacing_m is None else "session attribute"}

@@ -22,6 +22,7 @@ from typing import Any, Iterator, NamedTuple
 import h5py
 import numpy as np
 
+from cropheight_jax.config.depth import EDGE_FATTENING_MAX_PX
 from cropheight_jax.errors import SeasonFormatError
 
 FORMAT_NAME = "cropheight-season"
@@ -39,21 +40,29 @@ CALIBRATION_ATTRS = {
 #: constraint; ``plant_spacing_m`` is the trial's nominal (seeding) distance between
 #: plants along the measured row (m); ``camera_roll_deg`` is the depth camera's roll about
 #: its optical axis (degrees, absent = 0; a calibration attribute: where present it is
-#: also in :attr:`Session.calibration`). Read them with :attr:`Session.optional_attrs`,
-#: :attr:`Session.row_distance_m`, :attr:`Session.plant_spacing_m` or
-#: :attr:`Session.camera_roll_deg`.
+#: also in :attr:`Session.calibration`); ``edge_fattening_px`` is the depth sensor's edge
+#: fattening (an integer number of pixels, absent = none). Read them with
+#: :attr:`Session.optional_attrs`, :attr:`Session.row_distance_m`,
+#: :attr:`Session.plant_spacing_m`, :attr:`Session.camera_roll_deg` or
+#: :attr:`Session.edge_fattening_px`.
 OPTIONAL_ATTRS = {
     "side_rgb": (),
-    "depth": ("row_distance_m", "plant_spacing_m", "camera_roll_deg"),
+    "depth": ("row_distance_m", "plant_spacing_m", "camera_roll_deg", "edge_fattening_px"),
 }
 #: Closed range [lo, hi] of the optional attributes that may be 0 or negative.
-OPTIONAL_ATTR_RANGES = {"camera_roll_deg": (-45.0, 45.0)}
+OPTIONAL_ATTR_RANGES = {"camera_roll_deg": (-45.0, 45.0),
+                        "edge_fattening_px": (0, EDGE_FATTENING_MAX_PX)}
+#: The optional attributes that are integers (an integer dtype in the file).
+OPTIONAL_INTEGER_ATTRS = ("edge_fattening_px",)
 #: The optional attributes that are calibration values (copied into Session.calibration).
 OPTIONAL_CALIBRATION_ATTRS = ("camera_roll_deg",)
 
 
 def optional_attr_expectation(key: str) -> str:
     """What an optional attribute must be, as the reader's errors say it."""
+    if key in OPTIONAL_INTEGER_ATTRS:
+        lo, hi = OPTIONAL_ATTR_RANGES[key]
+        return f"a finite integer in [{lo:g}, {hi:g}]"
     if key in OPTIONAL_ATTR_RANGES:
         lo, hi = OPTIONAL_ATTR_RANGES[key]
         return f"a finite number in [{lo:g}, {hi:g}]"
@@ -170,9 +179,14 @@ class Session:
                 continue
             try:
                 a = np.asarray(g.attrs[key])
-                if a.size != 1 or a.dtype.kind not in "iuf":
-                    raise TypeError(key)
-                value = float(a.reshape(()))
+                if key in OPTIONAL_INTEGER_ATTRS:     # a scalar of an integer type
+                    if a.shape != () or a.dtype.kind not in "iu":
+                        raise TypeError(key)
+                    value = int(a)
+                else:
+                    if a.size != 1 or a.dtype.kind not in "iuf":
+                        raise TypeError(key)
+                    value = float(a.reshape(()))
             except (TypeError, ValueError):
                 raise season.error(f"attribute {key!r}: expected "
                                    f"{optional_attr_expectation(key)}, got "
@@ -218,6 +232,15 @@ class Session:
         with it, :func:`~cropheight_jax.kernels.geometry.to_robot_frame`). None when the
         file does not give it (roll 0 is assumed)."""
         return self.optional_attrs.get("camera_roll_deg")
+
+    @property
+    def edge_fattening_px(self) -> int | None:
+        """The optional ``edge_fattening_px`` attribute of a depth session: the sensor's
+        edge fattening (an integer number of pixels in [0, 16]; the depth method then drops
+        the fattened rims, :attr:`~cropheight_jax.config.DepthConfig.edge_fattening_px`).
+        None when the file does not give it (the config's value is used)."""
+        v = self.optional_attrs.get("edge_fattening_px")
+        return None if v is None else int(v)
 
     @property
     def plot_index(self) -> np.ndarray:

@@ -21,7 +21,7 @@ import math
 
 import jax.numpy as jnp
 
-from cropheight_jax.kernels import contours, signal1d
+from cropheight_jax.kernels import contours, morphology, signal1d
 
 _F32 = jnp.float32
 
@@ -599,3 +599,60 @@ def edge_aware_mean(z: jnp.ndarray, valid: jnp.ndarray, noise_1m, *, radius: int
     nan = jnp.asarray(jnp.nan, z.dtype)
     z1 = _edge_aware_pass(jnp.where(valid, z, nan), k_tol, radius, 0)   # NaN where invalid
     return jnp.where(valid, _edge_aware_pass(z1, k_tol, radius, 1), z)
+
+
+#: A depth step :func:`fattened_rim` counts as a discontinuity: ``RIM_JUMP_ABS_M +
+#: RIM_JUMP_REL * z + RIM_JUMP_NOISE_K * noise_1m * z**2`` (m) at the nearer pixel's depth z.
+#: A plant's edge against the ground or a row behind it steps by tens of cm; a leaf's own
+#: slope over a few pixels by millimetres; the last term keeps two noisy pixels of one
+#: surface (their difference has sigma sqrt(2) noise_1m z**2) from passing for a step.
+RIM_JUMP_ABS_M = 0.03
+RIM_JUMP_REL = 0.03
+RIM_JUMP_NOISE_K = 4.0
+
+
+def fattened_rim(depth: jnp.ndarray, noise_1m, depth_scale_m, *, k: int) -> jnp.ndarray:
+    """The pixels a stereo matcher's edge fattening added to the surfaces in front.
+
+    A window-based stereo matcher grows every surface that stands in front of a farther
+    one by about ``k`` px into it ("foreground fattening"): those pixels carry the near
+    surface's depth, so a panicle's top reads ``k`` px higher. The added pixels lie within
+    ``k`` px of the farther surface; the near surface's own pixels lie farther from it.
+    A measured pixel is in the rim when a pixel within the ``(2k + 1) x (2k + 1)`` square
+    around it is farther by more than a discontinuity (:data:`RIM_JUMP_ABS_M`,
+    :data:`RIM_JUMP_REL`, :data:`RIM_JUMP_NOISE_K`), an unmeasured pixel standing for the
+    farthest measured pixel of its 3 x 3 neighbourhood (sensors drop the far side of a
+    discontinuity; none measured: it never wins). The squares' maxima are separable
+    (:func:`~cropheight_jax.kernels.morphology.dilate`), taken on the integer depth (the
+    pad, 0, is "no measurement").
+
+    A fattening into unmeasured space (a surface against the sky) is not found: there the
+    unmeasured pixel stands for the near surface itself.
+
+    Args:
+      depth: (..., H, W) uint16 depth units along the optical axis, 0 = none (frames
+        along the leading axes, each on its own).
+      noise_1m: () float depth noise standard deviation at 1 m (m).
+      depth_scale_m: () float metres per depth unit.
+      k: the fattening (px of the frame, static, >= 0; 0 = none).
+
+    Returns:
+      (..., H, W) bool, True on the rim (always a measured pixel).
+
+    References:
+      Scharstein & Szeliski (2002), "A taxonomy and evaluation of dense two-frame stereo
+      correspondence algorithms", IJCV 47: foreground fattening of window-based matching.
+    """
+    if k < 0:
+        raise ValueError(f"k must be >= 0, got {k}")
+    if k == 0:
+        return jnp.zeros(depth.shape, bool)
+    measured = depth > 0
+    filled = jnp.where(measured, depth, morphology.dilate(depth, size=3))
+    far = morphology.dilate(filled, size=2 * k + 1)
+    scale = jnp.asarray(depth_scale_m, _F32)
+    d = depth.astype(_F32)
+    z = d * scale
+    jump = (RIM_JUMP_ABS_M + RIM_JUMP_REL * z
+            + RIM_JUMP_NOISE_K * jnp.asarray(noise_1m, _F32) * z * z)
+    return measured & ((far.astype(_F32) - d) * scale > jump)

@@ -31,6 +31,7 @@ Estimation of Biomass Sorghum in the Field", IS&T Electronic Imaging 2018.
 """
 from __future__ import annotations
 
+import dataclasses
 import functools
 import math
 from typing import Mapping, NamedTuple
@@ -236,9 +237,36 @@ def noise_at_1m(calib: DepthCalib, *, cfg: DepthConfig, noise_1m=jnp.nan) -> jnp
     return jnp.where(jnp.isfinite(est) & (est > 0), est, model).astype(jnp.float32)
 
 
+def drop_fattened_rims(depth: jnp.ndarray, calib: DepthCalib, *, cfg: DepthConfig,
+                       noise_1m=jnp.nan) -> jnp.ndarray:
+    """Depth with the pixels the sensor's edge fattening added set to 0 (no measurement).
+
+    Args:
+      depth: (H, W) or (B, H, W) uint16.
+      calib: the session's calibration.
+      cfg: static config; ``cfg.edge_fattening_px`` the sensor's fattening (0: ``depth``
+        is returned as it is).
+      noise_1m: () the session's depth noise at 1 m (m; NaN: the config's,
+        :func:`noise_at_1m`), for the discontinuity's noise margin.
+
+    Returns:
+      ``depth``'s shape and dtype, the rims of
+      :func:`~cropheight_jax.kernels.geometry.fattened_rim` zeroed.
+    """
+    k = cfg.edge_fattening_px
+    if k <= 0:
+        return depth
+    noise = noise_at_1m(calib, cfg=cfg, noise_1m=noise_1m)
+    rim = geometry.fattened_rim(depth, noise, calib.depth_scale_m, k=k)
+    return jnp.where(rim, jnp.zeros((), depth.dtype), depth)
+
+
 def robot_planes(depth: jnp.ndarray, calib: DepthCalib, *, cfg: DepthConfig,
                  noise_1m=jnp.nan):
     """Stages 1-2 of one frame: deprojection, noise reduction, robot-frame transform.
+
+    With ``cfg.edge_fattening_px`` > 0 the pixels the sensor's edge fattening added are
+    no measurement (:func:`drop_fattened_rims`).
 
     Args:
       depth: (H, W) uint16.
@@ -250,6 +278,7 @@ def robot_planes(depth: jnp.ndarray, calib: DepthCalib, *, cfg: DepthConfig,
     Returns:
       (X, Y, Z, z, valid): (H, W) float32 planes (m) and the (H, W) bool valid mask.
     """
+    depth = drop_fattened_rims(depth, calib, cfg=cfg, noise_1m=noise_1m)
     x, y, z, valid = geometry.deproject(depth, calib.fx, calib.fy, calib.cx, calib.cy,
                                         calib.depth_scale_m)
     if cfg.depth_smooth_radius > 0:
@@ -485,9 +514,13 @@ def _plot_travel(state: DepthState, valid, same, shift_any):
 def _process(state: DepthState, depth, valid, plot_index, calib: DepthCalib, row: RowPrior, *,
              cfg: DepthConfig, frame_map: str):
     B = depth.shape[0]
+    # the rims for the whole batch before the per-frame map (2.3 times faster on CPU than
+    # inside it); the frames then have none left to drop
+    depth = drop_fattened_rims(depth, calib, cfg=cfg, noise_1m=row.noise_1m)
+    frame_cfg = dataclasses.replace(cfg, edge_fattening_px=0)
 
     def one(a):
-        return frame_contour(a[0], calib, cfg=cfg, z_prior=a[1], spacing_m=row.spacing_m,
+        return frame_contour(a[0], calib, cfg=frame_cfg, z_prior=a[1], spacing_m=row.spacing_m,
                              noise_1m=row.noise_1m, with_ground=a[2])
     ordinal = state.valid_frames + jnp.cumsum(valid.astype(jnp.int32)) - 1
     args = (depth, row.z_m, valid & (ordinal % GROUND_EVERY == 0))

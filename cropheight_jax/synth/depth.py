@@ -1001,6 +1001,7 @@ def write_depth_session(f: h5py.File, name: str, *, plot_order: Sequence[int], p
                         height_cv: "float | Sequence[float]" = PLANT_HEIGHT_CV,
                         write_row_distance: bool = False,
                         write_plant_spacing: bool = False,
+                        write_edge_fattening: bool = False,
                         noise_sigma_1m_m: float = NOISE_SIGMA_1M_M,
                         speed: "PassSpeed | None" = None,
                         relief: "Relief | None" = None,
@@ -1019,7 +1020,9 @@ def write_depth_session(f: h5py.File, name: str, *, plot_order: Sequence[int], p
       ISO 8601, ``compression`` a filter name of ``season_writer``;
       ``write_row_distance`` also writes the rig's nominal ``row_distance_m``
       attribute (the optional prior of SEASON_FORMAT.md), ``write_plant_spacing`` the
-      trial's ``plant_spacing_m`` (the nominal seeding distance along the row).
+      trial's ``plant_spacing_m`` (the nominal seeding distance along the row),
+      ``write_edge_fattening`` the sensor's ``edge_fattening_px`` (the engine then drops the
+      fattened rims).
     """
     scene = build_scene(plot_order=plot_order, plot_height_m=plot_height_m, setup=setup,
                         seed=seed, frames_per_plot=frames_per_plot, alley_frames=alley_frames,
@@ -1038,6 +1041,8 @@ def write_depth_session(f: h5py.File, name: str, *, plot_order: Sequence[int], p
         f["sessions"][name].attrs["row_distance_m"] = float(scene.row_z_m[0])
     if write_plant_spacing:
         f["sessions"][name].attrs["plant_spacing_m"] = float(plant_spacing_m)
+    if write_edge_fattening:
+        f["sessions"][name].attrs["edge_fattening_px"] = np.int64(edge_fattening_px)
     write_truth(f, name, scene.truth)
 
 

@@ -152,7 +152,9 @@ def make_random_depth_field(path: str | os.PathLike, *, seeds, n_plots: int = 4,
     ones (:data:`cropheight_jax.synth.depth.RANGES`). ``relief``: the ground under the
     rows undulates (:func:`cropheight_jax.synth.depth.rig_relief`; False: flat).
     ``edge_fattening``: the sensors fatten edges (:func:`cropheight_jax.synth.depth.
-    rig_edge_fattening`; False, the default: they do not). Written atomically.
+    rig_edge_fattening`; False, the default: they do not), and every session then says
+    how far in its ``edge_fattening_px`` attribute (the sensor's, known as its matcher's
+    window is). Written atomically.
     """
     import json
 
@@ -182,6 +184,7 @@ def make_random_depth_field(path: str | os.PathLike, *, seeds, n_plots: int = 4,
                 height_cv=np.concatenate([np.full(j * n_plots, sd.PLANT_HEIGHT_CV),
                                           rs.height_cv]),
                 write_row_distance=rs.write_row_distance, write_plant_spacing=True,
+                write_edge_fattening=rs.edge_fattening_px is not None,
                 noise_sigma_1m_m=sd.NOISE_SIGMA_1M_M if rs.noise_sigma_1m_m is None
                 else rs.noise_sigma_1m_m, speed=rs.speed, relief=rs.relief,
                 edge_fattening_px=rs.edge_fattening_px or 0)

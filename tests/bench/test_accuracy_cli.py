@@ -216,6 +216,14 @@ def test_rig_edge_fattening_reaches_the_generator(monkeypatch, tmp_path):
     kw = dict(n_plots=2, tops="in_view", frame_shape=(48, 64))
     assert accuracy._field_matches(field, [5], edge_fattening=True, **kw)
     assert not accuracy._field_matches(field, [5], **kw)
+    # the sessions say how far their sensors fatten; a field without it (as written
+    # before the engine read it) is not reused: its frames would be measured uncorrected
+    import h5py
+    from cropheight_jax.synth import depth as sd
+    with h5py.File(field, "r+") as f:
+        assert f["sessions/rig_5"].attrs["edge_fattening_px"] == sd.rig_edge_fattening(5)
+        del f["sessions/rig_5"].attrs["edge_fattening_px"]
+    assert not accuracy._field_matches(field, [5], edge_fattening=True, **kw)
 
 
 def test_rig_frame_size_reaches_the_generator(monkeypatch, tmp_path, capsys):

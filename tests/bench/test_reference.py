@@ -114,3 +114,23 @@ def test_reference_refuses_what_it_does_not_implement():
                  camera_pitch_deg=45.0, mast_height_m=3.0)
     with pytest.raises(NotImplementedError):
         ref.DepthReference(calib, (48, 64), cfg=DepthConfig(grid="columns"))
+
+
+def test_depth_reference_drops_the_fattened_rims_as_the_engine():
+    """The reference's rim (SciPy maximum filters, float64) is the kernel's on a frame of
+    a sensor fattening by 2 px; the pixels within 1e-5 m of the jump aside."""
+    from cropheight_jax.config.depth import DepthConfig
+    from cropheight_jax.kernels import geometry
+    from cropheight_jax.synth import depth as sd
+    scene = sd.build_scene(plot_order=[0], plot_height_m=[0.8], setup="A", seed=5,
+                           frames_per_plot=6, alley_frames=0, frame_shape=(120, 160),
+                           edge_fattening_px=2)
+    frames = sd.render_depth_frames(scene, [1, 4])
+    r = ref.DepthReference(scene.calibration, frames.shape[1:],
+                           cfg=DepthConfig(edge_fattening_px=2), noise_1m=0.003)
+    scale = np.float32(scene.calibration["depth_scale_m"])
+    for d in frames:
+        want = r._fattened_rim(d)
+        got = np.asarray(geometry.fattened_rim(d, np.float32(r.noise_1m), scale, k=2))
+        assert want.sum() > 100
+        assert (got != want).sum() <= 2, (got != want).sum()

@@ -248,6 +248,18 @@ MUTATIONS: dict[str, tuple[Callable, Callable[[h5py.File], None]]] = {
     # the optional depth attribute camera_roll_deg (absent is valid; present: in [-45, 45])
     "camera_roll_nan": (make_valid_depth, _set(DEPTH, "camera_roll_deg", np.nan)),
     "camera_roll_above_45": (make_valid_depth, _set(DEPTH, "camera_roll_deg", 60.0)),
+    # the optional depth attribute edge_fattening_px (absent is valid; present: an integer
+    # in [0, 16])
+    "edge_fattening_float": (make_valid_depth, _set(DEPTH, "edge_fattening_px", 2.0)),
+    "edge_fattening_string": (make_valid_depth, _set(DEPTH, "edge_fattening_px", "2")),
+    "edge_fattening_negative": (make_valid_depth,
+                                _set(DEPTH, "edge_fattening_px", np.int64(-1))),
+    "edge_fattening_above_16": (make_valid_depth,
+                                _set(DEPTH, "edge_fattening_px", np.int64(17))),
+    "edge_fattening_nan": (make_valid_depth, _set(DEPTH, "edge_fattening_px", np.nan)),
+    "edge_fattening_bool": (make_valid_depth, _set(DEPTH, "edge_fattening_px", np.bool_(True))),
+    "edge_fattening_array": (make_valid_depth,
+                             _set(DEPTH, "edge_fattening_px", np.array([3], np.int64))),
     # frames
     "missing_rgb": (make_valid_side, _delete(f"{SIDE}/rgb")),
     "rgb_wrong_dtype": (make_valid_side, _dataset(f"{SIDE}/rgb",
@@ -392,6 +404,20 @@ _EXPECT = {
                                "[-45, 45], got nan"),
     "camera_roll_above_45": (DEPTH, "attribute 'camera_roll_deg': expected a finite number in "
                                     "[-45, 45], got 60.0"),
+    "edge_fattening_float": (DEPTH, "attribute 'edge_fattening_px': expected a finite "
+                                  "integer in [0, 16], got float64 2.0"),
+    "edge_fattening_string": (DEPTH, "attribute 'edge_fattening_px': expected a finite "
+                                   "integer in [0, 16], got the string '2'"),
+    "edge_fattening_negative": (DEPTH, "attribute 'edge_fattening_px': expected a finite "
+                                     "integer in [0, 16], got -1"),
+    "edge_fattening_above_16": (DEPTH, "attribute 'edge_fattening_px': expected a finite "
+                                     "integer in [0, 16], got 17"),
+    "edge_fattening_nan": (DEPTH, "attribute 'edge_fattening_px': expected a finite "
+                                "integer in [0, 16], got float64 nan"),
+    "edge_fattening_bool": (DEPTH, "attribute 'edge_fattening_px': expected a finite "
+                                 "integer in [0, 16], got bool True"),
+    "edge_fattening_array": (DEPTH, "attribute 'edge_fattening_px': expected a finite "
+                                  "integer in [0, 16], got int64 array of shape (1,)"),
     "missing_rgb": (f"{SIDE}/rgb", "missing dataset: expected uint8 (N, H, W, 3)"),
     "rgb_wrong_dtype": (f"{SIDE}/rgb", "expected dtype uint8, got uint16"),
     "rgb_wrong_rank": (f"{SIDE}/rgb", "expected shape (N, H, W, 3) (rank 4), got (5, 32, 40)"),

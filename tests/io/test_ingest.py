@@ -212,6 +212,31 @@ def test_roll_argument_is_checked(tmp_path, bad):
         depth_source(d, roll_deg=bad)
 
 
+def test_edge_fattening_is_written_as_an_integer_only_when_given(tmp_path):
+    d = write_depth_dir(tmp_path / "png", depth_frames(2))
+    out = tmp_path / "field.h5"
+    ing.ingest_session(out, depth_source(d, edge_fattening_px=" 3"), session="with",
+                       date="2024-06-03", plots=ing.PlotAssignment.constant("P1"), progress=False)
+    ing.ingest_session(out, depth_source(d), session="without", date="2024-06-03",
+                       plots=ing.PlotAssignment.constant("P1"), progress=False)
+    with SeasonFile(out) as sf:
+        w, wo = sf.sessions["with"], sf.sessions["without"]
+        a = w.group.attrs["edge_fattening_px"]
+        assert a == 3 and np.asarray(a).dtype.kind == "i" and w.edge_fattening_px == 3
+        assert "edge_fattening_px" not in w.calibration      # not a calibration value
+        assert "edge_fattening_px" not in wo.group.attrs and wo.edge_fattening_px is None
+    from cropheight_jax.io.schema import validate
+    assert validate(out) == []
+
+
+@pytest.mark.parametrize("bad", [-1, 17, 2.5, "2.5", float("nan"), "x", "", True])
+def test_edge_fattening_argument_is_checked(tmp_path, bad):
+    d = write_depth_dir(tmp_path / "png", depth_frames(1))
+    with pytest.raises(ing.ConfigError,
+                       match=r"--edge-fattening-px must be an integer in \[0, 16\]"):
+        depth_source(d, edge_fattening_px=bad)
+
+
 def test_depth_png_every_and_intrinsics_elsewhere(tmp_path):
     frames = depth_frames(7, seed=1)
     d = write_depth_dir(tmp_path / "png", frames, intr=None)
@@ -734,6 +759,10 @@ def _bad_cases(tmp):
          "--plant-spacing-m does not apply to --side-video"),
         (base + ["--depth-png", good, "--plant-spacing-m", "-0.06"] + dep,
          "--plant-spacing-m must be a finite number > 0"),
+        (base + ["--side-images", img, "--edge-fattening-px", "2"] + side,
+         "--edge-fattening-px does not apply to --side-images"),
+        (base + ["--depth-png", good, "--edge-fattening-px", "1.5"] + dep,
+         "--edge-fattening-px must be an integer in [0, 16]"),
     ]
 
 

@@ -20,6 +20,7 @@ from cropheight_jax.io.schema import Problem, validate
 from cropheight_jax.errors import SeasonFormatError
 from cropheight_jax.io.season import (CALIBRATION_ATTRS, FORMAT_NAME, FORMAT_VERSION,
                                       FRAME_DATASET, MODALITIES, OPTIONAL_ATTR_RANGES,
+                                      OPTIONAL_INTEGER_ATTRS,
                                       OPTIONAL_ATTRS, SeasonFile)
 from tests.io import bad_files as B
 
@@ -57,7 +58,9 @@ def test_catalogue_is_large_enough():
                 "row_distance_string", "row_distance_negative", "row_distance_zero",
                 "row_distance_nan", "row_distance_inf", "plant_spacing_string",
                 "plant_spacing_negative", "plant_spacing_zero", "plant_spacing_nan",
-                "camera_roll_nan", "camera_roll_above_45"}
+                "camera_roll_nan", "camera_roll_above_45", "edge_fattening_float",
+                "edge_fattening_string", "edge_fattening_negative", "edge_fattening_above_16",
+                "edge_fattening_nan"}
     assert required <= set(B.CASES)
 
 
@@ -318,7 +321,8 @@ def test_schema_agrees_with_the_reader_constants():
         assert optional == OPTIONAL_ATTRS[m]
         for k in optional:  # the reader's check of an optional attribute: finite, in range
             a = var["attrs"][k]
-            assert a["type"] == "number" and a["finite"], k
+            kind = "integer" if k in OPTIONAL_INTEGER_ATTRS else "number"
+            assert a["type"] == kind and a["finite"], k
             if k in OPTIONAL_ATTR_RANGES:
                 assert (a["minimum"], a["maximum"]) == OPTIONAL_ATTR_RANGES[k], k
             else:

@@ -18,6 +18,7 @@ Tolerances:
 | prominences | float32 | scipy.signal.peak_prominences | exact (differences of inputs) |
 | depth noise at 1 m (median of inverse-depth second differences) | float32 | NumPy float64 | rtol 1e-3 |
 | ground level (densest height bin, refined line fits in Z) | float32 | NumPy float64 | count exact, level atol 1e-5 m |
+| fattened rim (edge fattening) | bool | SciPy maximum_filter, float64 | exact (away from the jump threshold by 1e-5 m) |
 """
 from __future__ import annotations
 
@@ -679,3 +680,95 @@ class TestDepthNoise1m(KernelChecks):
 
     def make_args(self, rng):
         return _plane_depth(rng, 0.004, 0.0001), np.float32(0.0001)
+
+
+# ---------------------------------------------------------------- edge fattening's rim
+def np_fattened_rim(depth, noise_1m, scale, k):
+    """float64 reference of :func:`geometry.fattened_rim` from SciPy's maximum filter (the
+    outside of the frame and unmeasured pixels never win) and the docstring's jump;
+    also the margin to the jump (m)."""
+    from scipy import ndimage
+    valid = depth > 0
+    z = depth.astype(np.float64) * scale
+    zv = np.where(valid, z, -np.inf)
+    mx = functools.partial(ndimage.maximum_filter, mode="constant", cval=-np.inf)
+    zf = np.where(valid, z, mx(zv, size=3))
+    far = mx(zf, size=2 * k + 1)
+    jump = (geometry.RIM_JUMP_ABS_M + geometry.RIM_JUMP_REL * z
+            + geometry.RIM_JUMP_NOISE_K * noise_1m * z * z)
+    return valid & (far - z > jump), far - z - jump
+
+
+def _blocks(rng, h, w, scale, levels=(0.6, 0.63, 0.9, 1.5, 3.0), noise=0.003):
+    z = rng.choice(levels, (h // 8 + 1, w // 8 + 1)).repeat(8, 0).repeat(8, 1)[:h, :w]
+    return np.round((z + rng.normal(0, noise, (h, w))) / scale).astype(np.uint16)
+
+
+@pytest.mark.parametrize("k", [1, 2, 3, 5])
+@pytest.mark.parametrize("scale", [0.001, 0.0001])
+def test_fattened_rim_matches_scipy(k, scale, rng):
+    # blocks of depth 0.6-3 m (steps of cm to m), noise, dropouts also on the border
+    h, w = 40, 56
+    d = _blocks(rng, h, w, scale)
+    d[rng.random((h, w)) < 0.2] = 0
+    d[0, :7] = 0
+    got = np.asarray(geometry.fattened_rim(d, np.float32(0.002), np.float32(scale), k=k))
+    ref, margin = np_fattened_rim(d, 0.002, scale, k)
+    clear = ~(np.abs(margin) < 1e-5)          # float32 decides the near-threshold pixels
+    np.testing.assert_array_equal(got[clear], ref[clear])
+    assert got.dtype == bool and not (got & (d == 0)).any() and ref.sum() > 0
+
+
+def test_fattened_rim_finds_a_fattened_square_and_no_more():
+    """A foreground square grown by k px over a farther plane: exactly the grown pixels,
+    also where the sensor dropped the far side of the edge; none without a step."""
+    h, w, k = 40, 40, 3
+    z = np.full((h, w), 2000, np.uint16)                     # mm
+    z[10:30, 12:28] = 1000                                   # the surface, 20 x 16 px
+    fat = np.zeros((h, w), bool)
+    fat[10 - k:30 + k, 12 - k:28 + k] = True
+    zf = np.where(fat, np.uint16(1000), z)                   # the matcher's output
+    one = (np.float32(0.001), np.float32(0.001))
+    got = np.asarray(geometry.fattened_rim(zf, *one, k=k))
+    grown = fat & (z > 1500)
+    np.testing.assert_array_equal(got, grown)
+    # the far side's first pixel dropped all around: the rim is still found
+    ring = np.zeros((h, w), bool)
+    ring[10 - k - 1:30 + k + 1, 12 - k - 1:28 + k + 1] = True
+    z2 = np.where(ring & ~fat, np.uint16(0), zf)
+    np.testing.assert_array_equal(np.asarray(geometry.fattened_rim(z2, *one, k=k)), grown)
+    # a 2 cm step is no discontinuity; k = 0 finds nothing
+    z3 = np.where(fat, np.uint16(1980), z)
+    assert not np.asarray(geometry.fattened_rim(z3, *one, k=k)).any()
+    assert not np.asarray(geometry.fattened_rim(zf, *one, k=0)).any()
+    with pytest.raises(ValueError, match="k must be >= 0"):
+        geometry.fattened_rim(zf, *one, k=-1)
+
+
+def test_fattened_rim_undoes_the_generator_s_fattening():
+    """On the generator's z-buffer fattened by k px (synth.depth.fatten_edges) with no
+    noise and no dropout, every rim pixel is a fattened one, and most fattened pixels are
+    found: not those of a gap narrower than 2k + 1 px between two nearer surfaces, which
+    their rims fill (no farther pixel is left in view; here about a fifth)."""
+    from cropheight_jax.synth import depth as sd
+    scene = sd.build_scene(plot_order=[0], plot_height_m=[0.6], setup="A", seed=3,
+                           frames_per_plot=4, alley_frames=0, frame_shape=(120, 160))
+    keys = sd._zbuffer(scene, 2)
+    k = 2
+    fk = sd.fatten_edges(keys, k)
+    scale = np.float32(sd.DEPTH_SCALE_M)
+    mm = np.where(fk != sd._NO_HIT, fk >> np.uint32(8), 0).astype(np.uint16)
+    got = np.asarray(geometry.fattened_rim(mm, np.float32(1e-4), scale, k=k))
+    grown = fk != keys
+    assert grown.sum() > 100
+    assert (got & grown).sum() >= 0.75 * grown.sum()
+    assert not (got & ~grown).any()
+
+
+class TestFattenedRim(KernelChecks):
+    kernel = staticmethod(functools.partial(geometry.fattened_rim, k=2))
+
+    def make_args(self, rng):
+        d = _blocks(rng, H, W, 0.001, levels=(0.8, 1.6))
+        d[rng.random((H, W)) < 0.1] = 0
+        return d, np.float32(0.002), np.float32(0.001)

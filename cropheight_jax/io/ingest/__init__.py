@@ -45,7 +45,8 @@ from __future__ import annotations
 from cropheight_jax.errors import ConfigError, CropHeightError, SeasonFormatError
 from cropheight_jax.io.atomic import fsync_path
 from cropheight_jax.io.ingest.bag import REALSENSE_EXTRA, RealSenseBagSource, _import_realsense
-from cropheight_jax.io.ingest.calibration import (INTRINSICS_KEYS, check_plant_spacing,
+from cropheight_jax.io.ingest.calibration import (INTRINSICS_KEYS, check_edge_fattening,
+                                                  check_plant_spacing,
                                                   check_roll, check_row_distance,
                                                   depth_calibration,
                                                   read_calibration_json, read_intrinsics_json,
@@ -70,7 +71,7 @@ __all__ = ["CHUNK_BYTES", "CHUNK_FRAMES", "INTRINSICS_KEYS", "REALSENSE_EXTRA",
            "SIDE_IMAGE_EXTENSIONS", "ConfigError", "CropHeightError", "DepthPngSource",
            "FrameSource", "IngestResult", "PlotAssignment", "PlotRange", "RealSenseBagSource",
            "SeasonFormatError", "SideImagesSource", "SideVideoSource", "check_date",
-           "check_plant_spacing", "check_roll", "check_row_distance", "check_session_name",
+           "check_edge_fattening", "check_plant_spacing", "check_roll", "check_row_distance", "check_session_name",
            "depth_calibration", "ingest_session", "natural_key", "read_calibration_json",
            "read_intrinsics_json", "read_plots_csv", "read_timestamps_csv", "side_calibration", "ingest_lock"]
 

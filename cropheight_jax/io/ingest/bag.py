@@ -21,7 +21,7 @@ class RealSenseBagSource(FrameSource):
 
     def __init__(self, path: str, *, pitch_deg: float, mast_height_m: float, every: int = 1,
                  row_distance_m: float | None = None, plant_spacing_m: float | None = None,
-                 roll_deg: float | None = None):
+                 roll_deg: float | None = None, edge_fattening_px: int | None = None):
         self.path = _need_file(path, "RealSense recording")
         self.every = _check_every(every)
         self.rs = _import_realsense()
@@ -29,10 +29,12 @@ class RealSenseBagSource(FrameSource):
         self.row_distance_m = row_distance_m
         self.plant_spacing_m = plant_spacing_m
         self.roll_deg = roll_deg
+        self.edge_fattening_px = edge_fattening_px
         depth_calibration({"depth_scale": 1, "fx": 1, "fy": 1, "ppx": 0, "ppy": 0},
                           pitch_deg=pitch_deg, mast_height_m=mast_height_m,
                           row_distance_m=row_distance_m,
-                          plant_spacing_m=plant_spacing_m, roll_deg=roll_deg)  # checks the flags
+                          plant_spacing_m=plant_spacing_m, roll_deg=roll_deg,
+                          edge_fattening_px=edge_fattening_px)  # checks the flags
         self.calibration, self.extra_attrs = {}, {}
 
     @contextlib.contextmanager
@@ -65,7 +67,7 @@ class RealSenseBagSource(FrameSource):
             self.calibration, self.extra_attrs = depth_calibration(
                 intr, pitch_deg=self.pitch_deg, mast_height_m=self.mast_height_m,
                 row_distance_m=self.row_distance_m, plant_spacing_m=self.plant_spacing_m,
-                roll_deg=self.roll_deg)
+                roll_deg=self.roll_deg, edge_fattening_px=self.edge_fattening_px)
             yield pipe
         finally:
             pipe.stop()

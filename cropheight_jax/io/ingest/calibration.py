@@ -7,6 +7,7 @@ from typing import Mapping
 
 import numpy as np
 
+from cropheight_jax.config.depth import EDGE_FATTENING_MAX_PX
 from cropheight_jax.errors import ConfigError
 from cropheight_jax.io.ingest.common import _finite, _read_json
 
@@ -104,10 +105,37 @@ def check_roll(value) -> float:
                          "roll)", ok=lambda v: -45.0 <= v <= 45.0)
 
 
+def check_edge_fattening(value) -> int:
+    """Checks ``--edge-fattening-px``: the depth sensor's edge fattening.
+
+    Args:
+      value: an int, or a string from the command line (spaces around it ignored).
+
+    Returns:
+      The number of pixels, an integer in [0, :data:`~cropheight_jax.config.depth.
+      EDGE_FATTENING_MAX_PX`].
+
+    Raises:
+      ConfigError: anything else (a bool, a fraction, NaN, a word), one line.
+    """
+    msg = (f"--edge-fattening-px must be an integer in [0, {EDGE_FATTENING_MAX_PX}] (pixels "
+           "the depth sensor's stereo matcher grows a surface by into a farther one)")
+    if isinstance(value, bool):
+        raise ConfigError(f"{msg}, got {value!r}")
+    try:
+        v = int(value) if isinstance(value, (int, np.integer)) else int(str(value).strip())
+    except (TypeError, ValueError):
+        raise ConfigError(f"{msg}, got {value!r}") from None
+    if not 0 <= v <= EDGE_FATTENING_MAX_PX:
+        raise ConfigError(f"{msg}, got {value!r}")
+    return v
+
+
 def depth_calibration(intr: Mapping, *, pitch_deg: float, mast_height_m: float,
                       row_distance_m: float | str | None = None,
                       plant_spacing_m: float | str | None = None,
                       roll_deg: float | str | None = None,
+                      edge_fattening_px: int | str | None = None,
                       file: str | None = None) -> tuple[dict[str, float], dict]:
     """Session attributes of a depth session from RealSense intrinsics.
 
@@ -120,11 +148,13 @@ def depth_calibration(intr: Mapping, *, pitch_deg: float, mast_height_m: float,
         (``--plant-spacing-m``), finite and > 0; None leaves the attribute out.
       roll_deg: optional camera roll about the optical axis (``--roll-deg``, degrees,
         in [-45, 45]); None leaves the ``camera_roll_deg`` attribute out (roll 0).
+      edge_fattening_px: optional edge fattening of the depth sensor
+        (``--edge-fattening-px``, an integer in [0, 16]); None leaves the attribute out.
       file: the intrinsics file, for error messages.
 
     Returns:
-      (calibration attrs of format v1, plus ``row_distance_m``, ``plant_spacing_m`` and
-      ``camera_roll_deg`` when given;
+      (calibration attrs of format v1, plus ``row_distance_m``, ``plant_spacing_m``,
+      ``camera_roll_deg`` and ``edge_fattening_px`` when given;
       extra attrs: distortion model/coeffs).
     """
     pitch = _finite(pitch_deg, "--pitch-deg", None)
@@ -141,6 +171,8 @@ def depth_calibration(intr: Mapping, *, pitch_deg: float, mast_height_m: float,
         cal["plant_spacing_m"] = check_plant_spacing(plant_spacing_m)
     if roll_deg is not None:
         cal["camera_roll_deg"] = check_roll(roll_deg)
+    if edge_fattening_px is not None:
+        cal["edge_fattening_px"] = check_edge_fattening(edge_fattening_px)
     extra = {}
     if "model" in intr:
         extra["distortion_model"] = str(intr["model"])

@@ -20,7 +20,8 @@ class DepthPngSource(_DirSource):
     def __init__(self, directory: str, *, pitch_deg: float, mast_height_m: float,
                  intrinsics: str | None = None, every: int = 1,
                  timestamps: str | None = None, row_distance_m: float | None = None,
-                 plant_spacing_m: float | None = None, roll_deg: float | None = None):
+                 plant_spacing_m: float | None = None, roll_deg: float | None = None,
+                 edge_fattening_px: int | None = None):
         if row_distance_m is not None:
             check_row_distance(row_distance_m)
         if plant_spacing_m is not None:
@@ -32,7 +33,8 @@ class DepthPngSource(_DirSource):
         self.calibration, self.extra_attrs = depth_calibration(
             self.intrinsics, pitch_deg=pitch_deg, mast_height_m=mast_height_m,
             row_distance_m=row_distance_m, plant_spacing_m=plant_spacing_m,
-            roll_deg=roll_deg, file=self.intrinsics_path)
+            roll_deg=roll_deg, edge_fattening_px=edge_fattening_px,
+            file=self.intrinsics_path)
 
     def _read(self, path: str) -> np.ndarray:
         import cv2

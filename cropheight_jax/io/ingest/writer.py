@@ -18,6 +18,7 @@ from cropheight_jax.io.atomic import (FileLock, default_mode, fsync_path, replac
 from cropheight_jax.io.ingest.common import FrameSource, check_date, check_session_name
 from cropheight_jax.io.ingest.plots import PlotAssignment
 from cropheight_jax.io.season import (CALIBRATION_ATTRS, FRAME_DATASET, OPTIONAL_ATTRS,
+                                      OPTIONAL_INTEGER_ATTRS,
                                       SeasonFile, read_str_array)
 from cropheight_jax.io.season_writer import STR, compression_kwargs, write_root
 
@@ -205,7 +206,8 @@ def _write_session(f: h5py.File, source: FrameSource, *, session: str, date: str
         g.attrs[key] = float(source.calibration[key])
     for key in OPTIONAL_ATTRS[modality]:  # e.g. row_distance_m, only where given
         if source.calibration.get(key) is not None:
-            g.attrs[key] = float(source.calibration[key])
+            v = source.calibration[key]
+            g.attrs[key] = int(v) if key in OPTIONAL_INTEGER_ATTRS else float(v)
     for key, v in source.extra_attrs.items():
         g.attrs[key] = v
     ts = None
