@@ -173,7 +173,7 @@ class Session:
             except (TypeError, ValueError):
                 raise season.error(f"attribute {key!r} must be a number", self.path) from None
         #: the optional attributes of OPTIONAL_ATTRS that the session has (absent: not a key)
-        self.optional_attrs: dict[str, float] = {}
+        self.optional_attrs: dict[str, float | int] = {}
         for key in OPTIONAL_ATTRS[self.modality]:
             if key not in g.attrs:
                 continue

@@ -48,6 +48,7 @@ from typing import Mapping, Sequence
 import h5py
 import numpy as np
 
+from cropheight_jax.config.depth import EDGE_FATTENING_MAX_PX  # noqa: F401 - a scene's limit too
 from cropheight_jax.io.season_writer import create_session, write_truth
 
 #: Mast / pitch set-ups; ``row_distance_m`` is the horizontal distance Z of the measured row.
@@ -87,8 +88,6 @@ STEREO_BASELINE_M = 0.05
 #: Depth jump (m) counted as a discontinuity: ``EDGE_JUMP_ABS_M + EDGE_JUMP_REL * z``.
 EDGE_JUMP_ABS_M = 0.03
 EDGE_JUMP_REL = 0.03
-#: Largest stereo edge fattening (px) a scene accepts (:func:`fatten_edges`).
-EDGE_FATTENING_MAX_PX = 8
 #: Dropout probabilities: far / near side of a discontinuity, stalk pixels, any pixel.
 EDGE_FAR_DROP_P = 0.7
 EDGE_NEAR_DROP_P = 0.2
@@ -408,7 +407,7 @@ def build_scene(*, plot_order: Sequence[int], plot_height_m, setup: "str | Rig",
         plant's base lifted by it; the plants' heights, the truth, from their base);
         default None: the plane ``Y = 0``.
       edge_fattening_px: how far (px of the frame, an int in [0,
-        :data:`EDGE_FATTENING_MAX_PX`]) the sensor's stereo
+        :data:`~cropheight_jax.config.depth.EDGE_FATTENING_MAX_PX`]) the sensor's stereo
         matcher spreads a nearer surface's depth over a farther one across an edge
         (:func:`fatten_edges`); default 0: none, the sensor model before 2026-12-25.
 
