@@ -691,6 +691,12 @@ def _run_section(d: D.ReportData) -> str:
                    "plant counts assume it)")
             par.append({"session": s.name, "what": "plant spacing",
                         "value": f"{float(sp['value']):g} m, {src}"})
+        fat = r.get("edge_fattening_px")
+        if isinstance(fat, dict) and fat.get("value"):
+            src = ("the session's edge_fattening_px attribute"
+                   if fat.get("source") == "session attribute" else "the configuration's")
+            par.append({"session": s.name, "what": "edge fattening",
+                        "value": f"{int(fat['value'])} px dropped at depth edges, {src}"})
     if par:
         out.append("<h3>Session parameters</h3>" + H.table(
             [("session", "session"), ("what", "parameter"), ("value", "value")], par,

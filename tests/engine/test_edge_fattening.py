@@ -128,3 +128,16 @@ def test_the_config_refuses_a_fattening_that_is_no_pixel_count(bad):
     with pytest.raises(ValueError, match=r"edge_fattening_px must be an integer in \[0, 16\]"):
         DepthConfig(edge_fattening_px=bad)
     assert DepthConfig(edge_fattening_px=16).edge_fattening_px == 16
+
+
+def test_the_report_names_the_fattening_it_dropped(run, field):
+    """The report's session parameters say how far the rims were dropped and who said so;
+    a sensor with none gets no such line."""
+    import html
+    pytest.importorskip("matplotlib")
+    from cropheight_jax.report import write_report
+    with open(write_report(str(field.parent / "out")), encoding="utf-8") as fh:
+        page = fh.read()
+    line = f"{K} px dropped at depth edges, the session's edge_fattening_px attribute"
+    assert html.escape(line) in page
+    assert page.count("px dropped at depth edges") == 1
