@@ -71,7 +71,8 @@ __all__ = ["CHUNK_BYTES", "CHUNK_FRAMES", "INTRINSICS_KEYS", "REALSENSE_EXTRA",
            "SIDE_IMAGE_EXTENSIONS", "ConfigError", "CropHeightError", "DepthPngSource",
            "FrameSource", "IngestResult", "PlotAssignment", "PlotRange", "RealSenseBagSource",
            "SeasonFormatError", "SideImagesSource", "SideVideoSource", "check_date",
-           "check_edge_fattening", "check_plant_spacing", "check_roll", "check_row_distance", "check_session_name",
+           "check_edge_fattening", "check_plant_spacing", "check_roll", "check_row_distance",
+           "check_session_name",
            "depth_calibration", "ingest_session", "natural_key", "read_calibration_json",
            "read_intrinsics_json", "read_plots_csv", "read_timestamps_csv", "side_calibration", "ingest_lock"]
 
