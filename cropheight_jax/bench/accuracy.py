@@ -124,7 +124,7 @@ def plot_errors(res: dict, plot_index, truth: dict, cfg: DepthConfig, *,
         fp = P.frames_plot(ph, res["peak_x_m"][fr], contour,
                            cx, res["shift_m"][fr], cfg=cfg, gaps_m=rp.gaps_m,
                            reference_m=rp.plant_height_m, leaves_m=rp.leaf_x_m,
-                           frame_peaks=rp.frame_peaks)
+                           plants_m=rp.plant_runs_m, frame_peaks=rp.frame_peaks)
         e1.append(f(fp.mean_height_m / th.mean() - 1) if fp.peak_height_m.size else np.inf)
         e2.append(f(rp.mean_height_m / th.mean() - 1) if rp.plant_height_m.size else np.inf)
         ec.append(f(rp.plant_count / th.size - 1))

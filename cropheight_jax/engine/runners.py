@@ -490,7 +490,8 @@ class DepthRunner:
             fp = self.pipe.frames_plot(ph, px, contour, contour_x,
                                        shift, cfg=self.plot_cfg, fit_mean=False,
                                        gaps_m=res.gaps_m, reference_m=res.plant_height_m,
-                                       leaves_m=res.leaf_x_m, offsets=offsets,
+                                       leaves_m=res.leaf_x_m, plants_m=res.plant_runs_m,
+                                       offsets=offsets,
                                        frame_peaks=res.frame_peaks)
             frame_plants.setdefault(run_plot, []).append(
                 np.asarray(fp.plant_height_m, np.float64))

@@ -68,6 +68,10 @@ class RegisteredPlot(NamedTuple):
       leaf_x_m: (L,) float64 registered positions of the clusters taken for leaves
         (:func:`leaf_tops`), not plants; method 1 drops its peaks there
         (:func:`frames_plot`'s ``leaves_m``).
+      plant_runs_m: (R, 2) float64 the stretches of row whose run of low heights stood
+        on the row line under a full contour (:func:`leaf_gaps`' test): shorter plants,
+        not a gap; method 1 does not take its own peaks there for a gap
+        (:func:`frames_plot`'s ``plants_m``).
       gap_length_m, stretch_m: the length of row (m) the gaps cover within the run's
         stretch (overlaps counted once), and the stretch's length (NaN: unbounded);
         the ``large_gaps`` QA flag.
@@ -88,6 +92,7 @@ class RegisteredPlot(NamedTuple):
     low_samples: int = 0
     gaps_m: np.ndarray = np.zeros((0, 2))
     leaf_x_m: np.ndarray = np.zeros(0)
+    plant_runs_m: np.ndarray = np.zeros((0, 2))
     gap_length_m: float = 0.0
     stretch_m: float = math.nan
     frame_peaks: np.ndarray | None = None
@@ -223,6 +228,13 @@ GAP_DEEP_DROP = 0.2
 GAP_DEEP_MIN_PLANTS = 3
 #: A global-contour sample lower than this fraction of a plot's median plant height is empty row.
 GAP_LOW_FRAC = 0.3
+#: A run of low heights whose tops stand on the row line (their median distance to it, the
+#: median Z of the plot's heights, at most this, m) with the contour between consecutive
+#: ones never under GAP_ROW_FULL_FRAC of the plants' level is a run of shorter plants, not
+#: a gap: leaves arching over empty row stand off the line (they leave the stalk sideways)
+#: or let the contour drop between them (the ground or low leaves show).
+GAP_ON_LINE_M = 0.025
+GAP_ROW_FULL_FRAC = 0.6
 
 
 # ---------------------------------------------------------------------------------------
@@ -302,15 +314,21 @@ def _drop_outliers(h: np.ndarray, x: np.ndarray, *, cfg: DepthConfig, reference=
     every plant. ``reference``: the heights the median and MAD are taken from (default
     ``h`` itself).
     """
+    keep = _outlier_keep(h, cfg=cfg, reference=reference)
+    return h[keep], x[keep]
+
+
+def _outlier_keep(h: np.ndarray, *, cfg: DepthConfig, reference=None) -> np.ndarray:
+    """(N,) bool: the heights :func:`_drop_outliers` keeps."""
+    keep = np.ones(np.shape(h), bool)
     ref = h if reference is None else np.asarray(reference, np.float64)
     if cfg.outlier_z <= 0 or ref.size < max(cfg.outlier_min_ref, 1) or h.size == 0:
-        return h, x
+        return keep
     med = np.median(ref)
     scale = max(float(np.median(np.abs(ref - med))), cfg.outlier_mad_floor * float(med))
     if not scale > 0:
-        return h, x
-    keep = ~(0.6745 * np.abs(h - med) / scale > cfg.outlier_z)
-    return h[keep], x[keep]
+        return keep
+    return ~(0.6745 * np.abs(h - med) / scale > cfg.outlier_z)
 
 
 def leaf_tops(z, h=None, *, cfg: DepthConfig) -> np.ndarray:
@@ -352,7 +370,8 @@ def leaf_tops(z, h=None, *, cfg: DepthConfig) -> np.ndarray:
     return fin & (off > thr)
 
 
-def leaf_gaps(h, x, *, cfg: DepthConfig, empty=None) -> tuple[np.ndarray, np.ndarray]:
+def leaf_gaps(h, x, *, cfg: DepthConfig, empty=None, z=None, contour=None,
+              plants_m=None, with_runs: bool = False) -> tuple[np.ndarray, ...]:
     """Empty stretches of row that leaves arch over, and the peaks they made.
 
     Where plants are missing, the leaves of the plants on either side arch into the
@@ -370,7 +389,10 @@ def leaf_gaps(h, x, *, cfg: DepthConfig, empty=None) -> tuple[np.ndarray, np.nda
     and then misses the gap); the scale is that of the heights above the median
     (their median distance to it / 0.6745, at least ``cfg.outlier_mad_floor`` of
     the median). ``gap_low_z = 0`` or fewer than ``cfg.outlier_min_ref`` heights:
-    no gap.
+    no gap. Where the tops' Z and the contour are known, a run whose tops stand on the
+    row line (within :data:`GAP_ON_LINE_M` of the plot's median Z, median over the run)
+    and over which the contour stays full (never under :data:`GAP_ROW_FULL_FRAC` of the
+    plants' level between consecutive heights) is a run of shorter plants and no gap.
 
     Args:
       h: (N,) heights (m); x: (N,) their positions along the row (m).
@@ -378,10 +400,22 @@ def leaf_gaps(h, x, *, cfg: DepthConfig, empty=None) -> tuple[np.ndarray, np.nda
       empty: (N,) bool, entries known not to be plants (leaf tops, :func:`leaf_tops`):
         never kept, left out of the plants' level, and low in a run (a stretch of
         row without plants); default none.
+      z: (N,) robot-frame Z (m) of the heights' tops, NaN = unknown; default None:
+        every run of low heights is a gap.
+      contour: ``(positions, heights)`` of the contour along the row (the registered
+        global contour: (G,) m each, NaN = unmeasured, which counts as empty row), for
+        the test with ``z``; default None: every run of low heights is a gap.
+      plants_m: (R, 2) stretches of row [start, end] (m) known to hold a run of shorter
+        plants (the same run's registered ones, ``with_runs``): a run of low heights with
+        at least half of them inside one is no gap (method 1's peaks have no Z of their
+        own); default none.
+      with_runs: also return the (R, 2) stretches of the runs of low heights that the
+        test with ``z`` kept as plants (half a plant spacing beyond their ends).
 
     Returns:
       ``(keep, gaps)``: (N,) bool, the heights that are plants, and (G, 2) the
-      gaps' [start, end] positions (m, half a plant spacing beyond the run's ends).
+      gaps' [start, end] positions (m, half a plant spacing beyond the run's ends);
+      ``(keep, gaps, runs)`` with ``with_runs``.
     """
     h = np.asarray(h, np.float64)
     x = np.asarray(x, np.float64)
@@ -390,7 +424,7 @@ def leaf_gaps(h, x, *, cfg: DepthConfig, empty=None) -> tuple[np.ndarray, np.nda
     none = np.zeros((0, 2))
     hp = h[keep]
     if cfg.gap_low_z <= 0 or hp.size < max(cfg.outlier_min_ref, 1):
-        return keep, none
+        return (keep, none, none) if with_runs else (keep, none)
     med = float(np.median(hp))
     up = hp[hp >= med] - med
     scale = max(float(np.median(up)) / 0.6745 if up.size else 0.0,
@@ -399,16 +433,58 @@ def leaf_gaps(h, x, *, cfg: DepthConfig, empty=None) -> tuple[np.ndarray, np.nda
     o = np.argsort(x, kind="stable")
     low = (h[o] < top - max(cfg.gap_low_z * scale, GAP_MIN_DROP * top)) | empty[o]
     deep = (h[o] < (1 - GAP_DEEP_DROP) * top) | empty[o]
-    gaps = []
+    on_line = _shorter_plants(h, x, empty, z, contour, top=top) if (
+        z is not None and contour is not None) else (lambda run: False)
+    known = none if plants_m is None else np.asarray(plants_m, np.float64).reshape(-1, 2)
+    half = cfg.plant_spacing_m / 2
+    gaps, runs = [], []
     for mask, n_min in ((low, GAP_MIN_PLANTS), (deep, GAP_DEEP_MIN_PLANTS)):
         # maximal runs of low heights in position order
         edges = np.flatnonzero(np.diff(np.concatenate([[0], mask.astype(np.int8), [0]])))
         for a, b in zip(edges[0::2], edges[1::2]):
             x0, x1 = x[o[a]], x[o[b - 1]]
-            if x1 - x0 >= (n_min - 1) * cfg.plant_spacing_m - 1e-9 and keep[o[a:b]].any():
-                keep[o[a:b]] = False
-                gaps.append((x0 - cfg.plant_spacing_m / 2, x1 + cfg.plant_spacing_m / 2))
-    return keep, np.array(gaps).reshape(-1, 2)
+            if not (x1 - x0 >= (n_min - 1) * cfg.plant_spacing_m - 1e-9
+                    and keep[o[a:b]].any()):
+                continue
+            if known.size and 2 * _in_gaps(x[o[a:b]], known).sum() >= b - a:
+                continue                          # the registered method's shorter plants
+            if on_line(o[a:b]):
+                runs.append((x0 - half, x1 + half))
+                continue
+            keep[o[a:b]] = False
+            gaps.append((x0 - half, x1 + half))
+    gaps = np.array(gaps).reshape(-1, 2)
+    return (keep, gaps, np.array(runs).reshape(-1, 2)) if with_runs else (keep, gaps)
+
+
+def _shorter_plants(h: np.ndarray, x: np.ndarray, empty: np.ndarray, z, contour, *,
+                    top: float):
+    """The test of :func:`leaf_gaps` for a run of low heights (given by their indices):
+    True when the run's tops stand on the row line and the contour stays full over it."""
+    z = np.asarray(z, np.float64).reshape(-1)
+    if z.shape != x.shape:
+        raise ValueError(f"z must be ({x.size},), got {z.shape}")
+    gx, gc = (np.asarray(a, np.float64).reshape(-1) for a in contour)
+    ref = ~empty & np.isfinite(z)
+    if not ref.any():
+        return lambda run: False
+    line = float(np.median(z[ref]))
+
+    def test(run: np.ndarray) -> bool:
+        run = run[~empty[run] & np.isfinite(z[run])]
+        zr = z[run]
+        if run.size < 2:
+            return False
+        if (float(np.median(np.abs(zr - line))) > GAP_ON_LINE_M
+                or not float(np.median(h[run])) >= (1 - GAP_DEEP_DROP) * top):
+            return False
+        xs = np.sort(x[run])
+        for a, b in zip(xs[:-1], xs[1:]):
+            between = gc[(gx > a) & (gx < b)]
+            if between.size and not np.all(between >= GAP_ROW_FULL_FRAC * top):  # NaN: empty
+                return False
+        return True
+    return test
 
 
 def _in_gaps(pos: np.ndarray, gaps: np.ndarray) -> np.ndarray:
@@ -837,21 +913,29 @@ def register_plot(contour_m, contour_x_m, shift_m, *, cfg: DepthConfig,
     leaf_gap = np.zeros((0, 2))
     leaf_x = np.zeros(0)
     leaf_h = np.zeros(0, h.dtype)
-    if zc is not None:
-        leaf = leaf_tops(np.asarray(zc)[sel], h, cfg=cfg)
-        leaf_x, leaf_h = x[leaf], h[leaf]
+    z = None if zc is None else np.asarray(zc, np.float64)[sel]
+    if z is not None:
+        leaf = leaf_tops(z, h, cfg=cfg)
+        leaf_x, leaf_h, leaf_z = x[leaf], h[leaf], z[leaf]
         if cfg.leaf_as == "gap":
             half = 0.5 * cfg.plant_spacing_m
             leaf_gap = np.stack([leaf_x - half, leaf_x + half], axis=1).astype(np.float64)
-        h, x = h[~leaf], x[~leaf]
-    h, x = _drop_outliers(h, x, cfg=cfg)
+        h, x, z = h[~leaf], x[~leaf], z[~leaf]
+    ok = _outlier_keep(h, cfg=cfg)
+    h, x = h[ok], x[ok]
+    line = None
+    if z is not None:
+        z = z[ok]
+        line = (gpos, gmed)     # a run of low heights on the row line under a full contour
     if leaf_x.size:
         # a leaf's top marks empty row: it belongs to a run of low heights (leaf_gaps)
         n = h.size
         h, x = np.concatenate([h, leaf_h]), np.concatenate([x, leaf_x])
-        keep, gaps = leaf_gaps(h, x, cfg=cfg, empty=np.arange(h.size) >= n)
+        z = np.concatenate([z, leaf_z])
+        keep, gaps, runs = leaf_gaps(h, x, cfg=cfg, empty=np.arange(h.size) >= n, z=z,
+                                     contour=line, with_runs=True)
     else:
-        keep, gaps = leaf_gaps(h, x, cfg=cfg)
+        keep, gaps, runs = leaf_gaps(h, x, cfg=cfg, z=z, contour=line, with_runs=True)
     h, x = h[keep], x[keep]
     leaf_x = leaf_x.astype(np.float64)
     gaps = np.concatenate([gaps, leaf_gap])
@@ -891,7 +975,7 @@ def register_plot(contour_m, contour_x_m, shift_m, *, cfg: DepthConfig,
                           hidden_x_m=hx.astype(np.float32),
                           hidden_bound_m=bound.astype(np.float32), mean_height_m=mean,
                           gap_samples=n_gap, low_samples=n_low, gaps_m=gaps,
-                          leaf_x_m=leaf_x,
+                          leaf_x_m=leaf_x, plant_runs_m=runs,
                           gap_length_m=covered_length(gaps, lo_m, hi_m)
                           if np.isfinite(hi_m - lo_m) else 0.0,
                           stretch_m=float(hi_m - lo_m) if np.isfinite(hi_m - lo_m)
@@ -1007,7 +1091,7 @@ def _median_contours(contour, *, cfg: DepthConfig):
 
 def frames_plot(peak_height_m, peak_x_m, contour_m, contour_x_m, shift_m, *,
                 cfg: DepthConfig, fit_mean: bool = True, gaps_m=None,
-                reference_m=None, leaves_m=None,
+                reference_m=None, leaves_m=None, plants_m=None,
                 offsets: RunOffsets | None = None, frame_peaks=None) -> FramesPlot:
     """Method 1's plot mean for one contiguous run of frames of one plot.
 
@@ -1050,6 +1134,9 @@ def frames_plot(peak_height_m, peak_x_m, contour_m, contour_x_m, shift_m, *,
         (:attr:`RegisteredPlot.leaf_x_m`): peaks within ``cfg.cluster_radius_frac``
         plant spacings of one are left out of the mean (as the registered method's
         plants, they may stand over a hidden plant); default none.
+      plants_m: (R, 2) stretches of row the registered method found to hold runs of
+        shorter plants (:attr:`RegisteredPlot.plant_runs_m`): a run of low peaks there is
+        no gap (:func:`leaf_gaps`' ``plants_m``); default none.
       offsets: the run's :func:`run_offsets`, as :func:`register_plot`'s; default None:
         computed here.
       frame_peaks: (F, K) bool the same run's :attr:`RegisteredPlot.frame_peaks` (the
@@ -1075,7 +1162,7 @@ def frames_plot(peak_height_m, peak_x_m, contour_m, contour_x_m, shift_m, *,
         r = cfg.cluster_radius_frac * cfg.plant_spacing_m
         lv = np.asarray(leaves_m, np.float64).reshape(-1)
         at_leaf = (np.abs(x[:, None] - lv[None, :]) <= r).any(axis=1)
-    keep, gaps = leaf_gaps(h, x, cfg=cfg, empty=at_leaf)
+    keep, gaps = leaf_gaps(h, x, cfg=cfg, empty=at_leaf, plants_m=plants_m)
     keep &= _dominant_peaks(contour, px, cfg=cfg, wide=frame_peaks)[fin]
     if gaps_m is not None and np.size(gaps_m):
         known = np.asarray(gaps_m, np.float64).reshape(-1, 2)

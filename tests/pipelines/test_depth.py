@@ -367,11 +367,12 @@ def test_output_shapes_and_conventions(small_session):
 
 
 # ---- register_plot ------------------------------------------------------------------------
-def _exact_run(cfg, hidden=None):
+def _exact_run(cfg, hidden=None, heights=None):
     """A run of frames cut from one known profile of plants 6 cm apart, 5 cm of travel
     between frames (the row's last plant at the last camera): parabolic domes with 9 mm
     deep cusps between them; plants marked ``hidden`` lie under a canopy plateau at
-    0.97 m across their cell instead.
+    0.97 m across their cell instead. ``heights``: a function of the default (N,)
+    heights giving the plants' heights (default: unchanged).
 
     Returns:
       x_world, plants, hts, prof, grid, cams, frames (F, K), shifts (F,).
@@ -380,6 +381,8 @@ def _exact_run(cfg, hidden=None):
     x_world = np.arange(-3.0, 5.0, step)
     plants = np.arange(0.03, 2.0, 0.06)
     hts = 1.0 + 0.02 * np.sin(plants * 7.0)
+    if heights is not None:
+        hts = heights(hts)
     hidden = np.zeros(plants.size, bool) if hidden is None else hidden
     prof = np.full(x_world.size, 0.5)
     for p, h, hid in zip(plants, hts, hidden):
@@ -469,6 +472,17 @@ def test_register_plot_counts_plants_hidden_under_the_canopy():
     assert off.mean_height_m == pytest.approx(float(np.mean(off.plant_height_m)))
 
 
+def _strip_peaks(plants, hts, cams):
+    """Each frame's method-1 peaks as given: the plants within half a travel (2.5 cm) of
+    its camera, (F, 4) heights and X relative to the camera, NaN-padded."""
+    ph = np.full((cams.size, 4), np.nan, np.float32)
+    px = np.full((cams.size, 4), np.nan, np.float32)
+    for f, c in enumerate(cams):
+        sel = np.flatnonzero(np.abs(plants - c) <= 0.025)
+        ph[f, :sel.size], px[f, :sel.size] = hts[sel], plants[sel] - c
+    return ph, px
+
+
 def _exact_tops_z(cfg, plants, leaves, *, line=1.2, front=0.15):
     """Z of the tops of :func:`_exact_run`'s frames: the row line, and ``front`` m in
     front of it within 1.5 cm of the plants marked ``leaves`` (a leaf's top, not a
@@ -550,11 +564,7 @@ def test_register_plot_drops_leaf_tops_in_front_of_the_row():
     with pytest.raises(ValueError, match="contour_z_m"):
         P.register_plot(frames, grid, shifts, cfg=cfg, contour_z_m=zf[:, :10])
     # method 1: its peaks at the leaves leave the mean's plants (they stay its samples)
-    ph = np.full((cams.size, 4), np.nan, np.float32)
-    px = np.full((cams.size, 4), np.nan, np.float32)
-    for f, c in enumerate(cams):                   # each frame's peaks: its strip's plants
-        sel = np.flatnonzero(np.abs(plants - c) <= 0.025)
-        ph[f, :sel.size], px[f, :sel.size] = hts[sel], plants[sel] - c
+    ph, px = _strip_peaks(plants, hts, cams)
     fp0 = P.frames_plot(ph, px, frames, grid, shifts, cfg=cfg)
     fp = P.frames_plot(ph, px, frames, grid, shifts, cfg=cfg, leaves_m=gap.leaf_x_m)
     near = (np.abs(fp.peak_x_m[:, None] - gap.leaf_x_m[None, :])
@@ -602,6 +612,84 @@ def test_leaf_gaps_finds_a_gap_that_pulls_the_median_down():
     k, g = DP.leaf_gaps(np.where(np.isin(np.arange(16), [4, 5, 6]), 0.34, 0.46), x, cfg=cfg)
     np.testing.assert_array_equal(np.flatnonzero(~k), [4, 5, 6])
     assert DP.leaf_gaps(h, x, cfg=dataclasses.replace(cfg, gap_low_z=0.0))[0].all()    # off
+
+
+def test_leaf_gaps_keeps_a_run_of_shorter_plants_on_the_row_line():
+    """Five consecutive plants 15 % shorter than the rest (a dense, uneven plot): without
+    their tops' Z they pass for leaves over empty row (a gap); with their tops on the row
+    line and the contour full between them they are plants. Off the line, with the contour
+    dropping between them, or 30 % under the level (DP.GAP_DEEP_DROP), they stay a gap."""
+    cfg = DepthConfig(plant_spacing_m=0.06)
+    x = np.arange(16) * 0.06
+    h = 1.0 + 0.01 * np.sin(np.arange(16.0))
+    run = np.arange(6, 11)
+    h[run] = 0.85 + 0.01 * np.cos(run)
+    z = 1.2 + 0.004 * np.sin(3.0 * np.arange(16))
+    gx = np.arange(-0.03, 0.93, 0.005)
+    gc = np.max(h[None, :] - 10.0 * (gx[:, None] - x[None, :]) ** 2, axis=1)   # domes
+    keep, gaps = DP.leaf_gaps(h, x, cfg=cfg)
+    np.testing.assert_array_equal(np.flatnonzero(~keep), run)         # no Z: a gap
+    np.testing.assert_allclose(gaps, [[x[6] - 0.03, x[10] + 0.03]])
+    for zz, cc in ((None, (gx, gc)), (z, None)):                        # both needed
+        assert DP.leaf_gaps(h, x, cfg=cfg, z=zz, contour=cc)[1].shape == (1, 2)
+    keep, gaps = DP.leaf_gaps(h, x, cfg=cfg, z=z, contour=(gx, gc))
+    assert keep.all() and gaps.size == 0
+    off = z.copy()
+    off[run] -= DP.GAP_ON_LINE_M + 0.02                                 # off the line
+    assert DP.leaf_gaps(h, x, cfg=cfg, z=off, contour=(gx, gc))[1].shape == (1, 2)
+    dip = gc.copy()
+    dip[np.abs(gx - 0.51) < 0.01] = 0.3                                 # the ground shows
+    assert DP.leaf_gaps(h, x, cfg=cfg, z=z, contour=(gx, dip))[1].shape == (1, 2)
+    unmeasured = np.where(np.abs(gx - 0.51) < 0.01, np.nan, gc)         # no measurement
+    assert DP.leaf_gaps(h, x, cfg=cfg, z=z, contour=(gx, unmeasured))[1].shape == (1, 2)
+    deep = h.copy()
+    deep[run] = 0.70
+    gd = np.max(deep[None, :] - 10.0 * (gx[:, None] - x[None, :]) ** 2, axis=1)
+    assert DP.leaf_gaps(deep, x, cfg=cfg, z=z, contour=(gx, gd))[1].shape == (1, 2)
+    few = z.copy()
+    few[run[1:]] = np.nan                                               # one Z known
+    assert DP.leaf_gaps(h, x, cfg=cfg, z=few, contour=(gx, gc))[1].shape == (1, 2)
+    with pytest.raises(ValueError, match="z must be"):
+        DP.leaf_gaps(h, x, cfg=cfg, z=z[:5], contour=(gx, gc))
+
+
+def test_register_plot_counts_a_run_of_shorter_plants():
+    """On an exact profile with eleven consecutive plants 15 % shorter, their tops on the
+    row line: without the tops' Z the registered method takes the stretch for a gap (the
+    plot reads 5 % high, the count 9 short); with it every plant seen is counted and the
+    mean comes within 1.5 % (the run's end plants are hidden under their taller neighbours'
+    domes and bounded by them). The plot-level outlier rule is off (``outlier_z = 0``):
+    on the profile's near-uniform heights it would take the run for outliers first."""
+    cfg = DepthConfig(outlier_z=0.0)
+    run = np.arange(10, 21)
+
+    def heights(hts):
+        hts = hts.copy()
+        hts[run] *= 0.85
+        return hts
+    x_world, plants, hts, prof, grid, cams, frames, shifts = _exact_run(cfg, heights=heights)
+    zf = _exact_tops_z(cfg, plants, np.zeros(plants.size, bool))
+    inside = (plants >= -0.025) & (plants <= cams[-1] + 0.025)
+    truth = hts[inside].mean()
+    old = P.register_plot(frames, grid, shifts, cfg=cfg)
+    assert old.gaps_m.shape == (1, 2)
+    assert old.plant_count <= inside.sum() - 9 and old.mean_height_m > 1.04 * truth
+    new = P.register_plot(frames, grid, shifts, cfg=cfg, contour_z_m=zf)
+    assert new.gaps_m.size == 0 and new.plant_count >= inside.sum() - 2
+    shorter = new.plant_height_m < 0.9
+    assert shorter.sum() >= run.size - 4
+    assert new.mean_height_m == pytest.approx(truth, rel=0.015)
+    assert new.plant_runs_m.shape == (1, 2)           # within the run, most of it
+    lo, hi = new.plant_runs_m[0]
+    assert plants[run[0]] - 0.031 <= lo < hi <= plants[run[-1]] + 0.031 and hi - lo > 0.4
+    # method 1 (each frame's peaks: its strip's plants) keeps them where the registered
+    # method found the run, and takes them for a gap where it is not told
+    ph, px = _strip_peaks(plants, hts, cams)
+    fp0 = P.frames_plot(ph, px, frames, grid, shifts, cfg=cfg)
+    fp = P.frames_plot(ph, px, frames, grid, shifts, cfg=cfg, plants_m=new.plant_runs_m)
+    assert (fp0.plant_height_m < 0.9).sum() == 0
+    assert (fp.plant_height_m < 0.9).sum() >= run.size - 4
+    assert abs(fp.mean_height_m / truth - 1) < 0.015 < fp0.mean_height_m / truth - 1
 
 
 def _hidden_profile_frames(cfg):
@@ -744,11 +832,7 @@ def test_frames_plot_every_plant_seen_gives_the_peaks_mean():
     peaks are given, not found on the contours: no registered peak window)."""
     cfg = DepthConfig(reg_peak_frac=0.0)
     frames, grid, shifts, _, _, plants, hts, _, cams = _hidden_profile_frames(cfg)
-    ph = np.full((cams.size, 4), np.nan, np.float32)
-    px = np.full((cams.size, 4), np.nan, np.float32)
-    for f, c in enumerate(cams):
-        sel = np.flatnonzero(np.abs(plants - c) <= 0.025)
-        ph[f, :sel.size], px[f, :sel.size] = hts[sel], plants[sel] - c
+    ph, px = _strip_peaks(plants, hts, cams)
     fp = P.frames_plot(ph, px, frames, grid, shifts, cfg=cfg)
     assert fp.hidden_x_m.size == 0
     assert fp.mean_height_m == pytest.approx(float(np.nanmean(ph)), abs=1e-5)
