@@ -233,17 +233,23 @@ GROUND_SLOPE_RIDGE_M2 = 0.05 ** 2
 
 
 def ground_level(Y: jnp.ndarray, Z: jnp.ndarray, mask: jnp.ndarray, z_row, *, search_m: float,
-                 bin_m: float, refine_m: float,
-                 stride: int = 1) -> tuple[jnp.ndarray, jnp.ndarray]:
+                 bin_m: float, refine_m: float, stride: int = 1, min_layer_frac: float = 0.0,
+                 layer_span_m: float = 0.0,
+                 valley_frac: float = 0.5) -> tuple[jnp.ndarray, jnp.ndarray]:
     """Height of the ground at ``Z = z_row`` from ``mask``'s pixels, relative to ``Y = 0``.
 
     The pixels of ``mask`` within ``search_m`` of ``Y = 0`` (every ``stride``-th row and
-    column) are binned by height (``bin_m``); the bin whose sum with its two neighbours is
-    largest (ties: the lowest) holds the ground, the densest layer near the plane (leaves
-    and stalk bases spread over heights, the ground does not). A line ``Y = a + b (Z -
-    z_row)`` is then fitted by least squares to the pixels within ``refine_m`` of that
-    bin's centre, and again (:data:`GROUND_LEVEL_PASSES` fits in all) to those within
-    ``refine_m`` of the last line (the slope's denominator, the pixels' Z variance, plus
+    column) are binned by height (``bin_m``) and each bin summed with its two neighbours.
+    With ``min_layer_frac = 0`` the bin whose sum is largest (ties: the lowest) holds the
+    ground, the densest layer near the plane (leaves and stalk bases spread over heights,
+    the ground does not). With ``min_layer_frac > 0`` the lowest layer that holds that
+    fraction of the densest one's pixels (its bin: the largest sum within ``layer_span_m``
+    of its first) is the ground instead where the sums dip between it and the densest
+    layer to ``valley_frac`` of its own or less: two layers apart, the soil under a crop's
+    denser low leaves (a noisy ground spread over a few bins has no such dip). A line
+    ``Y = a + b (Z - z_row)`` is then fitted by least squares to the pixels within ``refine_m`` of that bin's centre,
+    and again (:data:`GROUND_LEVEL_PASSES` fits in all) to those within ``refine_m`` of the
+    last line (the slope's denominator, the pixels' Z variance, plus
     :data:`GROUND_SLOPE_RIDGE_M2`); the level is ``a``, the ground under the row when the
     band's ground slopes across it.
 
@@ -254,6 +260,12 @@ def ground_level(Y: jnp.ndarray, Z: jnp.ndarray, mask: jnp.ndarray, z_row, *, se
       search_m, bin_m, refine_m: search half-range, bin width and refinement half-width
         (m, static).
       stride: pixel sub-sampling step (static), 1 = every pixel.
+      min_layer_frac: the lowest layer's least share of the densest layer's pixels (static,
+        in [0, 1]); 0: the densest layer.
+      layer_span_m: the stretch of height (m, static) above the lowest layer's first bin
+        whose fullest bin is taken (at least one bin).
+      valley_frac: the dip (static, a fraction of the lowest layer's sum) that sets the two
+        layers apart.
 
     Returns:
       (level (), count ()) float32: the ground's height at ``z_row`` (m; NaN without a
@@ -267,7 +279,15 @@ def ground_level(Y: jnp.ndarray, Z: jnp.ndarray, mask: jnp.ndarray, z_row, *, se
     b = jnp.clip(jnp.floor((Y - lo) / bin_m).astype(jnp.int32), 0, nb - 1)
     counts = _bin_counts(jnp.where(keep, b, nb).reshape(-1), nb)
     pad = jnp.pad(counts, 1)
-    i = jnp.argmax(pad[:-2] + pad[1:-1] + pad[2:])
+    layer = pad[:-2] + pad[1:-1] + pad[2:]
+    i = jnp.argmax(layer)
+    if min_layer_frac > 0:
+        first = jnp.argmax(layer >= min_layer_frac * jnp.max(layer))     # lowest such bin
+        k = jnp.arange(nb)
+        span = (k >= first) & (k < first + max(int(round(layer_span_m / bin_m)), 1))
+        low = jnp.argmax(jnp.where(span, layer, -1.0))
+        dip = jnp.min(jnp.where((k >= low) & (k <= i), layer, jnp.inf))
+        i = jnp.where((i > low) & (dip <= valley_frac * layer[low]), low, i)
     level = lo + (i.astype(_F32) + 0.5) * bin_m
     slope = jnp.zeros((), _F32)
     dz = jnp.where(keep, Z - jnp.asarray(z_row, _F32), 0.0)

@@ -421,6 +421,13 @@ def frame_contour(depth: jnp.ndarray, calib: DepthCalib, *, cfg: DepthConfig,
 GROUND_BIN_M = 0.01
 GROUND_REFINE_M = 0.02
 GROUND_STRIDE = 4
+#: The ground is the lowest layer holding at least this share of the densest layer's pixels
+#: in the search range (taken at its fullest bin within GROUND_LAYER_SPAN_M above its first)
+#: where the pixel counts dip between the two to GROUND_LAYER_VALLEY of its own: an early
+#: crop's low leaves are a denser layer than the soil that shows under them.
+GROUND_LAYER_FRAC = 0.2
+GROUND_LAYER_SPAN_M = 0.05
+GROUND_LAYER_VALLEY = 0.5
 #: The step measures the ground on every this-many-th valid frame (the ground under a
 #: row changes over metres; a frame's level costs a fifth of the rest of its step).
 GROUND_EVERY = 4
@@ -436,7 +443,10 @@ def ground_level(X: jnp.ndarray, Y: jnp.ndarray, Z: jnp.ndarray, mask: jnp.ndarr
     strides them)."""
     near = mask & (jnp.abs(X) <= cfg.ground_half_width_m)
     return geometry.ground_level(Y, Z, near, z_row, search_m=cfg.ground_search_m,
-                                 bin_m=GROUND_BIN_M, refine_m=GROUND_REFINE_M)
+                                 bin_m=GROUND_BIN_M, refine_m=GROUND_REFINE_M,
+                                 min_layer_frac=GROUND_LAYER_FRAC,
+                                 layer_span_m=GROUND_LAYER_SPAN_M,
+                                 valley_frac=GROUND_LAYER_VALLEY)
 
 
 def _coverage(column_top: jnp.ndarray) -> jnp.ndarray:

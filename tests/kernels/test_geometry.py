@@ -215,7 +215,8 @@ def test_z_histogram_matches_numpy(stride, rng):
     np.testing.assert_array_equal(got, ref)       # integer counts: exact
 
 
-def np_ground_level(Y, Z, mask, z_row, search_m, bin_m, refine_m, stride):
+def np_ground_level(Y, Z, mask, z_row, search_m, bin_m, refine_m, stride, min_layer_frac=0.0,
+                    layer_span_m=0.0, valley_frac=0.5):
     """float64 NumPy reference of geometry.ground_level."""
     Y, Z = Y[::stride, ::stride].astype(np.float64), Z[::stride, ::stride].astype(np.float64)
     mask = mask[::stride, ::stride]
@@ -224,7 +225,14 @@ def np_ground_level(Y, Z, mask, z_row, search_m, bin_m, refine_m, stride):
     keep = mask & (Y >= lo) & (Y < -lo)
     counts = np.bincount(np.clip(np.floor((Y[keep] - lo) / np.float32(bin_m)).astype(int),
                                  0, nb - 1), minlength=nb)
-    i = int(np.argmax(np.convolve(counts, np.ones(3), mode="same")))  # first of the fullest
+    layer = np.convolve(counts, np.ones(3), mode="same")
+    i = int(np.argmax(layer))                   # first of the fullest
+    if min_layer_frac > 0:                      # the lowest layer, at its fullest bin
+        first = int(np.flatnonzero(layer >= min_layer_frac * layer.max())[0])
+        w = max(int(round(layer_span_m / bin_m)), 1)
+        low = first + int(np.argmax(layer[first:first + w]))
+        if i > low and layer[low:i + 1].min() <= valley_frac * layer[low]:
+            i = low                             # a layer apart under the densest
     a, b, n = lo + (i + 0.5) * np.float32(bin_m), 0.0, 0
     dz = Z - z_row
     for _ in range(geometry.GROUND_LEVEL_PASSES):
@@ -238,8 +246,9 @@ def np_ground_level(Y, Z, mask, z_row, search_m, bin_m, refine_m, stride):
     return (float(a) if n else np.nan), n
 
 
-@pytest.mark.parametrize("stride", [1, 2])
-def test_ground_level_matches_numpy(stride, rng):
+@pytest.mark.parametrize("stride,layer", [(1, (0.0, 0.0, 0.5)), (2, (0.0, 0.0, 0.5)),
+                                          (1, (0.2, 0.05, 0.5)), (2, (0.35, 0.03, 0.8))])
+def test_ground_level_matches_numpy(stride, layer, rng):
     for _ in range(4):
         g, slope, z_row = (float(rng.uniform(-0.08, 0.08)), float(rng.uniform(-0.1, 0.1)),
                            float(rng.uniform(0.6, 1.6)))
@@ -248,14 +257,49 @@ def test_ground_level_matches_numpy(stride, rng):
         plant = rng.random((H, W)) < 0.45
         Y[plant] = rng.uniform(-0.02, 1.5, plant.sum()).astype(np.float32)   # leaves, stalks
         mask = rng.random((H, W)) < 0.9
-        kw = dict(search_m=0.15, bin_m=0.01, refine_m=0.02, stride=stride)
+        kw = dict(search_m=0.15, bin_m=0.01, refine_m=0.02, stride=stride,
+                  min_layer_frac=layer[0], layer_span_m=layer[1], valley_frac=layer[2])
         got, n = (np.asarray(v) for v in geometry.ground_level(Y, Z, mask, np.float32(z_row),
                                                                **kw))
         ref, nref = np_ground_level(Y, Z, mask, np.float32(z_row), kw["search_m"], kw["bin_m"],
-                                    kw["refine_m"], stride)
+                                    kw["refine_m"], stride, *layer)
         assert int(n) == nref                           # integer count: exact
         np.testing.assert_allclose(float(got), ref, atol=1e-5)
         assert abs(float(got) - g) < 0.004               # the ground under the row
+
+
+def test_ground_level_under_a_denser_layer_of_low_leaves(rng):
+    """An early crop's low leaves 12-14 cm up, a denser layer than the soil that shows 6 cm
+    under the plane (a random rig's short plot): the densest layer is the leaves', the
+    lowest layer holding a fifth of its pixels, with no pixel between the two, is the
+    ground; sparse stray pixels below the ground (2 % of them) do not move it; without
+    leaves both rules read the ground, and a noisy ground (2 cm) spread over several bins,
+    no dip in it, keeps its densest bin."""
+    g, z_row = -0.06, 1.0
+    Z = rng.uniform(0.8, 1.2, (H, W)).astype(np.float32)
+    Y = (g + rng.normal(0, 0.003, (H, W))).astype(np.float32)
+    u = rng.random((H, W))
+    leaves = u < 0.55
+    Y[leaves] = rng.uniform(0.12, 0.14, leaves.sum()).astype(np.float32)
+    stray = (u >= 0.55) & (u < 0.57)
+    Y[stray] = rng.uniform(-0.15, -0.08, stray.sum()).astype(np.float32)
+    mask = np.ones((H, W), bool)
+    kw = dict(search_m=0.15, bin_m=0.01, refine_m=0.02)
+    dense, _ = geometry.ground_level(Y, Z, mask, np.float32(z_row), **kw)
+    lowest, n = geometry.ground_level(Y, Z, mask, np.float32(z_row), min_layer_frac=0.2,
+                                      layer_span_m=0.05, **kw)
+    assert abs(float(dense) - 0.13) < 0.01            # the leaves taken for the ground
+    assert abs(float(lowest) - g) < 0.002 and int(n) > 0.3 * H * W
+    soil = np.where(leaves, np.float32(0.5), Y)          # tall plants instead: no low layer
+    for frac in (0.0, 0.2):
+        got, _ = geometry.ground_level(soil, Z, mask, np.float32(z_row), min_layer_frac=frac,
+                                       layer_span_m=0.05, **kw)
+        assert abs(float(got) - g) < 0.002
+    noisy = np.where(leaves, np.float32(0.5), g + rng.normal(0, 0.02, (H, W))).astype(
+        np.float32)
+    both = [float(geometry.ground_level(noisy, Z, mask, np.float32(z_row), min_layer_frac=f,
+                                        layer_span_m=0.05, **kw)[0]) for f in (0.0, 0.2)]
+    assert both[0] == both[1] and abs(both[0] - g) < 0.01
 
 
 def test_ground_level_without_ground_pixels_is_nan(rng):

@@ -8,6 +8,7 @@
 | plot means on ground lifted by a relief (2-5 cm at the row) | the plot's true plant heights (from their own bases) | 4 % with the local ground; without it the 0.5 m plot reads > 6 % (method 1) and > 10 % (method 2) low |
 | the row behind a mound over the clearance | the rig's row distance; the plots' true heights | row 0.1 m; plots 6 % (without the rise test the row is the mound's) |
 | a row of 0.15 m plants (few pixels rise over the clearance) | the set-up's row distance | one bin |
+| an early 0.38 m plot whose low leaves are a denser layer than the soil under them (random wide rig 7504) | the plots' true heights; the generator's relief under the plot's frames | 3 % (one method-1 plot 10 %); the ground within 2.5 cm on every frame, 1 cm in median where the densest layer reads over 10 cm high (on a quarter of the frames or more) |
 """
 import dataclasses
 
@@ -16,6 +17,7 @@ import pytest
 
 from cropheight_jax.bench import accuracy as A
 from cropheight_jax.config.depth import DepthConfig
+from cropheight_jax.kernels import geometry
 from cropheight_jax.pipelines import depth as P
 from cropheight_jax.pipelines import depth_plots as DP
 from cropheight_jax.pipelines import depth_row as R
@@ -141,6 +143,45 @@ def test_plots_on_ground_lifted_by_a_relief():
             assert np.all(np.abs(e1) < 0.04) and np.all(np.abs(e2) < 0.04), (e1, e2)
         else:
             assert e1[2] < -0.06 and e2[2] < -0.10, (e1, e2)
+
+
+@pytest.mark.slow
+def test_an_early_short_plot_whose_low_leaves_are_denser_than_the_soil():
+    """A random wide-range rig (seed 7504: 2.8 m mast at 44 deg, rows 0.47 m apart, relief
+    3.9 cm RMS) whose third plot (0.38 m, early) stands where the ground lies 3-11 cm under
+    the plane: its low leaves, 12-14 cm up, are a denser layer than the soil that shows
+    under them. On a third of that plot's frames the densest layer (``min_layer_frac = 0``)
+    reads the leaves, 16-18 cm over the relief (through the engine the plot read -30 %); the
+    lowest layer under a dip (the step's ``GROUND_LAYER_*``) reads the soil, and every
+    plot is measured within 3 % in both methods (the fourth, 0.45 m, whose stretch of
+    missing plants method 1 fills with leaves, within 10 %)."""
+    rs = sd.random_session(7504, ranges="wide")
+    sc = sd.build_random_scene(rs, frames_per_plot=12)
+    depth = sd.render_depth_frames(sc)
+    cfg = DepthConfig(plant_spacing_m=float(rs.plant_spacing_m),
+                      row_spacing_m=float(rs.rig.row_spacing_m))
+    _, res, _ = A.run_depth_session(depth, sc.plot_index, sc.calibration, cfg)
+    e1, e2, _ = A.plot_errors(res, sc.plot_index, sc.truth, cfg, signed=True)
+    assert np.all(np.abs(e2) < 0.03) and np.all(np.abs(e1[:3]) < 0.03), (e1, e2)
+    assert abs(e1[3]) < 0.10, e1
+    cal = P.DepthCalib.from_attrs(sc.calibration)
+    kw = dict(search_m=cfg.ground_search_m, bin_m=P.GROUND_BIN_M, refine_m=P.GROUND_REFINE_M)
+    frames = np.flatnonzero(sc.plot_index == 2)
+    dense, rule, truth = [], [], []
+    for f in frames:
+        fp = P.frame_planes(depth[f], cal, cfg=cfg, z_prior=res["front_row_z_m"][f])
+        X, Y, Z, kept = (np.asarray(a)[::P.GROUND_STRIDE, ::P.GROUND_STRIDE]
+                         for a in (fp.X, fp.Y, fp.Z, fp.kept))
+        near = kept & (np.abs(X) <= cfg.ground_half_width_m)
+        z = float(fp.z_front)
+        dense.append(float(geometry.ground_level(Y, Z, near, z, **kw)[0]))
+        rule.append(float(P.ground_level(X, Y, Z, kept, z, cfg=cfg)[0]))
+        truth.append(float(rs.relief.height(sc.truth["camera_x_m"][f], z)))
+    dense, rule, truth = (np.array(v) for v in (dense, rule, truth))
+    leaves = dense - truth > 0.1                   # the densest layer: the low leaves
+    assert leaves.sum() >= frames.size // 4, (dense, truth)
+    assert np.median(np.abs(rule - truth)[leaves]) < 0.01, (rule, truth)
+    assert np.all(np.abs(rule - truth) < 0.025), (rule, truth)
 
 
 def test_row_behind_a_mound_that_rises_over_the_clearance():
