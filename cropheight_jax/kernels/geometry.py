@@ -271,6 +271,8 @@ def ground_level(Y: jnp.ndarray, Z: jnp.ndarray, mask: jnp.ndarray, z_row, *, se
       (level (), count ()) float32: the ground's height at ``z_row`` (m; NaN without a
       pixel in the search range) and the number of pixels the last fit took.
     """
+    if not 0.0 <= min_layer_frac <= 1.0:
+        raise ValueError(f"min_layer_frac must be in [0, 1], got {min_layer_frac!r}")
     nb = max(int(math.ceil(2 * search_m / bin_m)), 3)
     if stride > 1:
         Y, Z, mask = Y[::stride, ::stride], Z[::stride, ::stride], mask[::stride, ::stride]

@@ -390,9 +390,12 @@ def leaf_gaps(h, x, *, cfg: DepthConfig, empty=None, z=None, contour=None,
     (their median distance to it / 0.6745, at least ``cfg.outlier_mad_floor`` of
     the median). ``gap_low_z = 0`` or fewer than ``cfg.outlier_min_ref`` heights:
     no gap. Where the tops' Z and the contour are known, a run whose tops stand on the
-    row line (within :data:`GAP_ON_LINE_M` of the plot's median Z, median over the run)
-    and over which the contour stays full (never under :data:`GAP_ROW_FULL_FRAC` of the
-    plants' level between consecutive heights) is a run of shorter plants and no gap.
+    row line (within :data:`GAP_ON_LINE_M` of the plot's median Z, median over the run),
+    whose median lies above the deep rule's level and over which the contour stays full
+    (never under :data:`GAP_ROW_FULL_FRAC` of the plants' level between consecutive
+    heights) is a run of shorter plants and no gap; leaf tops (``empty``) among it are left
+    out of that test and stay out of the plants (the registered method makes each one's
+    own plant spacing a gap, ``leaf_as = "gap"``).
 
     Args:
       h: (N,) heights (m); x: (N,) their positions along the row (m).
@@ -406,11 +409,12 @@ def leaf_gaps(h, x, *, cfg: DepthConfig, empty=None, z=None, contour=None,
         global contour: (G,) m each, NaN = unmeasured, which counts as empty row), for
         the test with ``z``; default None: every run of low heights is a gap.
       plants_m: (R, 2) stretches of row [start, end] (m) known to hold a run of shorter
-        plants (the same run's registered ones, ``with_runs``): a run of low heights with
-        at least half of them inside one is no gap (method 1's peaks have no Z of their
-        own); default none.
+        plants (the same run's registered ones, ``with_runs``): a run of low heights at
+        least half of whose entries lie inside these stretches is no gap (method 1's peaks
+        have no Z of their own); default none.
       with_runs: also return the (R, 2) stretches of the runs of low heights that the
-        test with ``z`` kept as plants (half a plant spacing beyond their ends).
+        test with ``z`` kept as plants (half a plant spacing beyond their ends); a deeper
+        run (:data:`GAP_DEEP_DROP`) inside one of them is no gap either.
 
     Returns:
       ``(keep, gaps)``: (N,) bool, the heights that are plants, and (G, 2) the
@@ -448,6 +452,8 @@ def leaf_gaps(h, x, *, cfg: DepthConfig, empty=None, z=None, contour=None,
                 continue
             if known.size and 2 * _in_gaps(x[o[a:b]], known).sum() >= b - a:
                 continue                          # the registered method's shorter plants
+            if runs and _in_gaps(x[o[a:b]], np.array(runs)).all():
+                continue                          # deeper heights within a run kept
             if on_line(o[a:b]):
                 runs.append((x0 - half, x1 + half))
                 continue
@@ -465,13 +471,16 @@ def _shorter_plants(h: np.ndarray, x: np.ndarray, empty: np.ndarray, z, contour,
     if z.shape != x.shape:
         raise ValueError(f"z must be ({x.size},), got {z.shape}")
     gx, gc = (np.asarray(a, np.float64).reshape(-1) for a in contour)
+    if gx.shape != gc.shape:
+        raise ValueError(f"contour positions and heights differ in length: {gx.size} and "
+                         f"{gc.size}")
     ref = ~empty & np.isfinite(z)
     if not ref.any():
         return lambda run: False
     line = float(np.median(z[ref]))
 
     def test(run: np.ndarray) -> bool:
-        run = run[~empty[run] & np.isfinite(z[run])]
+        run = run[~empty[run] & np.isfinite(z[run])]      # a leaf top: its own gap
         zr = z[run]
         if run.size < 2:
             return False

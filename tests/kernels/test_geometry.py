@@ -300,6 +300,8 @@ def test_ground_level_under_a_denser_layer_of_low_leaves(rng):
     both = [float(geometry.ground_level(noisy, Z, mask, np.float32(z_row), min_layer_frac=f,
                                         layer_span_m=0.05, **kw)[0]) for f in (0.0, 0.2)]
     assert both[0] == both[1] and abs(both[0] - g) < 0.01
+    with pytest.raises(ValueError, match="min_layer_frac"):
+        geometry.ground_level(Y, Z, mask, np.float32(z_row), min_layer_frac=1.5, **kw)
 
 
 def test_ground_level_without_ground_pixels_is_nan(rng):

@@ -617,8 +617,10 @@ def test_leaf_gaps_finds_a_gap_that_pulls_the_median_down():
 def test_leaf_gaps_keeps_a_run_of_shorter_plants_on_the_row_line():
     """Five consecutive plants 15 % shorter than the rest (a dense, uneven plot): without
     their tops' Z they pass for leaves over empty row (a gap); with their tops on the row
-    line and the contour full between them they are plants. Off the line, with the contour
-    dropping between them, or 30 % under the level (DP.GAP_DEEP_DROP), they stay a gap."""
+    line and the contour full between them they are plants (and so are three 22 % under the
+    level inside a longer such run), a leaf top among them left out. Off the line, with the
+    contour dropping between them or 30 % under the level (DP.GAP_DEEP_DROP), they stay a
+    gap."""
     cfg = DepthConfig(plant_spacing_m=0.06)
     x = np.arange(16) * 0.06
     h = 1.0 + 0.01 * np.sin(np.arange(16.0))
@@ -649,6 +651,25 @@ def test_leaf_gaps_keeps_a_run_of_shorter_plants_on_the_row_line():
     few = z.copy()
     few[run[1:]] = np.nan                                               # one Z known
     assert DP.leaf_gaps(h, x, cfg=cfg, z=few, contour=(gx, gc))[1].shape == (1, 2)
+    leaf = np.isin(np.arange(16), [8])             # a leaf top among them: left out of the
+    keep, gaps = DP.leaf_gaps(h, x, cfg=cfg, empty=leaf, z=z, contour=(gx, gc))   # test
+    assert gaps.size == 0 and keep[run].sum() == run.size - 1 and not keep[8]
+    lz = z.copy()
+    lz[8] = 1.6                                    # however far off the line it stands
+    assert DP.leaf_gaps(h, x, cfg=cfg, empty=leaf, z=lz, contour=(gx, gc))[1].size == 0
+    xl = np.arange(30) * 0.06                                           # a longer row: a
+    sub = 1.0 + 0.01 * np.sin(np.arange(30.0))                          # run of nine, three
+    sub[10:19] = 0.86 + 0.01 * np.cos(np.arange(10, 19))                # of them deeper
+    sub[[13, 14, 15]] = 0.78
+    zl = 1.2 + 0.004 * np.sin(3.0 * np.arange(30))
+    gxl = np.arange(-0.03, xl[-1] + 0.03, 0.005)
+    gs = np.max(sub[None, :] - 10.0 * (gxl[:, None] - xl[None, :]) ** 2, axis=1)
+    assert DP.leaf_gaps(sub, xl, cfg=cfg)[1].shape == (1, 2)
+    keep, gaps, runs = DP.leaf_gaps(sub, xl, cfg=cfg, z=zl, contour=(gxl, gs),
+                                    with_runs=True)
+    assert keep.all() and gaps.size == 0 and runs.shape == (1, 2)
+    with pytest.raises(ValueError, match="differ in length"):
+        DP.leaf_gaps(h, x, cfg=cfg, z=z, contour=(gx, gc[:-1]))
     with pytest.raises(ValueError, match="z must be"):
         DP.leaf_gaps(h, x, cfg=cfg, z=z[:5], contour=(gx, gc))
 
