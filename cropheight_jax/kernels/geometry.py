@@ -247,9 +247,10 @@ def ground_level(Y: jnp.ndarray, Z: jnp.ndarray, mask: jnp.ndarray, z_row, *, se
     of its first) is the ground instead where the sums dip between it and the densest
     layer to ``valley_frac`` of its own or less: two layers apart, the soil under a crop's
     denser low leaves (a noisy ground spread over a few bins has no such dip). A line
-    ``Y = a + b (Z - z_row)`` is then fitted by least squares to the pixels within ``refine_m`` of that bin's centre,
-    and again (:data:`GROUND_LEVEL_PASSES` fits in all) to those within ``refine_m`` of the
-    last line (the slope's denominator, the pixels' Z variance, plus
+    ``Y = a + b (Z - z_row)`` is then fitted by least squares to the pixels within
+    ``refine_m`` of that bin's centre, and again (:data:`GROUND_LEVEL_PASSES` fits in all)
+    to those within ``refine_m`` of the last line (the slope's denominator, the pixels' Z
+    variance, plus
     :data:`GROUND_SLOPE_RIDGE_M2`); the level is ``a``, the ground under the row when the
     band's ground slopes across it.
 

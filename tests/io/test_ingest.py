@@ -190,13 +190,19 @@ def test_optional_depth_source_argument_is_checked(tmp_path, bad, attr):
         depth_source(d, **{attr: bad})
 
 
-def test_roll_is_written_as_a_calibration_attribute_only_when_given(tmp_path):
+def _ingest_with_and_without(tmp_path, **given):
+    """A two-frame PNG session ingested twice into one file: ``with`` the source arguments
+    ``given``, ``without`` them. Returns the file's path."""
     d = write_depth_dir(tmp_path / "png", depth_frames(2))
     out = tmp_path / "field.h5"
-    ing.ingest_session(out, depth_source(d, roll_deg="-2.5"), session="with",
-                       date="2024-06-03", plots=ing.PlotAssignment.constant("P1"), progress=False)
-    ing.ingest_session(out, depth_source(d), session="without", date="2024-06-03",
-                       plots=ing.PlotAssignment.constant("P1"), progress=False)
+    for session, kw in (("with", given), ("without", {})):
+        ing.ingest_session(out, depth_source(d, **kw), session=session, date="2024-06-03",
+                           plots=ing.PlotAssignment.constant("P1"), progress=False)
+    return out
+
+
+def test_roll_is_written_as_a_calibration_attribute_only_when_given(tmp_path):
+    out = _ingest_with_and_without(tmp_path, roll_deg="-2.5")
     with SeasonFile(out) as sf:
         w, wo = sf.sessions["with"], sf.sessions["without"]
         assert w.group.attrs["camera_roll_deg"] == -2.5 and w.camera_roll_deg == -2.5
@@ -213,12 +219,7 @@ def test_roll_argument_is_checked(tmp_path, bad):
 
 
 def test_edge_fattening_is_written_as_an_integer_only_when_given(tmp_path):
-    d = write_depth_dir(tmp_path / "png", depth_frames(2))
-    out = tmp_path / "field.h5"
-    ing.ingest_session(out, depth_source(d, edge_fattening_px=" 3"), session="with",
-                       date="2024-06-03", plots=ing.PlotAssignment.constant("P1"), progress=False)
-    ing.ingest_session(out, depth_source(d), session="without", date="2024-06-03",
-                       plots=ing.PlotAssignment.constant("P1"), progress=False)
+    out = _ingest_with_and_without(tmp_path, edge_fattening_px=" 3")
     with SeasonFile(out) as sf:
         w, wo = sf.sessions["with"], sf.sessions["without"]
         a = w.group.attrs["edge_fattening_px"]
