@@ -7,7 +7,8 @@ clusters of the registered peaks of all frames (``"clusters"``, the default);
 then the plants hidden in the profile (under a taller neighbour) are inferred
 from the gaps between the plants seen and the plant spacing, and counted
 (``cfg.hidden_plants``), the plants whose top stands off the plot's row line are
-taken for leaves (:func:`leaf_tops`, with the step's ``contour_z_m``), and the plot
+taken for leaves (:func:`leaf_tops`, with the step's ``contour_z_m``; in a sparse
+stand also low, flat bumps off the line, :func:`flat_leaves`), and the plot
 mean is the censored-normal maximum-likelihood mean of the plants seen and the
 hidden ones, each bounded above by the contour over it (``cfg.registered_mean``).
 
@@ -66,8 +67,9 @@ class RegisteredPlot(NamedTuple):
         [start, end] at registered positions; method 1 drops its peaks there
         (:func:`frames_plot`'s ``gaps_m``).
       leaf_x_m: (L,) float64 registered positions of the clusters taken for leaves
-        (:func:`leaf_tops`), not plants; method 1 drops its peaks there
-        (:func:`frames_plot`'s ``leaves_m``).
+        (:func:`leaf_tops`, :func:`flat_leaves`), not plants; method 1 drops its peaks
+        there (:func:`frames_plot`'s ``leaves_m``). A leaf top's own plant spacing is a
+        gap (``cfg.leaf_as``); a flat leaf's is left to the hidden-plant rule.
       plant_runs_m: (R, 2) float64 the stretches of row whose run of low heights stood
         on the row line under a full contour (:func:`leaf_gaps`' test): shorter plants,
         not a gap; method 1 does not take its own peaks there for a gap
@@ -235,6 +237,19 @@ GAP_LOW_FRAC = 0.3
 #: or let the contour drop between them (the ground or low leaves show).
 GAP_ON_LINE_M = 0.025
 GAP_ROW_FULL_FRAC = 0.6
+#: In a plot sown at least LEAF_FLAT_MIN_SPACING_M (m) apart, a plant whose top is a flat
+#: bump on the contour (its prominence over the higher of the contour's lowest points
+#: towards its nearest neighbour on either side under LEAF_FLAT_PROM_FRAC of the plants'
+#: level), lower than LEAF_FLAT_LOW_FRAC of that level, with its top more than
+#: LEAF_FLAT_OFF_LINE_FRAC of it off the row line, is a leaf (:func:`flat_leaves`): a leaf
+#: arching over empty row makes a low, broad bump beside the line, a panicle a narrow one
+#: over it. Closer, neighbouring panicles (6-8 cm across) overlap, a real plant's bump can
+#: ride on its neighbour's flank, and a flat bump there most often covers a hidden plant.
+#: LEAF_FLAT_PROM_FRAC = 0 turns the rule off.
+LEAF_FLAT_PROM_FRAC = 0.02
+LEAF_FLAT_LOW_FRAC = 0.9
+LEAF_FLAT_OFF_LINE_FRAC = 0.03
+LEAF_FLAT_MIN_SPACING_M = 0.1
 
 
 # ---------------------------------------------------------------------------------------
@@ -368,6 +383,75 @@ def leaf_tops(z, h=None, *, cfg: DepthConfig) -> np.ndarray:
     else:
         off = -off
     return fin & (off > thr)
+
+
+def flat_leaves(h, x, z, contour, *, cfg: DepthConfig) -> np.ndarray:
+    """The plants whose top is a low, flat bump off the row line: leaves, not plants.
+
+    Where plants are missing (a sparse stand, a wide spacing) the leaves of the plants
+    beside the empty row arch over it and their bumps pass for plants; unlike a
+    panicle's, a leaf's bump barely rises over the contour towards its neighbours, and
+    its top stands beside the line. A plant is a leaf when all three hold (the plants'
+    level is the median of the upper half of ``h``, the line the median of ``z``):
+
+    * its prominence, its height over the higher of the contour's lowest points between
+      it and its nearest neighbour on either side (the other entries of ``h``; a side
+      without a neighbour or without a measured contour sample is left out), is under
+      :data:`LEAF_FLAT_PROM_FRAC` of the level;
+    * it is lower than :data:`LEAF_FLAT_LOW_FRAC` of the level;
+    * its top lies more than :data:`LEAF_FLAT_OFF_LINE_FRAC` of the level off the line.
+
+    The rule holds only where plants are sown at least :data:`LEAF_FLAT_MIN_SPACING_M`
+    apart (``cfg.plant_spacing_m``), so that neighbouring panicles do not overlap.
+    ``LEAF_FLAT_PROM_FRAC = 0``, a closer spacing, fewer than ``cfg.outlier_min_ref``
+    heights or fewer known Z: no leaf. Where it fails: a plant shorter than the plants
+    beside it and close to one of them (its bump rides on the neighbour's flank), leaning
+    off the line; a leaf along the line.
+
+    Args:
+      h: (N,) heights (m); x: (N,) their positions along the row (m).
+      z: (N,) robot-frame Z (m) of their tops, NaN = unknown (never a leaf).
+      contour: ``(positions, heights)`` of the registered global contour ((G,) m each,
+        NaN = unmeasured).
+      cfg: the method's config.
+
+    Returns:
+      (N,) bool, True for the leaves.
+    """
+    h = np.asarray(h, np.float64).reshape(-1)
+    x = np.asarray(x, np.float64).reshape(-1)
+    z = np.asarray(z, np.float64).reshape(-1)
+    if not (h.shape == x.shape == z.shape):
+        raise ValueError(f"h, x and z must have one length, got {h.size}, {x.size}, {z.size}")
+    gx, gc = (np.asarray(a, np.float64).reshape(-1) for a in contour)
+    if gx.shape != gc.shape:
+        raise ValueError(f"contour positions and heights differ in length: {gx.size} and "
+                         f"{gc.size}")
+    leaf = np.zeros(h.shape, bool)
+    fin = np.isfinite(z)
+    n_min = max(cfg.outlier_min_ref, 2)
+    if (LEAF_FLAT_PROM_FRAC <= 0 or h.size < n_min or fin.sum() < n_min
+            or cfg.plant_spacing_m < LEAF_FLAT_MIN_SPACING_M):
+        return leaf
+    med = float(np.median(h))
+    top = float(np.median(h[h >= med]))        # the median of the upper half
+    line = float(np.median(z[fin]))
+    og = np.argsort(gx, kind="stable")
+    gx, gc = gx[og], np.concatenate([np.where(np.isnan(gc[og]), np.inf, gc[og]), [np.inf]])
+    o = np.argsort(x, kind="stable")
+    xs = x[o]
+    # the contour's lowest measured sample strictly between consecutive plants
+    lo = np.searchsorted(gx, xs[:-1], side="right")
+    hi = np.maximum(np.searchsorted(gx, xs[1:], side="left"), lo)
+    low = np.minimum.reduceat(gc, np.stack([lo, hi], axis=1).reshape(-1))[0::2]
+    low = np.where(hi > lo, low, np.inf)                  # inf: no measured sample there
+    valley = np.full((h.size, 2), -np.inf)                # towards the left, right neighbour
+    valley[o[1:], 0] = np.where(np.isfinite(low), low, -np.inf)
+    valley[o[:-1], 1] = valley[o[1:], 0]
+    prom = h - valley.max(axis=1)                         # inf: no side to measure
+    with np.errstate(invalid="ignore"):
+        return (fin & (prom < LEAF_FLAT_PROM_FRAC * top) & (h < LEAF_FLAT_LOW_FRAC * top)
+                & (np.abs(z - line) > LEAF_FLAT_OFF_LINE_FRAC * top))
 
 
 def leaf_gaps(h, x, *, cfg: DepthConfig, empty=None, z=None, contour=None,
@@ -863,8 +947,10 @@ def register_plot(contour_m, contour_x_m, shift_m, *, cfg: DepthConfig,
         the plot's mean once (the engine).
       contour_z_m: (F, K) the Z of the contours' samples
         (:attr:`~cropheight_jax.pipelines.depth.DepthFrames.contour_z_m`): plants whose
-        top stands off the row line are leaves (:func:`leaf_tops`); their stretches
-        join ``gaps_m``. Default None: not tested.
+        top stands off the row line are leaves (:func:`leaf_tops`; their stretches
+        join ``gaps_m``), and so, in a sparse stand, are low, flat bumps off the line
+        (:func:`flat_leaves`; their stretches are left to the hidden-plant rule).
+        Default None: not tested.
       offsets: the run's :func:`run_offsets` (computed once by a caller that also runs
         :func:`frames_plot` on the run); default None: computed here.
 
@@ -922,9 +1008,14 @@ def register_plot(contour_m, contour_x_m, shift_m, *, cfg: DepthConfig,
     leaf_gap = np.zeros((0, 2))
     leaf_x = np.zeros(0)
     leaf_h = np.zeros(0, h.dtype)
+    flat_x = np.zeros(0)
     z = None if zc is None else np.asarray(zc, np.float64)[sel]
     if z is not None:
         leaf = leaf_tops(z, h, cfg=cfg)
+        # a flat bump is no plant; the hidden-plant rule decides whether one stands under it
+        flat = flat_leaves(h, x, z, (gpos, gmed), cfg=cfg) & ~leaf
+        flat_x = x[flat].astype(np.float64)
+        h, x, z, leaf = h[~flat], x[~flat], z[~flat], leaf[~flat]
         leaf_x, leaf_h, leaf_z = x[leaf], h[leaf], z[leaf]
         if cfg.leaf_as == "gap":
             half = 0.5 * cfg.plant_spacing_m
@@ -946,7 +1037,7 @@ def register_plot(contour_m, contour_x_m, shift_m, *, cfg: DepthConfig,
     else:
         keep, gaps, runs = leaf_gaps(h, x, cfg=cfg, z=z, contour=line, with_runs=True)
     h, x = h[keep], x[keep]
-    leaf_x = leaf_x.astype(np.float64)
+    leaf_x = np.concatenate([leaf_x.astype(np.float64), flat_x])
     gaps = np.concatenate([gaps, leaf_gap])
     estimator = cfg.registered_estimator
     hx = np.zeros(0)

@@ -574,6 +574,159 @@ def test_register_plot_drops_leaf_tops_in_front_of_the_row():
     np.testing.assert_allclose(np.sort(fp.plant_height_m), np.sort(fp.peak_height_m[~near]))
 
 
+def _sparse_profile(x, plants, hts, bumps):
+    """A contour along ``x``: narrow parabolic domes (panicles) of ``hts`` at ``plants``
+    and broad, low ones (leaves arching over empty row) given as (position, height)."""
+    prof = np.full(x.size, 0.3)
+    for p, h in zip(plants, hts):
+        prof = np.maximum(prof, h - 40.0 * (x - p) ** 2)
+    for p, h in bumps:
+        prof = np.maximum(prof, h - 0.5 * (x - p) ** 2)
+    return prof
+
+
+def test_flat_leaves_are_low_flat_bumps_off_the_line():
+    """In a stand sown 12 cm apart, a low bump that barely rises over the contour towards
+    its neighbours with its top 8 cm off the line is a leaf; a short plant's narrow dome,
+    on the line or off it, and a flat bump on the line are not. Closer spacings, the rule
+    off, too few plants or unknown Z: no leaf."""
+    cfg = DepthConfig(plant_spacing_m=0.12)
+    plants = np.array([0.0, 0.12, 0.24, 0.36, 0.72, 0.84, 0.96, 1.08, 1.56, 1.68])
+    hts = 1.0 + 0.02 * np.sin(np.arange(plants.size))
+    hts[5] = 0.85                                     # a short plant
+    bumps = [(0.54, 0.80), (1.32, 0.82)]              # leaves over two empty stretches
+    gx = np.arange(-0.1, 1.8, 0.005)
+    gc = _sparse_profile(gx, plants, hts, bumps)
+    x = np.concatenate([plants, [b[0] for b in bumps]])
+    h = np.concatenate([hts, [b[1] for b in bumps]])
+    z = np.full(x.size, 1.2) + 0.003 * np.cos(np.arange(x.size))
+    z[-2:] -= 0.08                                     # the leaves' tops in front of the line
+    flat = DP.flat_leaves(h, x, z, (gx, gc), cfg=cfg)
+    np.testing.assert_array_equal(np.flatnonzero(flat), [10, 11])
+    lean = z.copy()
+    lean[5] += 0.08                                    # a short plant leaning off the line
+    np.testing.assert_array_equal(np.flatnonzero(DP.flat_leaves(h, x, lean, (gx, gc),
+                                                                cfg=cfg)), [10, 11])
+    on = z.copy()
+    on[-1] = 1.2                                       # a flat bump on the line
+    np.testing.assert_array_equal(np.flatnonzero(DP.flat_leaves(h, x, on, (gx, gc),
+                                                                cfg=cfg)), [10])
+    unknown = z.copy()
+    unknown[-2] = np.nan
+    np.testing.assert_array_equal(np.flatnonzero(DP.flat_leaves(h, x, unknown, (gx, gc),
+                                                                cfg=cfg)), [11])
+    dense = dataclasses.replace(cfg, plant_spacing_m=DP.LEAF_FLAT_MIN_SPACING_M - 0.01)
+    assert not DP.flat_leaves(h, x, z, (gx, gc), cfg=dense).any()
+    assert not DP.flat_leaves(h[:2], x[:2], z[:2], (gx, gc), cfg=cfg).any()
+    with pytest.raises(ValueError, match="one length"):
+        DP.flat_leaves(h, x, z[:5], (gx, gc), cfg=cfg)
+    with pytest.raises(ValueError, match="differ in length"):
+        DP.flat_leaves(h, x, z, (gx, gc[:-1]), cfg=cfg)
+
+
+def _brute_flat_leaves(h, x, z, gx, gc):
+    """:func:`DP.flat_leaves` plant by plant: each neighbour pair's lowest measured contour
+    sample strictly between them."""
+    fin = np.isfinite(z)
+    top = np.median(h[h >= np.median(h)])
+    line = np.median(z[fin])
+    o = np.argsort(x, kind="stable")
+    valley = np.full((h.size, 2), -np.inf)
+    for a, b in zip(o[:-1], o[1:]):
+        between = gc[(gx > x[a]) & (gx < x[b])]
+        between = between[np.isfinite(between)]
+        if between.size:
+            valley[a, 1] = valley[b, 0] = between.min()
+    prom = h - valley.max(axis=1)
+    return (fin & (prom < DP.LEAF_FLAT_PROM_FRAC * top) & (h < DP.LEAF_FLAT_LOW_FRAC * top)
+            & (np.abs(z - line) > DP.LEAF_FLAT_OFF_LINE_FRAC * top))
+
+
+def test_flat_leaves_match_brute_force():
+    """Random plants (unsorted, some at one position), tops' Z (some unknown) and contours
+    with unmeasured samples (some none at all), against the plant-by-plant rule."""
+    rng = np.random.default_rng(5)
+    cfg = DepthConfig(plant_spacing_m=0.12)
+    found = 0
+    for t in range(300):
+        n = int(rng.integers(3, 15))
+        x = rng.uniform(0.0, 1.5, n)
+        x[1] = x[0] if t % 7 == 0 else x[1]
+        h = rng.uniform(0.7, 1.0, n)
+        z = 1.2 + rng.normal(0.0, 0.05, n)
+        z[rng.random(n) < 0.1] = np.nan
+        z[:3] = 1.2                                       # enough known Z to judge
+        gx = np.arange(-0.1, 1.7, 0.005)
+        o = np.argsort(x)
+        gc = np.interp(gx, x[o], h[o]) - rng.uniform(0.0, 0.05, gx.size)
+        gc[rng.random(gx.size) < (1.0 if t % 5 == 0 else 0.3)] = np.nan
+        got = DP.flat_leaves(h, x, z, (gx, gc), cfg=cfg)
+        np.testing.assert_array_equal(got, _brute_flat_leaves(h, x, z, gx, gc))
+        found += int(got.sum())
+    assert found > 50
+
+
+def test_flat_leaves_off_turns_the_rule_off(monkeypatch):
+    cfg = DepthConfig(plant_spacing_m=0.12)
+    x = np.array([0.0, 0.12, 0.24, 0.54, 0.72, 0.84])
+    h = np.array([1.0, 1.01, 0.99, 0.8, 1.0, 1.02])
+    gx = np.arange(-0.1, 1.0, 0.005)
+    gc = _sparse_profile(gx, x[h > 0.9], h[h > 0.9], [(0.54, 0.8)])
+    z = np.where(h > 0.9, 1.2, 1.1)
+    assert DP.flat_leaves(h, x, z, (gx, gc), cfg=cfg)[3]
+    monkeypatch.setattr(DP, "LEAF_FLAT_PROM_FRAC", 0.0)
+    assert not DP.flat_leaves(h, x, z, (gx, gc), cfg=cfg).any()
+
+
+def test_register_plot_drops_flat_leaves_of_a_sparse_stand():
+    """A stand sown 12 cm apart with three empty stretches, a leaf's broad low bump over
+    each, its top 8 cm in front of the line: without the tops' Z the bumps are counted as
+    plants and pull the mean down; with it the count and the mean are the plants', no
+    hidden plant is inferred under the bumps (the contour there stays under
+    ``hidden_min_frac`` of the plants), and method 1 leaves its peaks on them out."""
+    cfg = DepthConfig(plant_spacing_m=0.12, outlier_z=0.0)
+    step = cfg.grid_step_m
+    x_world = np.arange(-3.0, 5.0, step)
+    sown = np.arange(0.03, 2.0, 0.12)
+    empty = np.isin(np.arange(sown.size), [4, 5, 9, 10, 13])
+    plants = sown[~empty]
+    hts = 1.0 + 0.03 * np.sin(plants * 9.0)
+    bumps = [(0.57, 0.80), (1.23, 0.82), (1.59, 0.81)]
+    prof = _sparse_profile(x_world, plants, hts, bumps)
+    zw = np.full(x_world.size, 1.2)
+    for p, _ in bumps:
+        zw = np.where(np.abs(x_world - p) <= 0.04, 1.12, zw)
+    grid = P.metric_grid(cfg)
+    cams = np.arange(0.0, 1.95 + 1e-9, 0.05)
+    frames = np.stack([np.interp(grid + c, x_world, prof) for c in cams]).astype(np.float32)
+    zf = np.stack([np.interp(grid + c, x_world, zw) for c in cams]).astype(np.float32)
+    frames[:, np.abs(grid) > 1.2] = np.nan
+    zf[:, np.abs(grid) > 1.2] = np.nan
+    shifts = np.full(cams.size, 0.05, np.float32)
+    shifts[0] = np.nan
+    inside = (plants >= -0.025) & (plants <= cams[-1] + 0.025)
+    truth = hts[inside].mean()
+    bx = np.array([b[0] for b in bumps])
+    old = P.register_plot(frames, grid, shifts, cfg=cfg)
+    assert old.plant_count == inside.sum() + len(bumps)
+    assert old.mean_height_m < truth - 0.02
+    new = P.register_plot(frames, grid, shifts, cfg=cfg, contour_z_m=zf)
+    assert new.plant_count == inside.sum() and new.hidden_x_m.size == 0
+    assert new.mean_height_m == pytest.approx(truth, rel=0.005)
+    np.testing.assert_allclose(np.sort(new.leaf_x_m), bx, atol=2 * step)
+    assert new.gaps_m.size == 0                         # left to the hidden-plant rule
+    ph = np.full((cams.size, 4), np.nan, np.float32)    # each frame's peaks: the plants and
+    px = np.full((cams.size, 4), np.nan, np.float32)    # bumps within 6 cm of its camera
+    tops = np.concatenate([plants, bx])
+    th = np.concatenate([hts, [b[1] for b in bumps]])
+    for f, c in enumerate(cams):
+        sel = np.flatnonzero(np.abs(tops - c) <= 0.06)[:4]
+        ph[f, :sel.size], px[f, :sel.size] = th[sel], tops[sel] - c
+    fp0 = P.frames_plot(ph, px, frames, grid, shifts, cfg=cfg)
+    fp = P.frames_plot(ph, px, frames, grid, shifts, cfg=cfg, leaves_m=new.leaf_x_m)
+    assert (fp0.plant_height_m < 0.9).any() and not (fp.plant_height_m < 0.9).any()
+
+
 def test_hidden_plants_and_censored_mean_beat_the_seen_plants(default_errors, field):
     """On the synthetic fields: counting hidden plants and censoring both help."""
     seen = DepthConfig(hidden_plants=False, registered_mean="seen")
