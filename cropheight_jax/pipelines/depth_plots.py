@@ -385,6 +385,15 @@ def leaf_tops(z, h=None, *, cfg: DepthConfig) -> np.ndarray:
     return fin & (off > thr)
 
 
+def _contour_arrays(contour) -> tuple[np.ndarray, np.ndarray]:
+    """``(positions, heights)`` of a contour along the row as two (G,) float64 arrays."""
+    gx, gc = (np.asarray(a, np.float64).reshape(-1) for a in contour)
+    if gx.shape != gc.shape:
+        raise ValueError(f"contour positions and heights differ in length: {gx.size} and "
+                         f"{gc.size}")
+    return gx, gc
+
+
 def flat_leaves(h, x, z, contour, *, cfg: DepthConfig) -> np.ndarray:
     """The plants whose top is a low, flat bump off the row line: leaves, not plants.
 
@@ -423,10 +432,7 @@ def flat_leaves(h, x, z, contour, *, cfg: DepthConfig) -> np.ndarray:
     z = np.asarray(z, np.float64).reshape(-1)
     if not (h.shape == x.shape == z.shape):
         raise ValueError(f"h, x and z must have one length, got {h.size}, {x.size}, {z.size}")
-    gx, gc = (np.asarray(a, np.float64).reshape(-1) for a in contour)
-    if gx.shape != gc.shape:
-        raise ValueError(f"contour positions and heights differ in length: {gx.size} and "
-                         f"{gc.size}")
+    gx, gc = _contour_arrays(contour)
     leaf = np.zeros(h.shape, bool)
     fin = np.isfinite(z)
     n_min = max(cfg.outlier_min_ref, 2)
@@ -449,9 +455,8 @@ def flat_leaves(h, x, z, contour, *, cfg: DepthConfig) -> np.ndarray:
     valley[o[1:], 0] = np.where(np.isfinite(low), low, -np.inf)
     valley[o[:-1], 1] = valley[o[1:], 0]
     prom = h - valley.max(axis=1)                         # inf: no side to measure
-    with np.errstate(invalid="ignore"):
-        return (fin & (prom < LEAF_FLAT_PROM_FRAC * top) & (h < LEAF_FLAT_LOW_FRAC * top)
-                & (np.abs(z - line) > LEAF_FLAT_OFF_LINE_FRAC * top))
+    return (fin & (prom < LEAF_FLAT_PROM_FRAC * top) & (h < LEAF_FLAT_LOW_FRAC * top)
+            & (np.abs(z - line) > LEAF_FLAT_OFF_LINE_FRAC * top))
 
 
 def leaf_gaps(h, x, *, cfg: DepthConfig, empty=None, z=None, contour=None,
@@ -554,10 +559,7 @@ def _shorter_plants(h: np.ndarray, x: np.ndarray, empty: np.ndarray, z, contour,
     z = np.asarray(z, np.float64).reshape(-1)
     if z.shape != x.shape:
         raise ValueError(f"z must be ({x.size},), got {z.shape}")
-    gx, gc = (np.asarray(a, np.float64).reshape(-1) for a in contour)
-    if gx.shape != gc.shape:
-        raise ValueError(f"contour positions and heights differ in length: {gx.size} and "
-                         f"{gc.size}")
+    gx, gc = _contour_arrays(contour)
     ref = ~empty & np.isfinite(z)
     if not ref.any():
         return lambda run: False
